@@ -1,0 +1,1 @@
+"""pneurob.agents.sonar"""

@@ -1,0 +1,294 @@
+"""Typed messages for every blackboard key, registered in one place.
+
+Each key under ``pneurob/<robot-id>/`` has exactly one schema (``SCHEMAS``). Payloads are
+JSON encoded with msgspec: strict (unknown fields rejected), fast, and readable by
+``pneurob echo`` and in recordings. Every float a message carries must be finite; a
+``__post_init__`` check turns NaN or infinity into a validation error at decode time, so a
+bad number never reaches an agent's algorithm.
+
+Angles are radians, positive to the left of the robot's axis (thesis Fig. 28 convention,
+DESIGN.md §3). Distances are metres from the robot's reference point (its rotation centre).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import msgspec
+
+Move = Literal["forward", "backward", "left", "right"]
+MOVES: tuple[str, ...] = ("forward", "backward", "left", "right")
+
+
+def _check_finite(struct: msgspec.Struct) -> None:
+    """Reject NaN/inf in any float field (msgspec alone only rejects JSON overflow)."""
+    for name in struct.__struct_fields__:
+        value = getattr(struct, name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"field {name!r} must be a finite number, got {value!r}")
+
+
+class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Base of every bus message: strict fields and finite floats."""
+
+    stamp: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+# --- supervisor ----------------------------------------------------------------------------
+
+
+class Heartbeat(Message):
+    """Supervisor heartbeat; agents echo ``seq`` in their Health so hangs are visible."""
+
+    seq: int
+    estop: bool = False
+
+
+class EStop(Message):
+    """Latched emergency stop state, republished on every change and periodically."""
+
+    engaged: bool
+    reason: str = ""
+    seq: int = 0
+
+
+class Cycle(Message):
+    """Control-cycle tick: agents that work on request (the sonar) act on it."""
+
+    seq: int
+    phase: str = "measure"
+
+
+class SupervisorCommand(Message):
+    """Operator command to the supervisor (estop, release, down)."""
+
+    command: Literal["estop", "release", "down"]
+    reason: str = ""
+
+
+class Health(Message):
+    """An agent's answer to the heartbeat: its pid, state and the last heartbeat seq seen."""
+
+    agent: str
+    pid: int
+    seq: int
+    state: str = "running"
+    detail: str = ""
+    rejected: int = 0
+
+
+# --- abstract sensors (thesis ch. 4) --------------------------------------------------------
+
+ReadingStatus = Literal["ok", "no_echo", "lost", "out_of_range", "invalid", "fault"]
+
+
+class AbstractReading(Message):
+    """The thesis's abstract sensor: distance and angle, each with its σ, and validity.
+
+    When ``valid`` is false the numbers are ``None``: an invalid reading never carries a
+    stale or invented value.
+    """
+
+    source: str
+    valid: bool
+    status: ReadingStatus = "ok"
+    distance: float | None = None
+    sigma_distance: float | None = None
+    angle: float | None = None
+    sigma_angle: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        values = (self.distance, self.sigma_distance, self.angle, self.sigma_angle)
+        if self.valid:
+            if any(v is None for v in values):
+                raise ValueError("a valid reading needs distance, sigma_distance, angle, sigma_angle")
+            if self.distance < 0:  # type: ignore[operator]
+                raise ValueError(f"distance must be >= 0, got {self.distance}")
+            if self.sigma_distance <= 0 or self.sigma_angle <= 0:  # type: ignore[operator]
+                raise ValueError("sigma_distance and sigma_angle must be > 0")
+            if abs(self.angle) > math.pi:  # type: ignore[arg-type]
+                raise ValueError(f"angle must be within [-pi, pi], got {self.angle}")
+
+
+class SonarReading(AbstractReading):
+    """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
+
+    pings_used: int = 0
+    duration_s: float = 0.0
+    different_objects: bool = False
+    cycle_seq: int = -1
+
+
+class SonarPing(Message):
+    """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
+
+    sensor: int
+    echo_s: float | None = None
+    distance: float | None = None
+    status: ReadingStatus = "ok"
+
+
+class CameraState(Message):
+    """What the camera agent is doing and whether its VISCA link is healthy."""
+
+    state: Literal["tracking", "lost", "searching", "link_down", "starting"]
+    pan: float | None = None
+    tilt: float | None = None
+    link_ok: bool = True
+    detail: str = ""
+
+
+class CameraFrame(Message):
+    """A low-rate annotated JPEG for viewers."""
+
+    width: int
+    height: int
+    jpeg: bytes
+
+
+# --- fusion (thesis ch. 5) -------------------------------------------------------------------
+
+
+class FusionEstimate(Message):
+    """Fused target and obstacle, the weights behind them and the behaviour hint."""
+
+    target: AbstractReading
+    obstacle: AbstractReading
+    weights: dict[str, dict[str, float]] = {}
+    firing: dict[str, list[float]] = {}
+    behaviour: Literal["plan", "straight_ahead"] = "plan"
+    gate: dict[str, bool] = {}
+
+
+# --- planner (thesis ch. 6) ------------------------------------------------------------------
+
+
+class MoveCommand(Message):
+    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
+
+    seq: int
+    move: Move
+    source: Literal["planner", "operator", "test"] = "planner"
+
+
+PlannerStatus = Literal[
+    "idle", "planning", "straight_ahead", "reached", "unreachable", "boxed_in", "no_target", "flat",
+]
+
+
+class PlannerState(Message):
+    state: PlannerStatus
+    iterations: int = 0
+    residual: float = 0.0
+    solve_ms: float = 0.0
+    behaviour: str = "plan"
+    detail: str = ""
+    best_sequence: list[str] = []
+
+
+class PlannerMap(Message):
+    """A downsampled snapshot of the shared grid for viewers (uint8, row-major)."""
+
+    width: int
+    height: int
+    resolution: float
+    origin_x: float
+    origin_y: float
+    potential: bytes
+    occupancy: bytes
+    robot_x: float = 0.0
+    robot_y: float = 0.0
+    robot_theta: float = 0.0
+
+
+# --- motion (thesis ch. 3) -------------------------------------------------------------------
+
+Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
+
+
+class MoveResult(Message):
+    """What became of one move: odometry (intended displacement) and bumper history."""
+
+    seq: int
+    move: str
+    source: str = "planner"
+    outcome: Outcome
+    duration_s: float = 0.0
+    bumper_events: int = 0
+    recovery: str = ""
+    detail: str = ""
+    dx: float = 0.0
+    dy: float = 0.0
+    dtheta: float = 0.0
+
+
+class MotionState(Message):
+    state: Literal["idle", "moving", "reflex", "recovering", "estop", "deadman", "fault"]
+    move: str | None = None
+    valves: list[bool] = []
+    bumper: bool = False
+    detail: str = ""
+
+
+# --- simulation ------------------------------------------------------------------------------
+
+
+class Pose(msgspec.Struct, forbid_unknown_fields=True):
+    x: float
+    y: float
+    theta: float
+
+
+class BallTruth(msgspec.Struct, forbid_unknown_fields=True):
+    x: float
+    y: float
+    radius: float
+
+
+class Truth(Message):
+    """Ground truth of the simulated world: for tests and the console only."""
+
+    robot: Pose
+    ball: BallTruth
+    contacts: list[str] = []
+    valves: list[bool] = []
+    phase: str = ""
+
+
+# --- registry --------------------------------------------------------------------------------
+
+AGENT_NAMES: tuple[str, ...] = ("world", "motion", "sonar", "camera", "fusion", "planner")
+
+SCHEMAS: dict[str, type[msgspec.Struct]] = {
+    "supervisor/heartbeat": Heartbeat,
+    "supervisor/estop": EStop,
+    "supervisor/cycle": Cycle,
+    "supervisor/command": SupervisorCommand,
+    "camera/reading": AbstractReading,
+    "camera/state": CameraState,
+    "camera/frame": CameraFrame,
+    "sonar/reading": SonarReading,
+    "sonar/raw": SonarPing,
+    "fusion/estimate": FusionEstimate,
+    "planner/move": MoveCommand,
+    "planner/state": PlannerState,
+    "planner/map": PlannerMap,
+    "operator/move": MoveCommand,
+    "motion/result": MoveResult,
+    "motion/state": MotionState,
+    "sim/truth": Truth,
+    **{f"{agent}/health": Health for agent in AGENT_NAMES},
+}
+
+
+def schema_for(key: str) -> type[msgspec.Struct]:
+    """The schema of a relative key, or KeyError naming it."""
+    try:
+        return SCHEMAS[key]
+    except KeyError:
+        raise KeyError(f"no schema registered for key {key!r}") from None
