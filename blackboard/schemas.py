@@ -41,14 +41,14 @@ class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 # --- supervisor ----------------------------------------------------------------------------
 
 
-class Heartbeat(Message):
+class Heartbeat(Message, kw_only=True):
     """Supervisor heartbeat; agents echo ``seq`` in their Health so hangs are visible."""
 
     seq: int
     estop: bool = False
 
 
-class EStop(Message):
+class EStop(Message, kw_only=True):
     """Latched emergency stop state, republished on every change and periodically."""
 
     engaged: bool
@@ -56,21 +56,21 @@ class EStop(Message):
     seq: int = 0
 
 
-class Cycle(Message):
+class Cycle(Message, kw_only=True):
     """Control-cycle tick: agents that work on request (the sonar) act on it."""
 
     seq: int
     phase: str = "measure"
 
 
-class SupervisorCommand(Message):
+class SupervisorCommand(Message, kw_only=True):
     """Operator command to the supervisor (estop, release, down)."""
 
     command: Literal["estop", "release", "down"]
     reason: str = ""
 
 
-class Health(Message):
+class Health(Message, kw_only=True):
     """An agent's answer to the heartbeat: its pid, state and the last heartbeat seq seen."""
 
     agent: str
@@ -86,7 +86,7 @@ class Health(Message):
 ReadingStatus = Literal["ok", "no_echo", "lost", "out_of_range", "invalid", "fault"]
 
 
-class AbstractReading(Message):
+class AbstractReading(Message, kw_only=True):
     """The thesis's abstract sensor: distance and angle, each with its σ, and validity.
 
     When ``valid`` is false the numbers are ``None``: an invalid reading never carries a
@@ -115,7 +115,7 @@ class AbstractReading(Message):
                 raise ValueError(f"angle must be within [-pi, pi], got {self.angle}")
 
 
-class SonarReading(AbstractReading):
+class SonarReading(AbstractReading, kw_only=True):
     """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
 
     pings_used: int = 0
@@ -124,7 +124,7 @@ class SonarReading(AbstractReading):
     cycle_seq: int = -1
 
 
-class SonarPing(Message):
+class SonarPing(Message, kw_only=True):
     """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
 
     sensor: int
@@ -133,7 +133,7 @@ class SonarPing(Message):
     status: ReadingStatus = "ok"
 
 
-class CameraState(Message):
+class CameraState(Message, kw_only=True):
     """What the camera agent is doing and whether its VISCA link is healthy."""
 
     state: Literal["tracking", "lost", "searching", "link_down", "starting"]
@@ -143,7 +143,7 @@ class CameraState(Message):
     detail: str = ""
 
 
-class CameraFrame(Message):
+class CameraFrame(Message, kw_only=True):
     """A low-rate annotated JPEG for viewers."""
 
     width: int
@@ -154,7 +154,7 @@ class CameraFrame(Message):
 # --- fusion (thesis ch. 5) -------------------------------------------------------------------
 
 
-class FusionEstimate(Message):
+class FusionEstimate(Message, kw_only=True):
     """Fused target and obstacle, the weights behind them and the behaviour hint."""
 
     target: AbstractReading
@@ -168,7 +168,7 @@ class FusionEstimate(Message):
 # --- planner (thesis ch. 6) ------------------------------------------------------------------
 
 
-class MoveCommand(Message):
+class MoveCommand(Message, kw_only=True):
     """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
 
     seq: int
@@ -181,7 +181,7 @@ PlannerStatus = Literal[
 ]
 
 
-class PlannerState(Message):
+class PlannerState(Message, kw_only=True):
     state: PlannerStatus
     iterations: int = 0
     residual: float = 0.0
@@ -191,7 +191,7 @@ class PlannerState(Message):
     best_sequence: list[str] = []
 
 
-class PlannerMap(Message):
+class PlannerMap(Message, kw_only=True):
     """A downsampled snapshot of the shared grid for viewers (uint8, row-major)."""
 
     width: int
@@ -211,7 +211,7 @@ class PlannerMap(Message):
 Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 
 
-class MoveResult(Message):
+class MoveResult(Message, kw_only=True):
     """What became of one move: odometry (intended displacement) and bumper history."""
 
     seq: int
@@ -227,7 +227,7 @@ class MoveResult(Message):
     dtheta: float = 0.0
 
 
-class MotionState(Message):
+class MotionState(Message, kw_only=True):
     state: Literal["idle", "moving", "reflex", "recovering", "estop", "deadman", "fault"]
     move: str | None = None
     valves: list[bool] = []
@@ -250,7 +250,7 @@ class BallTruth(msgspec.Struct, forbid_unknown_fields=True):
     radius: float
 
 
-class Truth(Message):
+class Truth(Message, kw_only=True):
     """Ground truth of the simulated world: for tests and the console only."""
 
     robot: Pose

@@ -1,0 +1,204 @@
+"""The valve executor: moves as timed valve phases, with the bumper reflex inside.
+
+Thesis ch. 3 ("The reactive nervous system"): a bumper contact reverses the current
+movement at once, inside the movement sequence itself, before anything else thinks. Then:
+if a real collision was impossible in that phase the undone move is tried again; after a
+real collision the robot takes three steps back; any problem during those is a full stop.
+
+The executor knows nothing of the bus: it reads the bumper and writes the valves through a
+``DigitalIO`` and asks a ``stop_reason`` callable (e-stop, dead-man, shutdown) every poll.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from pneurob.agents.daq import SAFE_VALVES, DigitalIO
+from pneurob.blackboard.clock import Clock
+from pneurob.blackboard.config import MotionConfig, ValvePhase
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import MOVES
+
+
+class MotionError(ValueError):
+    """A move request the executor cannot carry out (unknown move name)."""
+
+
+@dataclass
+class MoveOutcome:
+    move: str
+    outcome: str  # completed | reversed | recovered | aborted
+    duration_s: float = 0.0
+    bumper_events: int = 0
+    recovery: str = ""
+    detail: str = ""
+    displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)  # forward, left, dtheta
+    reflex_latency_s: list[float] = field(default_factory=list)
+
+
+@dataclass
+class _PhaseResult:
+    kind: str  # "ok", "bump", "stop"
+    elapsed: float = 0.0  # real seconds into the phase
+    reason: str = ""
+    latency: float = 0.0
+
+
+def _valve_states(valves: Sequence[int]) -> list[bool]:
+    return [number in valves for number in (1, 2, 3, 4)]
+
+
+class MoveExecutor:
+    def __init__(self, dio: DigitalIO, config: MotionConfig, geometry: RobotGeometry,
+                 clock: Clock, stop_reason: Callable[[], str | None],
+                 on_phase: Callable[[str, str, list[bool]], None] | None = None) -> None:
+        self.dio = dio
+        self.config = config
+        self.geometry = geometry
+        self.clock = clock
+        self.stop_reason = stop_reason
+        self.on_phase = on_phase or (lambda move, phase, valves: None)
+        self.poll_s = 1.0 / config.poll_hz
+        self.valves: list[bool] = list(SAFE_VALVES)
+
+    # --- valve helpers -------------------------------------------------------------------
+
+    def _write(self, states: list[bool]) -> None:
+        self.valves = list(states)
+        self.dio.write_valves(states)
+
+    def safe(self) -> None:
+        self._write(list(SAFE_VALVES))
+
+    def _reverse_valves(self, valves: Sequence[int]) -> list[int]:
+        swap: dict[int, int] = {}
+        for a, b in self.config.reverse_pairs:
+            swap[a], swap[b] = b, a
+        return [swap.get(v, v) for v in valves]
+
+    # --- phases --------------------------------------------------------------------------
+
+    def _run_phase(self, move: str, phase: ValvePhase, watch_bumper: bool = True,
+                   duration: float | None = None) -> _PhaseResult:
+        """Hold the phase's valves for its (scaled) time, polling bumper and stop reason."""
+        states = _valve_states(phase.valves)
+        self._write(states)
+        self.on_phase(move, phase.name, states)
+        real = duration if duration is not None else self.clock.seconds(phase.duration_s)
+        start = time.monotonic()
+        end = start + real
+        was_pressed = self.dio.read_bumper() if watch_bumper else False
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                return _PhaseResult("ok", now - start)
+            reason = self.stop_reason()
+            if reason:
+                self.safe()
+                return _PhaseResult("stop", now - start, reason)
+            if watch_bumper:
+                pressed = self.dio.read_bumper()
+                if pressed and not was_pressed:
+                    return _PhaseResult("bump", time.monotonic() - start, latency=time.monotonic())
+                was_pressed = pressed
+            time.sleep(min(self.poll_s, max(0.0, end - now)))
+
+    def _reflex(self, move: str, phases: list[ValvePhase], index: int,
+                result: _PhaseResult) -> str | None:
+        """Undo the interrupted phase at once and bring the feet down. Returns a stop reason."""
+        phase = phases[index]
+        if phase.drive:
+            undo = ValvePhase(name=f"reflex-{phase.name}", valves=self._reverse_valves(phase.valves),
+                              duration_s=phase.duration_s, drive=True)
+            r = self._run_phase(move, undo, watch_bumper=False, duration=result.elapsed)
+            if r.kind == "stop":
+                return r.reason
+        # lower the feet with whatever non-drive phases follow (feet down, settle)
+        for later in phases[index + 1:]:
+            if later.drive:
+                continue
+            r = self._run_phase(move, later, watch_bumper=False)
+            if r.kind == "stop":
+                return r.reason
+        self.safe()
+        return None
+
+    def _attempt(self, move: str) -> tuple[str, _PhaseResult | None, int]:
+        """Run a move's phases once: ('ok'|'bump'|'stop', result, phase index)."""
+        phases = self.config.moves[move]
+        for index, phase in enumerate(phases):
+            result = self._run_phase(move, phase)
+            if result.kind == "bump":
+                return "bump", result, index
+            if result.kind == "stop":
+                return "stop", result, index
+        self.safe()
+        return "ok", None, len(phases)
+
+    # --- moves ---------------------------------------------------------------------------
+
+    def execute(self, move: str) -> MoveOutcome:
+        if move not in MOVES or move not in self.config.moves:
+            raise MotionError(f"unknown move {move!r}; expected one of {', '.join(MOVES)}")
+        start = time.monotonic()
+        outcome = self._execute(move)
+        outcome.duration_s = self.clock.robot_elapsed(start)
+        return outcome
+
+    def _execute(self, move: str) -> MoveOutcome:
+        out = MoveOutcome(move=move, outcome="completed")
+        reason = self.stop_reason()
+        if reason:
+            self.safe()
+            return MoveOutcome(move=move, outcome="aborted", detail=reason)
+        kind, result, index = self._attempt(move)
+        if kind == "ok":
+            out.displacement = self.geometry.move_delta(move)
+            return out
+        if kind == "stop":
+            out.outcome, out.detail = "aborted", result.reason
+            return out
+        # bumper: the reflex first, thinking afterwards
+        out.bumper_events += 1
+        phase = self.config.moves[move][index]
+        reversed_at = time.monotonic()
+        stop = self._reflex(move, self.config.moves[move], index, result)
+        out.reflex_latency_s.append(reversed_at - result.latency if result.latency else 0.0)
+        if stop:
+            out.outcome, out.detail = "aborted", f"stopped during the reflex: {stop}"
+            return out
+        if not phase.collision_possible:
+            out.recovery = "redo"
+            kind, result, _ = self._attempt(move)
+            if kind == "ok":
+                out.outcome = "recovered"
+                out.displacement = self.geometry.move_delta(move)
+                return out
+            if kind == "bump":
+                out.bumper_events += 1
+                self._reflex(move, self.config.moves[move], index, result)
+            out.outcome = "aborted"
+            out.detail = "the redone move failed too: full stop"
+            self.safe()
+            return out
+        steps = self.config.recovery_steps
+        out.recovery = f"{steps} steps back"
+        back = 0
+        for _ in range(steps):
+            kind, result, _ = self._attempt("backward")
+            if kind != "ok":
+                if kind == "bump":
+                    out.bumper_events += 1
+                out.outcome = "aborted"
+                out.detail = f"problem during recovery step {back + 1}: " + (
+                    result.reason if kind == "stop" else "bumper") + "; full stop"
+                self.safe()
+                out.displacement = (-self.geometry.step_m * back, 0.0, 0.0)
+                return out
+            back += 1
+        out.outcome = "reversed"
+        out.detail = "collision: movement reversed, stepped back"
+        out.displacement = (-self.geometry.step_m * back, 0.0, 0.0)
+        return out

@@ -1,0 +1,174 @@
+"""The motion agent process: executes planner and operator moves one at a time.
+
+It obeys the latched e-stop and a dead-man (no supervisor heartbeat for
+``motion.deadman_s`` real seconds: stop and refuse moves), drives the valves safe on start
+and on every exit path, and reports each move on ``motion/result``.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+
+from pneurob.agents.daq import DaqError, open_digital_io
+from pneurob.agents.motion.executor import MoveExecutor
+from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult
+
+
+class MotionAgent:
+    def __init__(self, rt: AgentRuntime) -> None:
+        self.rt = rt
+        self.config = rt.config.motion
+        self.estop = False
+        self.estop_reason = ""
+        self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
+        self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id)
+        self.executor = MoveExecutor(self.dio, self.config, rt.config.robot, rt.clock,
+                                     self.stop_reason, on_phase=self._on_phase)
+        self.state = "idle"
+        self.current: str | None = None
+        self._state_at = 0.0
+
+    # --- inputs --------------------------------------------------------------------------
+
+    def on_estop(self, message: EStop) -> None:
+        self.estop = message.engaged
+        self.estop_reason = message.reason
+        if message.engaged:
+            self.executor.safe()
+
+    def on_move(self, command: MoveCommand) -> None:
+        reason = self.refusal()
+        if reason:
+            self.publish_result(command, "refused", detail=reason)
+            return
+        try:
+            self.commands.put_nowait(command)
+        except queue.Full:
+            self.publish_result(command, "refused", detail="move queue full")
+
+    # --- safety --------------------------------------------------------------------------
+
+    def deadman(self) -> bool:
+        return self.rt.heartbeat_age() > self.config.deadman_s
+
+    def refusal(self) -> str | None:
+        if self.estop or self.rt.estop:
+            return "e-stop engaged: release it first (pneurob-supervisor release)"
+        if self.deadman():
+            return "no supervisor heartbeat (dead-man): is the supervisor running?"
+        return None
+
+    def stop_reason(self) -> str | None:
+        if self.rt.stopping:
+            return "shutdown"
+        if self.estop or self.rt.estop:
+            return "e-stop"
+        if self.deadman():
+            return "dead-man: supervisor heartbeat lost"
+        return None
+
+    # --- outputs -------------------------------------------------------------------------
+
+    def _on_phase(self, move: str, phase: str, valves: list[bool]) -> None:
+        self.publish_state("reflex" if phase.startswith("reflex") else "moving", move)
+
+    def publish_state(self, state: str, move: str | None = None, detail: str = "") -> None:
+        self.state, self.current = state, move
+        self._state_at = time.monotonic()
+        self.rt.publish("motion/state", MotionState(
+            state=state, move=move, valves=list(self.executor.valves),
+            bumper=self._bumper(), detail=detail, stamp=time.time()))
+
+    def _bumper(self) -> bool:
+        try:
+            return self.dio.read_bumper()
+        except DaqError:
+            return False
+
+    def publish_result(self, command: MoveCommand, outcome: str, detail: str = "",
+                       **fields: object) -> None:
+        self.rt.publish("motion/result", MoveResult(
+            seq=command.seq, move=command.move, source=command.source, outcome=outcome,
+            detail=detail, stamp=time.time(), **fields))
+
+    # --- loop ----------------------------------------------------------------------------
+
+    def idle_state(self) -> str:
+        if self.estop or self.rt.estop:
+            return "estop"
+        if self.deadman():
+            return "deadman"
+        return "idle"
+
+    def run(self) -> None:
+        rt = self.rt
+        self.executor.safe()
+        rt.subscribe("supervisor/estop", self.on_estop)
+        rt.subscribe("planner/move", self.on_move)
+        rt.subscribe("operator/move", self.on_move)
+        rt.ready()
+        self.publish_state("idle")
+        while not rt.stopping:
+            rt.beat()
+            idle = self.idle_state()
+            if idle != "idle":
+                self.executor.safe()
+            if idle != self.state or time.monotonic() - self._state_at > 0.2:
+                self.publish_state(idle)
+            try:
+                command = self.commands.get(timeout=0.02)
+            except queue.Empty:
+                continue
+            self.execute(command)
+        self.executor.safe()
+
+    def execute(self, command: MoveCommand) -> None:
+        reason = self.refusal()
+        if reason:
+            self.publish_result(command, "refused", detail=reason)
+            return
+        try:
+            outcome = self.executor.execute(command.move)
+        except DaqError as exc:
+            self.executor_safe_quietly()
+            self.rt.log.error("daq failure", error=str(exc))
+            self.publish_result(command, "aborted", detail=str(exc))
+            return
+        dx, dy, dth = outcome.displacement
+        self.publish_result(command, outcome.outcome, detail=outcome.detail,
+                            duration_s=outcome.duration_s, bumper_events=outcome.bumper_events,
+                            recovery=outcome.recovery, dx=dx, dy=dy, dtheta=dth)
+        self.rt.log.info("move done", move=command.move, outcome=outcome.outcome,
+                         source=command.source, bumper_events=outcome.bumper_events)
+        self.publish_state(self.idle_state())
+
+    def executor_safe_quietly(self) -> None:
+        try:
+            self.executor.safe()
+        except DaqError:
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    rt = AgentRuntime("motion", argv)
+
+    def body(rt: AgentRuntime) -> None:
+        try:
+            agent = MotionAgent(rt)
+        except DaqError as exc:
+            rt.log.error("daq unavailable", error=str(exc))
+            raise SystemExit(4) from None
+        try:
+            agent.run()
+        finally:
+            agent.executor_safe_quietly()
+            agent.dio.close()
+
+    return run_agent(rt, body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

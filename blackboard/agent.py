@@ -1,0 +1,146 @@
+"""The scaffold every agent process shares: arguments, configuration, bus, presence, health.
+
+An agent's ``process.py`` builds an ``AgentRuntime``, declares its subscriptions, calls
+``ready()`` and then loops, calling ``beat()`` each turn. ``beat()`` answers the
+supervisor's heartbeat from the agent's *main loop*, so a stopped or stuck loop shows up
+as a missing health reply even while zenoh's own threads keep the liveliness token alive.
+SIGTERM and SIGINT set ``stopping``; the session is always closed on the way out, because
+zenoh's callback threads would otherwise keep the process from exiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import msgspec
+
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.clock import Clock
+from pneurob.blackboard.config import Config, ConfigError, load_config
+from pneurob.blackboard.log import get_logger, setup_logging
+from pneurob.blackboard.schemas import Health, Heartbeat
+
+
+def common_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every pneurob command takes."""
+    parser.add_argument("--config", help="pneurob.toml to overlay on the defaults")
+    parser.add_argument("--robot-id", help="robot id (key prefix and shared-memory names)")
+    parser.add_argument("--port", type=int, help="the supervisor router's loopback port")
+    parser.add_argument("--time-scale", type=float, help="run the simulated robot X times faster")
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    return load_config(args.config, robot_id=args.robot_id, port=args.port,
+                       time_scale=args.time_scale)
+
+
+class AgentRuntime:
+    def __init__(self, name: str, argv: Sequence[str] | None = None,
+                 extra_arguments: Callable[[argparse.ArgumentParser], None] | None = None) -> None:
+        parser = argparse.ArgumentParser(prog=f"pneurob-{name}")
+        common_arguments(parser)
+        if extra_arguments:
+            extra_arguments(parser)
+        self.args = parser.parse_args(argv)
+        try:
+            self.config = config_from_args(self.args)
+        except ConfigError as exc:
+            print(f"{name}: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+        self.name = name
+        setup_logging(name, self.config.log.dir or None, self.config.log.level)
+        self.log = get_logger()
+        self.clock = Clock(self.config.clock.time_scale)
+        self.stop_event = threading.Event()
+        self.heartbeat_seq = -1
+        self.heartbeat_at = time.monotonic()
+        self.estop = False
+        self.state = "starting"
+        self.detail = ""
+        self._last_health_seq = -2
+        self._last_health_at = 0.0
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        try:
+            self.bus = Bus(self.config.bus, mode="client")
+        except ConnectionError as exc:
+            self.log.error("no bus", error=str(exc))
+            raise SystemExit(3) from None
+        self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.stop_event.set()
+
+    def _on_heartbeat(self, beat: Heartbeat) -> None:
+        self.heartbeat_seq = beat.seq
+        self.heartbeat_at = time.monotonic()
+        self.estop = beat.estop
+
+    def heartbeat_age(self) -> float:
+        """Real seconds since the last supervisor heartbeat."""
+        return time.monotonic() - self.heartbeat_at
+
+    def publish(self, key: str, message: msgspec.Struct) -> None:
+        try:
+            self.bus.publish(key, message)
+        except Exception as exc:  # a failing publish must not take the agent down
+            self.log.error("publish failed", key=key, error=repr(exc))
+
+    def subscribe(self, key: str, callback: Callable[[Any], None]) -> None:
+        self.bus.subscribe(key, callback)
+
+    def ready(self, state: str = "running") -> None:
+        """Announce presence (liveliness token) once subscriptions are in place."""
+        self.state = state
+        self.bus.declare_token(self.name)
+        self.log.info("ready", state=state)
+        self.beat(force=True)
+
+    def set_state(self, state: str, detail: str = "") -> None:
+        changed = (state, detail) != (self.state, self.detail)
+        self.state, self.detail = state, detail
+        if changed:
+            self.beat(force=True)
+
+    def beat(self, force: bool = False) -> None:
+        """Answer the newest heartbeat (call from the main loop, often)."""
+        now = time.monotonic()
+        if not force and self.heartbeat_seq == self._last_health_seq and \
+                now - self._last_health_at < 0.5:
+            return
+        self._last_health_seq = self.heartbeat_seq
+        self._last_health_at = now
+        self.publish(f"{self.name}/health", Health(
+            agent=self.name, pid=os.getpid(), seq=self.heartbeat_seq, state=self.state,
+            detail=self.detail[:500], rejected=self.bus.rejected, stamp=time.time()))
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds`` real seconds; True if the agent is stopping."""
+        return self.stop_event.wait(seconds)
+
+    def close(self) -> None:
+        self.log.info("stopping")
+        self.bus.close()
+
+
+def run_agent(runtime: AgentRuntime, body: Callable[[AgentRuntime], None]) -> int:
+    """Run an agent body, always closing the session; exit code 0 on a requested stop."""
+    try:
+        body(runtime)
+        return 0
+    except Exception as exc:
+        runtime.log.error("agent failed", error=repr(exc))
+        return 1
+    finally:
+        runtime.close()

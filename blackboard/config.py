@@ -1,0 +1,268 @@
+"""One configuration file, ``pneurob.toml``, validated at start.
+
+The complete default ships in the package (``blackboard/pneurob.toml``); a user file only
+needs the keys it changes. Unknown keys and wrong types fail with one line naming the key
+(``ConfigError``), never a traceback. Each agent owns its own table's schema in
+``agents/<agent>/config.py``; this module composes them.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from pneurob.agents.camera.config import CameraConfig
+from pneurob.agents.fusion.config import FusionConfig
+from pneurob.agents.planner.config import PlannerConfig
+from pneurob.agents.sonar.config import SonarConfig
+from pneurob.blackboard.robot import RobotGeometry
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased as one line naming the key."""
+
+
+class _Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class BusConfig(_Table):
+    robot_id: str = "robot1"
+    host: str = "127.0.0.1"  # the supervisor's router listens here; loopback by default
+    port: int = 7447
+    connect_timeout_s: float = 5.0
+
+
+class ClockConfig(_Table):
+    time_scale: float = 1.0  # >1 runs the simulated robot faster than real time
+
+
+class AgentSpec(_Table):
+    enabled: bool = True
+    # OTP restart types: permanent always, transient after an abnormal exit, temporary never
+    restart: Literal["permanent", "transient", "temporary"] = "permanent"
+
+
+def _default_agents() -> dict[str, AgentSpec]:
+    wired = ("world", "motion")
+    return {name: AgentSpec(enabled=name in wired)
+            for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
+
+
+class SupervisorConfig(_Table):
+    heartbeat_period_s: float = 0.1
+    hang_timeout_s: float = 0.6  # missing health replies for this long = hung (issue: <= 1 s)
+    start_timeout_s: float = 30.0  # per agent, real seconds (numba caches compile on first run)
+    restart_intensity: int = 5  # more than this many restarts ...
+    restart_period_s: float = 10.0  # ... within this many seconds escalates (OTP MaxR / MaxT)
+    backoff_s: float = 0.05  # first restart delay, doubled per quick repeat
+    backoff_max_s: float = 0.4
+    grace_s: float = 3.0  # SIGTERM grace before SIGKILL on shutdown
+    cycle_period_s: float = 0.0  # >0: publish supervisor/cycle ticks at this nominal period
+    agents: dict[str, AgentSpec] = msgspec.field(default_factory=_default_agents)
+
+
+class DaqConfig(_Table):
+    backend: Literal["sim", "nidaqmx"] = "sim"
+    device: str = "Dev1"  # NI PCI-6025E (thesis ch. 2)
+    valve_lines: list[str] = msgspec.field(
+        default_factory=lambda: [f"Dev1/port0/line{i}" for i in range(4)]
+    )  # V1-V4, cable lines 21-24 (thesis Fig. 3)
+    bumper_line: str = "Dev1/port0/line4"  # BS, cable line 25 (thesis Fig. 3)
+    bumper_active_high: bool = True
+
+
+class ValvePhase(_Table):
+    name: str
+    valves: list[int]  # valve numbers (1-4) open during this phase
+    duration_s: float
+    collision_possible: bool = False  # can the front bumper meet something in this phase?
+    drive: bool = False  # the phase that displaces the robot (the reflex undoes it)
+
+
+def _phases(drive_valves: list[int], collision: bool) -> list[ValvePhase]:
+    # About 2 s of valve time per move (thesis ch. 6): lift, drive the slider, lower, settle.
+    return [
+        ValvePhase(name="lift", valves=[1], duration_s=0.3),
+        ValvePhase(name="drive", valves=[1, *drive_valves], duration_s=1.2,
+                   collision_possible=collision, drive=True),
+        ValvePhase(name="lower", valves=[], duration_s=0.3),
+        ValvePhase(name="settle", valves=[], duration_s=0.2),
+    ]
+
+
+def _default_moves() -> dict[str, list[ValvePhase]]:
+    # V1 lifts the feet, V2/V3 drive the slider one way or the other, V4 switches the slider
+    # from translation to rotation. A backward step cannot touch the front bumper.
+    return {
+        "forward": _phases([2], True),
+        "backward": _phases([3], False),
+        "left": _phases([2, 4], True),
+        "right": _phases([3, 4], True),
+    }
+
+
+class MotionConfig(_Table):
+    poll_hz: float = 1000.0  # bumper and e-stop poll rate during every phase (issue: >= 1 kHz)
+    deadman_s: float = 0.5  # no supervisor heartbeat this long -> stop (ros2 cmd_vel_timeout)
+    recovery_steps: int = 3  # steps back after a real collision (thesis ch. 3)
+    max_queue: int = 8
+    reverse_pairs: list[list[int]] = msgspec.field(default_factory=lambda: [[2, 3]])  # undo = swap
+    moves: dict[str, list[ValvePhase]] = msgspec.field(default_factory=_default_moves)
+
+
+class WorldConfig(_Table):
+    scenario: str = "thesis-room"
+    seed: int = 1
+    slip_sigma_m: float = 0.02  # dead-reckoning slip, about 2 cm sigma (thesis ch. 4)
+    slip_sigma_deg: float = 0.5
+    physics_hz: float = 500.0  # real-time integration rate of the mechanics
+    truth_hz: float = 20.0
+
+
+class LogConfig(_Table):
+    level: str = "info"
+    dir: str = "run/logs"
+
+
+class Config(_Table):
+    bus: BusConfig = msgspec.field(default_factory=BusConfig)
+    clock: ClockConfig = msgspec.field(default_factory=ClockConfig)
+    supervisor: SupervisorConfig = msgspec.field(default_factory=SupervisorConfig)
+    robot: RobotGeometry = msgspec.field(default_factory=RobotGeometry)
+    daq: DaqConfig = msgspec.field(default_factory=DaqConfig)
+    motion: MotionConfig = msgspec.field(default_factory=MotionConfig)
+    world: WorldConfig = msgspec.field(default_factory=WorldConfig)
+    log: LogConfig = msgspec.field(default_factory=LogConfig)
+    sonar: SonarConfig = msgspec.field(default_factory=SonarConfig)
+    camera: CameraConfig = msgspec.field(default_factory=CameraConfig)
+    fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
+    planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
+
+
+_ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def _merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _phrase(exc: msgspec.ValidationError, source: str) -> str:
+    """Turn msgspec's message into 'source: key.path: problem'."""
+    text = str(exc)
+    match = re.match(r"(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", text)
+    msg, path = (match.group("msg"), match.group("path") or "") if match else (text, "")
+    unknown = re.match(r"Object contains unknown field `(?P<f>[^`]+)`", msg)
+    path = path.lstrip(".")
+    path = re.sub(r"\[(\d+)\]", r"[\1]", path)
+    if unknown:
+        key = f"{path}.{unknown.group('f')}" if path else unknown.group("f")
+        return f"{source}: unknown key {key!r}"
+    return f"{source}: {path or '(top level)'}: {msg}"
+
+
+def default_config_text() -> str:
+    return (resources.files("pneurob.blackboard") / "pneurob.toml").read_text()
+
+
+def config_from_dict(data: dict, source: str = "pneurob.toml") -> Config:
+    defaults = msgspec.to_builtins(Config())
+    try:
+        config = msgspec.convert(_merge(defaults, data), Config)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(_phrase(exc, source)) from None
+    validate(config, source)
+    return config
+
+
+def load_config(
+    path: str | Path | None = None,
+    *,
+    robot_id: str | None = None,
+    port: int | None = None,
+    time_scale: float | None = None,
+) -> Config:
+    """Load the default configuration, overlay a user file, then command-line overrides."""
+    data: dict = {}
+    source = "pneurob.toml (default)"
+    if path is not None:
+        source = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            raise ConfigError(f"{source}: cannot read: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    bus = data.setdefault("bus", {}) if isinstance(data.get("bus", {}), dict) else None
+    if bus is None:
+        raise ConfigError(f"{source}: bus: expected a table")
+    if robot_id is not None:
+        bus["robot_id"] = robot_id
+    if port is not None:
+        bus["port"] = port
+    if time_scale is not None:
+        data.setdefault("clock", {})["time_scale"] = time_scale
+    return config_from_dict(data, source)
+
+
+def validate(config: Config, source: str) -> None:
+    """Range checks msgspec's types cannot express."""
+    def bad(key: str, why: str) -> ConfigError:
+        return ConfigError(f"{source}: {key}: {why}")
+
+    if not _ROBOT_ID.match(config.bus.robot_id):
+        raise bad("bus.robot_id", "use 1-64 letters, digits, '-' or '_'")
+    if not 0 <= config.bus.port <= 65535:
+        raise bad("bus.port", f"must be 0..65535, got {config.bus.port}")
+    ts = config.clock.time_scale
+    if not math.isfinite(ts) or ts <= 0:
+        raise bad("clock.time_scale", f"must be a finite number > 0, got {ts}")
+    sup = config.supervisor
+    for key in ("heartbeat_period_s", "hang_timeout_s", "start_timeout_s", "restart_period_s",
+                "grace_s"):
+        value = getattr(sup, key)
+        if not math.isfinite(value) or value <= 0:
+            raise bad(f"supervisor.{key}", f"must be > 0, got {value}")
+    if sup.hang_timeout_s <= 2 * sup.heartbeat_period_s:
+        raise bad("supervisor.hang_timeout_s", "must exceed two heartbeat periods")
+    for name in sup.agents:
+        if name not in ("world", "motion", "sonar", "camera", "fusion", "planner"):
+            raise bad(f"supervisor.agents.{name}", "unknown agent")
+    if len(config.daq.valve_lines) != 4:
+        raise bad("daq.valve_lines", "expected four lines, V1-V4")
+    if config.motion.poll_hz < 100:
+        raise bad("motion.poll_hz", "must be >= 100")
+    if config.motion.deadman_s <= 0:
+        raise bad("motion.deadman_s", "must be > 0")
+    for move in ("forward", "backward", "left", "right"):
+        if move not in config.motion.moves:
+            raise bad("motion.moves", f"missing the {move!r} sequence")
+    for move, phases in config.motion.moves.items():
+        if not phases:
+            raise bad(f"motion.moves.{move}", "needs at least one phase")
+        for i, phase in enumerate(phases):
+            if any(v not in (1, 2, 3, 4) for v in phase.valves):
+                raise bad(f"motion.moves.{move}[{i}].valves", "valve numbers are 1-4")
+            if not math.isfinite(phase.duration_s) or phase.duration_s <= 0:
+                raise bad(f"motion.moves.{move}[{i}].duration_s", "must be > 0")
+    robot = config.robot
+    for key in robot.__struct_fields__:
+        value = getattr(robot, key)
+        if not math.isfinite(value) or value <= 0:
+            raise bad(f"robot.{key}", f"must be a finite number > 0, got {value}")
+
+
+def to_toml(config: Config) -> str:
+    return msgspec.toml.encode(config).decode()

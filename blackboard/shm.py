@@ -1,0 +1,219 @@
+"""Named shared-memory segments with a versioned header and a seqlock.
+
+Segments are files under ``/dev/shm`` mapped with numpy, not
+``multiprocessing.shared_memory``: on Python 3.11 a process that merely attaches to the
+latter registers it with the resource tracker, which unlinks it when that process exits
+or is killed (DESIGN.md §3). A plain file mapping has no tracker, so a segment outlives
+the death of any attacher and only ``unlink`` (the supervisor's ``down``) removes it.
+
+Consistency: the writer makes the header's sequence counter odd while it writes and even
+when done; readers copy and retry until they saw the same even counter before and after.
+Readers never block the writer.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SHM_DIR = Path(os.environ.get("PNEUROB_SHM_DIR", "/dev/shm"))
+MAGIC = b"PNEUROB\x00"
+LAYOUT_VERSION = 1
+HEADER_BYTES = 256
+# magic, version, kind, seq, height, width, resolution, origin x/y, pose x/y/theta, data offset
+_HEADER = struct.Struct("<8sIIQIIdddddd I")
+_SEQ_OFFSET = 16  # byte offset of the seq field (after magic, version, kind)
+_POSE_OFFSET = 8 + 4 + 4 + 8 + 4 + 4 + 8 * 3
+
+KIND_GRID = 1
+KIND_DAQ = 2
+
+
+class ShmLayoutError(RuntimeError):
+    """The segment is missing, corrupt, or has another layout than this code expects."""
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    name: str
+    dtype: str
+    per_cell: bool  # shape (height, width) if True, else (count,)
+    count: int = 0
+
+
+GRID_ARRAYS = (
+    ArraySpec("potential", "<f8", True),
+    ArraySpec("occupancy", "<f4", True),  # obstacle evidence 0..1 (grown obstacles = 1)
+    ArraySpec("visits", "<u2", True),  # the robot's own trail (thesis: robot is an obstacle)
+    ArraySpec("aux", "<f8", False, 64),  # planner scalars: target, last estimate, flags
+)
+
+DAQ_ARRAYS = (
+    ArraySpec("lines", "<u1", False, 16),  # 0-3 valves V1-V4, 4 bumper
+    ArraySpec("truth", "<f8", False, 8),  # world-written: x, y, theta, sim time, ...
+)
+
+
+def segment_name(robot_id: str, what: str) -> str:
+    return f"pneurob-{robot_id}-{what}"
+
+
+def _layout(specs: tuple[ArraySpec, ...], height: int, width: int) -> tuple[dict, int]:
+    offsets, offset = {}, HEADER_BYTES
+    for spec in specs:
+        itemsize = np.dtype(spec.dtype).itemsize
+        offset = (offset + 63) // 64 * 64
+        count = height * width if spec.per_cell else spec.count
+        offsets[spec.name] = (offset, count)
+        offset += count * itemsize
+    return offsets, offset
+
+
+class Segment:
+    """A mapped segment: header fields, numpy views of its arrays, seqlock helpers."""
+
+    def __init__(self, path: Path, mm: np.memmap, specs: tuple[ArraySpec, ...]) -> None:
+        self.path = path
+        self._mm = mm
+        header = _HEADER.unpack_from(mm, 0)
+        self.kind = header[2]
+        self.height, self.width = header[4], header[5]
+        self.resolution, self.origin = header[6], (header[7], header[8])
+        offsets, _ = _layout(specs, self.height, self.width)
+        self.arrays: dict[str, np.ndarray] = {}
+        for spec in specs:
+            offset, count = offsets[spec.name]
+            view = np.ndarray((count,), dtype=spec.dtype, buffer=mm, offset=offset)
+            self.arrays[spec.name] = view.reshape(self.height, self.width) if spec.per_cell else view
+        self._seq = np.ndarray((1,), dtype="<u8", buffer=mm, offset=_SEQ_OFFSET)
+        self._pose = np.ndarray((3,), dtype="<f8", buffer=mm, offset=_POSE_OFFSET)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def seq(self) -> int:
+        return int(self._seq[0])
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return tuple(float(v) for v in self._pose)  # type: ignore[return-value]
+
+    def write_begin(self) -> None:
+        if self._seq[0] % 2 == 1:  # a writer died mid-write: the data is whatever it left
+            self._seq[0] += 1
+        self._seq[0] += 1
+
+    def write_end(self) -> None:
+        self._seq[0] += 1
+
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """Write the robot pose inside a seqlock section of its own."""
+        self.write_begin()
+        self._pose[:] = (x, y, theta)
+        self.write_end()
+
+    def snapshot(self, names: tuple[str, ...] | None = None, timeout: float = 1.0) -> dict:
+        """A consistent copy of the arrays (and pose) without locking the writer."""
+        names = names or tuple(self.arrays)
+        deadline = time.monotonic() + timeout
+        while True:
+            before = int(self._seq[0])
+            if before % 2 == 0:
+                copy = {name: self.arrays[name].copy() for name in names}
+                copy["pose"] = tuple(float(v) for v in self._pose)
+                if int(self._seq[0]) == before:
+                    copy["seq"] = before
+                    return copy
+            if time.monotonic() > deadline:
+                raise ShmLayoutError(f"{self.path.name}: writer held the seqlock for {timeout} s")
+            time.sleep(0)
+
+    def flush(self) -> None:
+        self._mm.flush()
+
+    def close(self) -> None:
+        del self.arrays
+        del self._mm
+
+
+def create_segment(
+    name: str,
+    kind: int,
+    specs: tuple[ArraySpec, ...],
+    height: int = 1,
+    width: int = 1,
+    resolution: float = 1.0,
+    origin: tuple[float, float] = (0.0, 0.0),
+) -> Segment:
+    """Create (or re-create, discarding a stale one) a zero-filled segment."""
+    if height <= 0 or width <= 0:
+        raise ValueError(f"segment shape must be positive, got {height}x{width}")
+    path = SHM_DIR / name
+    _, size = _layout(specs, height, width)
+    tmp = path.with_name(path.name + ".new")
+    with open(tmp, "wb") as handle:
+        handle.truncate(size)
+    mm = np.memmap(tmp, dtype=np.uint8, mode="r+", shape=(size,))
+    _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, kind, 0, height, width, resolution,
+                      origin[0], origin[1], 0.0, 0.0, 0.0, HEADER_BYTES)
+    mm.flush()
+    os.replace(tmp, path)
+    return Segment(path, mm, specs)
+
+
+def attach_segment(name: str, kind: int, specs: tuple[ArraySpec, ...]) -> Segment:
+    """Attach to an existing segment, checking magic, version, kind and size."""
+    path = SHM_DIR / name
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise ShmLayoutError(f"shared-memory segment {name!r} does not exist") from None
+    if size < HEADER_BYTES:
+        raise ShmLayoutError(f"{name}: {size} bytes is smaller than the header")
+    mm = np.memmap(path, dtype=np.uint8, mode="r+", shape=(size,))
+    magic, version, seg_kind, _, height, width, resolution, *_rest = _HEADER.unpack_from(mm, 0)
+    if magic != MAGIC:
+        raise ShmLayoutError(f"{name}: not a pneurob segment (bad magic)")
+    if version != LAYOUT_VERSION:
+        raise ShmLayoutError(f"{name}: layout version {version}, this code reads {LAYOUT_VERSION}")
+    if seg_kind != kind:
+        raise ShmLayoutError(f"{name}: segment kind {seg_kind}, expected {kind}")
+    if not (0 < height <= 20000 and 0 < width <= 20000) or not np.isfinite(resolution) \
+            or resolution <= 0:
+        raise ShmLayoutError(f"{name}: corrupt header (shape {height}x{width}, res {resolution})")
+    _, expected = _layout(specs, height, width)
+    if size != expected:
+        raise ShmLayoutError(f"{name}: {size} bytes, layout needs {expected}")
+    return Segment(path, mm, specs)
+
+
+def unlink_segment(name: str) -> bool:
+    try:
+        (SHM_DIR / name).unlink()
+        return True
+    except FileNotFoundError:
+        return False
+
+
+def create_grid(robot_id: str, height: int, width: int, resolution: float,
+                origin: tuple[float, float]) -> Segment:
+    return create_segment(segment_name(robot_id, "grid"), KIND_GRID, GRID_ARRAYS,
+                          height, width, resolution, origin)
+
+
+def attach_grid(robot_id: str) -> Segment:
+    return attach_segment(segment_name(robot_id, "grid"), KIND_GRID, GRID_ARRAYS)
+
+
+def create_daq(robot_id: str) -> Segment:
+    return create_segment(segment_name(robot_id, "daq"), KIND_DAQ, DAQ_ARRAYS)
+
+
+def attach_daq(robot_id: str) -> Segment:
+    return attach_segment(segment_name(robot_id, "daq"), KIND_DAQ, DAQ_ARRAYS)

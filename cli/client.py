@@ -1,0 +1,30 @@
+"""Short-lived bus clients for the command-line tools."""
+
+from __future__ import annotations
+
+import sys
+
+import msgspec
+
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.config import Config
+
+
+class NoSupervisorError(RuntimeError):
+    """Nothing is listening on the configured port."""
+
+
+def connect(config: Config, timeout_s: float = 2.0) -> Bus:
+    bus_config = msgspec.structs.replace(config.bus, connect_timeout_s=timeout_s)
+    try:
+        return Bus(bus_config, mode="client")
+    except ConnectionError:
+        raise NoSupervisorError(
+            f"no pneurob supervisor is running for robot {config.bus.robot_id!r} on "
+            f"tcp/{config.bus.host}:{config.bus.port} (start one with: pneurob-supervisor up)"
+        ) from None
+
+
+def fail(message: str, code: int = 1) -> int:
+    print(message, file=sys.stderr)
+    return code

@@ -1,0 +1,45 @@
+"""``pneurob``: the operator's tools (move, echo, keys) and the agents' stand-alone commands."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from pneurob.blackboard.config import ConfigError
+from pneurob.cli.client import NoSupervisorError, fail
+from pneurob.cli.operator import register as register_operator
+
+# Agent command groups register themselves if their module is present.
+_AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pneurob", description="pneurob robot tools")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register_operator(sub)
+    for module_name in _AGENT_CLIS:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except ConfigError as exc:
+        return fail(f"pneurob: {exc}", 2)
+    except NoSupervisorError as exc:
+        return fail(f"pneurob: {exc}", 1)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Starting and ending agent processes, each its own OS process.
+
+Children get ``PR_SET_PDEATHSIG`` so that a supervisor that dies (even by SIGKILL) takes
+its agents with it: no orphan is left holding the valve lines or the port.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+AGENT_MODULES = {
+    "world": "pneurob.sim.world_process",
+    "motion": "pneurob.agents.motion.process",
+    "sonar": "pneurob.agents.sonar.process",
+    "camera": "pneurob.agents.camera.process",
+    "fusion": "pneurob.agents.fusion.process",
+    "planner": "pneurob.agents.planner.process",
+}
+START_ORDER = ("world", "motion", "sonar", "camera", "fusion", "planner")
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    restart: str
+    popen: subprocess.Popen | None = None
+    state: str = "stopped"  # starting, running, restarting, stopped, failed, hung
+    restarts: int = 0
+    last_error: str = ""
+    started_at: float = 0.0
+    ready: bool = False
+    alive_token: bool = False
+    last_health_at: float = 0.0
+    health_state: str = ""
+    health_detail: str = ""
+    exit_code: int | None = None
+    quick_restarts: int = 0
+    restart_at: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def pid(self) -> int | None:
+        return self.popen.pid if self.popen else None
+
+
+def spawn(name: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
+    """Start one agent process; its stderr goes to <log_dir>/<name>.stderr."""
+    command = [sys.executable, "-m", AGENT_MODULES[name], *args]
+    stderr = subprocess.DEVNULL
+    if log_dir:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        stderr = open(Path(log_dir) / f"{name}.stderr", "ab")  # noqa: SIM115
+    try:
+        return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=stderr, preexec_fn=_die_with_parent,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        if stderr is not subprocess.DEVNULL:
+            stderr.close()
+
+
+def terminate(popens: list[subprocess.Popen], grace: float) -> None:
+    """SIGTERM (and SIGCONT, in case one is stopped), wait ``grace``, then SIGKILL."""
+    for p in popens:
+        if p.poll() is None:
+            for sig in (signal.SIGTERM, signal.SIGCONT):
+                try:
+                    p.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+    deadline = time.monotonic() + grace
+    for p in popens:
+        remaining = max(0.0, deadline - time.monotonic())
+        try:
+            p.wait(timeout=remaining)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def kill(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.kill()
+        p.wait(timeout=5)

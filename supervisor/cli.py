@@ -1,0 +1,162 @@
+"""``pneurob-supervisor``: up, status, estop, release, down, and run (the demo job)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+
+import msgspec
+
+from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.blackboard.config import ConfigError
+from pneurob.blackboard.log import setup_logging
+from pneurob.blackboard.schemas import SupervisorCommand
+from pneurob.cli.client import NoSupervisorError, connect, fail
+from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    setup_logging("supervisor", config.log.dir or None, config.log.level)
+    sup = Supervisor(config, args.config)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        sup.stop_event.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        sup.start()
+        print(f"pneurob up: robot {config.bus.robot_id}, {len(sup.children)} agents, "
+              f"bus tcp/{config.bus.host}:{config.bus.port}", flush=True)
+        sup.watch()
+        return 0
+    except EscalationError as exc:
+        print(f"pneurob-supervisor: {exc}", file=sys.stderr)
+        return 3
+    except (RuntimeError, ConnectionError) as exc:
+        print(f"pneurob-supervisor: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        sup.shutdown()
+
+
+def query_status(args: argparse.Namespace, timeout: float = 2.0) -> SupervisorStatus:
+    config = config_from_args(args)
+    bus = connect(config)
+    try:
+        payload = bus.query("supervisor/status", timeout=timeout)
+    finally:
+        bus.close()
+    if payload is None:
+        raise NoSupervisorError(f"the supervisor of robot {config.bus.robot_id!r} did not answer")
+    return msgspec.json.decode(payload, type=SupervisorStatus)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    status = query_status(args)
+    if args.json:
+        print(msgspec.json.encode(status).decode())
+        return 0
+    stop = f"ENGAGED ({status.estop_reason})" if status.estop else "released"
+    print(f"robot {status.robot_id}: supervisor pid {status.pid}, {status.state}, e-stop {stop}")
+    print(f"{'agent':<9} {'pid':>7} {'state':<11} {'restarts':>8}  last error")
+    for name, a in status.agents.items():
+        print(f"{name:<9} {a.pid or '-':>7} {a.state:<11} {a.restarts:>8}  {a.last_error}")
+    return 0
+
+
+def send_command(args: argparse.Namespace, command: str, reason: str = "") -> None:
+    config = config_from_args(args)
+    bus = connect(config)
+    try:
+        time.sleep(0.05)  # let the link settle: messages sent before it is up are lost
+        bus.publish("supervisor/command", SupervisorCommand(command=command, reason=reason,
+                                                            stamp=time.time()))
+        time.sleep(0.05)
+    finally:
+        bus.close()
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    send_command(args, "estop", args.reason)
+    for _ in range(50):
+        if query_status(args).estop:
+            print("e-stop engaged")
+            return 0
+        time.sleep(0.02)
+    return fail("e-stop was sent but the supervisor does not report it engaged")
+
+
+def cmd_release(args: argparse.Namespace) -> int:
+    send_command(args, "release", args.reason)
+    for _ in range(50):
+        if not query_status(args).estop:
+            print("e-stop released")
+            return 0
+        time.sleep(0.02)
+    return fail("release was sent but the e-stop is still engaged")
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    send_command(args, "down")
+    bus = connect(config)
+    try:
+        deadline = time.monotonic() + config.supervisor.grace_s * 2 + 10
+        while time.monotonic() < deadline:
+            if "supervisor" not in bus.alive_agents(timeout=0.5):
+                print("pneurob down")
+                return 0
+            time.sleep(0.1)
+    finally:
+        bus.close()
+    return fail("the supervisor did not go down in time")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from pneurob.supervisor.demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pneurob-supervisor",
+                                     description="Start, watch and stop the pneurob agents.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    up = sub.add_parser("up", help="start every configured agent and supervise them")
+    status = sub.add_parser("status", help="each agent's pid, state, restarts, last error")
+    status.add_argument("--json", action="store_true", help="one JSON object")
+    estop = sub.add_parser("estop", help="engage the latched emergency stop")
+    estop.add_argument("--reason", default="operator e-stop")
+    release = sub.add_parser("release", help="release the emergency stop")
+    release.add_argument("--reason", default="operator release")
+    down = sub.add_parser("down", help="orderly shutdown: no process, no shared memory left")
+    run = sub.add_parser("run", help="up, walk the simulated robot to the ball, report, down")
+    run.add_argument("--max-moves", type=int, default=80)
+    run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
+    for p in (up, status, estop, release, down, run):
+        common_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
+                "down": cmd_down, "run": cmd_run}
+    try:
+        return handlers[args.command](args)
+    except ConfigError as exc:
+        return fail(f"pneurob-supervisor: {exc}", 2)
+    except NoSupervisorError as exc:
+        return fail(f"pneurob-supervisor: {exc}", 1)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+

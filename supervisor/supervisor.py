@@ -1,0 +1,331 @@
+"""The supervisor: owns the router, the shared memory, the process table and the e-stop.
+
+It starts every enabled agent, waits for each to announce itself, then watches them:
+a process that exits (seen by ``poll`` and by its liveliness token vanishing) is restarted
+after a short backoff according to its restart type; one whose health replies stop
+(SIGSTOP, a stuck loop) is killed and replaced. Too many restarts too fast escalates to an
+e-stop and an orderly shutdown. A dead motion agent never leaves a valve open: the
+supervisor drives the lines safe itself before anything else.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import threading
+import time
+
+import msgspec
+
+from pneurob.agents.daq import DaqError, drive_valves_safe
+from pneurob.blackboard import shm
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.config import Config
+from pneurob.blackboard.log import get_logger
+from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
+from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
+
+
+class AgentStatus(msgspec.Struct):
+    pid: int | None
+    state: str
+    restarts: int
+    last_error: str
+    uptime_s: float
+    health: str
+
+
+class SupervisorStatus(msgspec.Struct):
+    robot_id: str
+    pid: int
+    estop: bool
+    estop_reason: str
+    state: str
+    agents: dict[str, AgentStatus]
+
+
+class EscalationError(RuntimeError):
+    """Restart intensity exceeded: the system is shut down."""
+
+
+class Supervisor:
+    def __init__(self, config: Config, config_path: str | None = None) -> None:
+        self.config = config
+        self.config_path = config_path
+        self.robot_id = config.bus.robot_id
+        self.log = get_logger(component="supervisor")
+        self.lock = threading.RLock()
+        self.children: dict[str, Child] = {}
+        for name in START_ORDER:
+            spec = config.supervisor.agents.get(name)
+            if spec is not None and spec.enabled:
+                self.children[name] = Child(name=name, restart=spec.restart)
+        self.intensity = RestartIntensity(config.supervisor.restart_intensity,
+                                          config.supervisor.restart_period_s)
+        self.estop = False
+        self.estop_reason = ""
+        self.estop_seq = 0
+        self.heartbeat_seq = 0
+        self.state = "starting"
+        self.stop_event = threading.Event()
+        self.escalated = ""
+        self.segments: list[str] = []
+        self.bus: Bus | None = None
+
+    # --- set-up --------------------------------------------------------------------------
+
+    def _check_modules(self) -> None:
+        for name in self.children:
+            if importlib.util.find_spec(AGENT_MODULES[name]) is None:
+                raise RuntimeError(f"agent {name!r} has no process module {AGENT_MODULES[name]}")
+
+    def _create_segments(self) -> None:
+        planner = self.config.planner
+        height = getattr(planner, "grid_cells", 250)
+        width = getattr(planner, "grid_cells", 250)
+        resolution = getattr(planner, "resolution_m", 0.02)
+        origin = (-height * resolution / 2, -width * resolution / 2)
+        shm.create_grid(self.robot_id, height, width, resolution, origin)
+        self.segments.append(shm.segment_name(self.robot_id, "grid"))
+        if self.config.daq.backend == "sim":
+            shm.create_daq(self.robot_id)
+            self.segments.append(shm.segment_name(self.robot_id, "daq"))
+
+    def _agent_args(self) -> list[str]:
+        args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
+                "--time-scale", repr(self.config.clock.time_scale)]
+        if self.config_path:
+            args += ["--config", self.config_path]
+        return args
+
+    def start(self) -> None:
+        """Router, segments, agents; returns when every agent announced itself."""
+        self._check_modules()
+        self.bus = Bus(self.config.bus, mode="router")
+        self._create_segments()
+        bus = self.bus
+        bus.watch_alive(self._on_alive)
+        for name in self.children:
+            bus.subscribe(f"{name}/health", self._on_health)
+        bus.subscribe("supervisor/command", self._on_command)
+        bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
+        bus.declare_token("supervisor")
+        threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True).start()
+        for name in self.children:
+            self._start_child(self.children[name])
+        deadline = time.monotonic() + self.config.supervisor.start_timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                waiting = [c.name for c in self.children.values() if not c.ready]
+                for child in self.children.values():
+                    if child.popen and child.popen.poll() is not None and not child.ready:
+                        raise RuntimeError(
+                            f"agent {child.name} exited with code {child.popen.returncode} "
+                            f"during start; see {self.config.log.dir}/{child.name}.stderr"
+                        )
+            if not waiting:
+                break
+            time.sleep(0.02)
+        else:
+            raise RuntimeError(f"agents did not announce themselves in time: {', '.join(waiting)}")
+        self.state = "running"
+        self.log.info("all agents up", agents=list(self.children))
+
+    def _start_child(self, child: Child) -> None:
+        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None)
+        child.state = "starting"
+        child.ready = False
+        child.started_at = time.monotonic()
+        child.last_health_at = 0.0
+        child.exit_code = None
+        self.log.info("started", child=child.name, child_pid=child.popen.pid)
+
+    # --- events from the bus ---------------------------------------------------------------
+
+    def _on_alive(self, agent: str, alive: bool) -> None:
+        with self.lock:
+            child = self.children.get(agent)
+            if child is None:
+                return
+            child.alive_token = alive
+            if not alive and child.state == "running":
+                self.log.warning("liveliness token lost", child=agent)
+
+    def _on_health(self, health: Health) -> None:
+        with self.lock:
+            child = self.children.get(health.agent)
+            if child is None or child.popen is None or health.pid != child.popen.pid:
+                return
+            child.last_health_at = time.monotonic()
+            child.health_state = health.state
+            child.health_detail = health.detail
+            if not child.ready:
+                child.ready = True
+                child.state = "running"
+                self.log.info("agent ready", child=child.name, startup_s=round(
+                    time.monotonic() - child.started_at, 3))
+
+    def _on_command(self, command: SupervisorCommand) -> None:
+        if command.command == "estop":
+            self.set_estop(True, command.reason or "operator e-stop")
+        elif command.command == "release":
+            self.set_estop(False, command.reason or "operator release")
+        elif command.command == "down":
+            self.log.info("shutdown requested")
+            self.stop_event.set()
+
+    # --- e-stop and heartbeat -------------------------------------------------------------
+
+    def set_estop(self, engaged: bool, reason: str) -> None:
+        with self.lock:
+            if engaged == self.estop and reason == self.estop_reason:
+                return
+            self.estop, self.estop_reason = engaged, reason
+            self.estop_seq += 1
+        self.log.warning("e-stop engaged" if engaged else "e-stop released", reason=reason)
+        self._publish_estop()
+
+    def _publish_estop(self) -> None:
+        if self.bus:
+            self.bus.publish("supervisor/estop", EStop(
+                engaged=self.estop, reason=self.estop_reason, seq=self.estop_seq,
+                stamp=time.time()))
+
+    def _heartbeat_loop(self) -> None:
+        period = self.config.supervisor.heartbeat_period_s
+        cycle_period = self.config.supervisor.cycle_period_s
+        cycle_real = self.config.clock.time_scale and cycle_period / self.config.clock.time_scale
+        next_cycle, cycle_seq = time.monotonic(), 0
+        beats = 0
+        while not self.stop_event.is_set() and self.bus is not None:
+            self.heartbeat_seq += 1
+            beats += 1
+            try:
+                self.bus.publish("supervisor/heartbeat", Heartbeat(
+                    seq=self.heartbeat_seq, estop=self.estop, stamp=time.time()))
+                if beats % 10 == 0:
+                    self._publish_estop()
+                if cycle_period > 0 and time.monotonic() >= next_cycle:
+                    cycle_seq += 1
+                    next_cycle = time.monotonic() + cycle_real
+                    self.bus.publish("supervisor/cycle", Cycle(seq=cycle_seq, stamp=time.time()))
+            except Exception as exc:
+                self.log.error("heartbeat publish failed", error=repr(exc))
+            self.stop_event.wait(period)
+
+    # --- watching -------------------------------------------------------------------------
+
+    def watch(self) -> None:
+        """Supervise until ``down`` or escalation. Raises EscalationError on escalation."""
+        while not self.stop_event.wait(0.01):
+            self.check_children()
+        if self.escalated:
+            raise EscalationError(self.escalated)
+
+    def check_children(self) -> None:
+        now = time.monotonic()
+        hang = self.config.supervisor.hang_timeout_s
+        with self.lock:
+            for child in self.children.values():
+                p = child.popen
+                if child.state == "restarting":
+                    if now >= child.restart_at:
+                        self._start_child(child)
+                    continue
+                if p is None or child.state in ("stopped", "failed"):
+                    continue
+                code = p.poll()
+                if code is not None:
+                    self._on_exit(child, code, f"exited with code {code}")
+                elif child.ready and child.last_health_at and now - child.last_health_at > hang:
+                    self.log.error("agent hung: no health reply", child=child.name,
+                                   silent_s=round(now - child.last_health_at, 3))
+                    kill(p)
+                    self._on_exit(child, p.returncode, f"hung: no health reply for {hang} s")
+                elif not child.ready and now - child.started_at > self.config.supervisor.start_timeout_s:
+                    kill(p)
+                    self._on_exit(child, p.returncode, "did not announce itself in time")
+
+    def _on_exit(self, child: Child, code: int | None, why: str) -> None:
+        child.exit_code = code
+        child.last_error = why
+        child.ready = False
+        self.log.error("agent down", child=child.name, reason=why)
+        if child.name == "motion":
+            self._valves_safe()
+        if self.stop_event.is_set():
+            child.state = "stopped"
+            return
+        if not should_restart(child.restart, code):
+            child.state = "stopped" if code == 0 else "failed"
+            return
+        now = time.monotonic()
+        if self.intensity.record(now):
+            self.escalated = (
+                f"restart intensity exceeded: more than {self.intensity.intensity} restarts in "
+                f"{self.intensity.period} s (last: {child.name} {why}); e-stop and shutdown"
+            )
+            self.log.critical("escalating", reason=self.escalated)
+            child.state = "failed"
+            self.set_estop(True, self.escalated)
+            self.stop_event.set()
+            return
+        quick = now - child.started_at < 2.0
+        child.quick_restarts = child.quick_restarts + 1 if quick else 1
+        child.restarts += 1
+        child.state = "restarting"
+        sup = self.config.supervisor
+        child.restart_at = now + backoff(sup.backoff_s, sup.backoff_max_s, child.quick_restarts)
+
+    def _valves_safe(self) -> None:
+        try:
+            drive_valves_safe(self.config.daq, self.robot_id)
+            self.log.warning("motion down: valve lines driven safe by the supervisor")
+        except DaqError as exc:
+            self.log.critical("could not drive the valves safe", error=str(exc))
+
+    # --- status and shutdown ---------------------------------------------------------------
+
+    def status(self) -> SupervisorStatus:
+        now = time.monotonic()
+        with self.lock:
+            agents = {
+                c.name: AgentStatus(
+                    pid=c.pid if c.popen and c.popen.poll() is None else None,
+                    state=c.state, restarts=c.restarts, last_error=c.last_error,
+                    uptime_s=round(now - c.started_at, 3) if c.state == "running" else 0.0,
+                    health=c.health_state)
+                for c in self.children.values()
+            }
+        import os
+
+        return SupervisorStatus(robot_id=self.robot_id, pid=os.getpid(), estop=self.estop,
+                                estop_reason=self.estop_reason, state=self.state, agents=agents)
+
+    def shutdown(self) -> None:
+        """Orderly: valves safe, SIGTERM with grace, SIGKILL, unlink shared memory, close."""
+        self.state = "stopping"
+        self.stop_event.set()
+        with self.lock:
+            popens = [c.popen for c in self.children.values() if c.popen]
+            motion_first = [c.popen for c in self.children.values()
+                            if c.popen and c.name != "motion"]
+            motion = self.children.get("motion")
+        if motion and motion.popen:
+            terminate([motion.popen], self.config.supervisor.grace_s)
+        terminate(motion_first, self.config.supervisor.grace_s)
+        if motion is not None:
+            self._valves_safe()
+        for p in popens:
+            kill(p)
+        with self.lock:
+            for c in self.children.values():
+                c.state = "stopped"
+        for name in self.segments:
+            shm.unlink_segment(name)
+        self.segments.clear()
+        if self.bus:
+            self.bus.close()
+            self.bus = None
+        self.state = "stopped"
+        self.log.info("down")
