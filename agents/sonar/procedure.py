@@ -22,6 +22,7 @@ from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import ReadingStatus, SonarPing, SonarReading
 
 from .config import SonarConfig
+from .daq import SonarDaq
 from .errors import SonarDaqError, SonarError
 from .physics import PairFix, correct_range, fuse_pair, pair_to_reference, range_from_time
 from .physics import speed_of_sound as _speed_of_sound
@@ -71,6 +72,18 @@ class SonarProcedure:
         self._now = now
         self._sleep = sleep
         self._last_fire: float | None = None
+
+    @classmethod
+    def from_daq(
+        cls,
+        config: SonarConfig,
+        daq: SonarDaq,
+        geometry: RobotGeometry | None = None,
+        now: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> SonarProcedure:
+        """A procedure pinging a DAQ backend with the configured echo timeout."""
+        return cls(config, lambda s: daq.ping(s, config.timeout_s), geometry, now, sleep)
 
     # --- one ping --------------------------------------------------------------------------
 
