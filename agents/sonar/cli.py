@@ -1,0 +1,158 @@
+"""``pneurob sonar measure`` and ``pneurob sonar calibrate`` (argparse sub-commands).
+
+``register(subparsers)`` adds the ``sonar`` group to the main parser; each handler takes
+the parsed namespace and returns the exit code. In simulation both run on a virtual clock
+(no waiting) unless ``--realtime`` is given; on hardware they run in real time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+from pneurob.blackboard.robot import RobotGeometry
+
+from .calibrate import DEFAULT_DISTANCES, collect_pairs, fit_calibration, write_calibration
+from .config import SonarConfig, load_config
+from .daq import SimulatedSonarDaq, make_daq
+from .errors import SonarError
+from .procedure import SonarProcedure
+
+
+class VirtualClock:
+    """A clock whose sleep only advances time: simulated measurements without waiting."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``sonar measure`` and ``sonar calibrate`` to an argparse sub-parser set."""
+    sonar = subparsers.add_parser("sonar", help="the two Polaroid sonars as one sensor")
+    sub = sonar.add_subparsers(dest="sonar_command", required=True)
+
+    measure = sub.add_parser("measure", help="one abstract reading (thesis Fig. 26)")
+    measure.add_argument("--json", action="store_true", help="print the reading as JSON")
+    _common(measure)
+    measure.add_argument("--scenario", default="empty", help="simulated scenario (name or path)")
+    measure.set_defaults(func=cmd_measure)
+
+    calibrate = sub.add_parser("calibrate", help="fit speed-of-sound factor and correction")
+    _common(calibrate)
+    calibrate.add_argument("--distances", type=float, nargs="+", default=list(DEFAULT_DISTANCES),
+                           help="target distances from the sensor pair, m")
+    calibrate.add_argument("--pings", type=int, default=10, help="pings per sensor and distance")
+    calibrate.add_argument("--reference", type=float, default=3.0,
+                           help="distance where the speed of sound is matched (thesis: 3 m)")
+    calibrate.add_argument("--dry-run", action="store_true", help="fit but do not write")
+    calibrate.set_defaults(func=cmd_calibrate)
+    return sonar
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=Path("pneurob.toml"),
+                        help="configuration file with a [sonar] table")
+    parser.add_argument("--realtime", action="store_true", help="simulation in real time")
+    parser.add_argument("--seed", type=int, default=None, help="simulation seed")
+
+
+def _config(args: argparse.Namespace) -> SonarConfig:
+    config = load_config(args.config) if args.config.exists() else SonarConfig()
+    if args.seed is not None:
+        config = msgspec.structs.replace(config, sim_seed=args.seed)
+    return config
+
+
+def _clock(args: argparse.Namespace, config: SonarConfig):
+    if config.backend == "sim" and not args.realtime:
+        clock = VirtualClock()
+        return clock.now, clock.sleep
+    return time.monotonic, time.sleep
+
+
+def cmd_measure(args: argparse.Namespace) -> int:
+    try:
+        config = _config(args)
+        now, sleep = _clock(args, config)
+        scenario = None
+        if config.backend == "sim":
+            from pneurob.sim.scenario import load_scenario
+            scenario = load_scenario(args.scenario)
+        daq = make_daq(config, scenario=scenario, now=now, sleep=sleep)
+    except SonarError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # ScenarioError
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = SonarProcedure.from_daq(config, daq, now=now, sleep=sleep).measure()
+    finally:
+        daq.close()
+    reading = result.reading
+    if args.json:
+        print(msgspec.json.encode(reading).decode())
+    elif reading.valid:
+        print(f"distance {reading.distance:.3f} m (sigma {reading.sigma_distance:.3f}), "
+              f"angle {math.degrees(reading.angle):+.1f} deg "
+              f"(sigma {math.degrees(reading.sigma_angle):.1f}), {reading.pings_used} pings"
+              + (", different objects" if reading.different_objects else ""))
+    else:
+        print(f"no reading: {reading.status}" + (f" ({result.error})" if result.error else ""))
+    return 0 if reading.valid else 1
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    geometry = RobotGeometry()
+    try:
+        config = _config(args)
+        now, sleep = _clock(args, config)
+        if config.backend == "sim":
+            from pneurob.sim.sonar_lab import ROBOT_POSE, lab_scenario
+            from pneurob.sim.sonar_model import SonarWorld
+
+            world = SonarWorld(lab_scenario(args.distances[0]), geometry, seed=config.sim_seed)
+            daq = SimulatedSonarDaq(world, lambda: ROBOT_POSE, now=now, sleep=sleep)
+
+            def place(d: float) -> None:
+                world.scenario.ball = lab_scenario(d, geometry=geometry).ball
+            radius = world.scenario.ball.radius
+        else:
+            daq = make_daq(config)
+
+            def place(d: float) -> None:
+                input(f"place the ball straight ahead, its front {d:.2f} m from the sensor "
+                      "pair's midpoint, then press Enter ")
+            radius = 0.12
+        try:
+            pairs = collect_pairs(daq, config, args.distances, place, geometry, radius,
+                                  args.pings, now, sleep)
+        finally:
+            daq.close()
+        calibration = fit_calibration(pairs, args.reference)
+        if not args.dry_run:
+            write_calibration(args.config, calibration)
+    except SonarError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    summary = {
+        "speed_factor": calibration.speed_factor,
+        "calib_slope": calibration.slope,
+        "calib_offset_m": calibration.offset_m,
+        "rms_residual_m": calibration.rms_residual_m,
+        "pairs": len(calibration.pairs),
+        "written": None if args.dry_run else str(args.config),
+    }
+    print(json.dumps(summary, indent=2))
+    return 0

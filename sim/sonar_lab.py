@@ -1,0 +1,48 @@
+"""A sonar test bench room built in code: the ball on the thesis's measurement points.
+
+A long empty hall, the robot near one end facing down it, and an optional backdrop wall
+across the hall (the laboratory background that late echoes come from, Fig. 30). The
+ball is placed by the distance of its foremost point from the sensor-pair midpoint and
+the angle from the robot axis (thesis ch. 4 "Experimental results").
+"""
+
+from __future__ import annotations
+
+import math
+
+from pneurob.blackboard.robot import RobotGeometry
+
+from .scenario import Ball, Scenario, StartPose, Wall
+
+ROBOT_POSE = (1.0, 4.0, 0.0)
+
+
+def lab_scenario(
+    distance_m: float = 3.0,
+    angle_rad: float = 0.0,
+    backdrop_m: float | None = 6.5,
+    temperature_k: float = 293.0,
+    geometry: RobotGeometry | None = None,
+    ball_radius: float = 0.12,
+) -> Scenario:
+    """The hall with the ball's foremost point ``distance_m`` from the sensor-pair midpoint."""
+    geometry = geometry or RobotGeometry()
+    x, y, th = ROBOT_POSE
+    mx = x + geometry.sonar_offset_m * math.cos(th)
+    my = y + geometry.sonar_offset_m * math.sin(th)
+    r = distance_m + ball_radius
+    walls = []
+    if backdrop_m is not None:
+        bx = mx + backdrop_m
+        walls.append(Wall(bx, 0.5, bx, 7.5, 0.10, 1.0))
+    return Scenario(
+        name="sonar-lab",
+        width=14.0,
+        height=8.0,
+        start=StartPose(x, y, th),
+        ball=Ball(mx + r * math.cos(th + angle_rad), my + r * math.sin(th + angle_rad),
+                  ball_radius),
+        walls=walls,
+        temperature_k=temperature_k,
+        description="sonar bench hall (built in code)",
+    )
