@@ -147,7 +147,10 @@ class SonarProcedure:
                 fixes.append(self._round(c, pings))
             first = [f for f in fixes if f is not None]
             if not first:
-                return self._invalid(start, pings, "no_echo", cycle_seq, "no echo", fixes)
+                far = any(p.status == "out_of_range" for p in pings)
+                status: ReadingStatus = "out_of_range" if far else "no_echo"
+                detail = "echoes outside the accepted range" if far else "no echo"
+                return self._invalid(start, pings, status, cycle_seq, detail, fixes)
             dists = [f.distance for f in first]
             angles = [f.angle for f in first]
             (md, sd), (ma, sa) = _mean_sigma(dists), _mean_sigma(angles)
