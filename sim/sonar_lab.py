@@ -1,7 +1,7 @@
 """A sonar test bench room built in code: the ball on the thesis's measurement points.
 
-A long empty hall, the robot near one end facing down it, and an optional backdrop wall
-across the hall (the laboratory background that late echoes come from, Fig. 30). The
+A long empty hall, the robot near one end facing down it; the far wall at ``backdrop_m``
+is the laboratory background that late echoes come from (Fig. 30). The
 ball is placed by the distance of its foremost point from the sensor-pair midpoint and
 the angle from the robot axis (thesis ch. 4 "Experimental results").
 """
@@ -12,7 +12,7 @@ import math
 
 from pneurob.blackboard.robot import RobotGeometry
 
-from .scenario import Ball, Scenario, StartPose, Wall
+from .scenario import Ball, Scenario, StartPose
 
 ROBOT_POSE = (1.0, 4.0, 0.0)
 
@@ -31,18 +31,16 @@ def lab_scenario(
     mx = x + geometry.sonar_offset_m * math.cos(th)
     my = y + geometry.sonar_offset_m * math.sin(th)
     r = distance_m + ball_radius
-    walls = []
-    if backdrop_m is not None:
-        bx = mx + backdrop_m
-        walls.append(Wall(bx, 0.5, bx, 7.5, 0.10, 1.0))
+    # the hall's far wall is the backdrop; without one the hall is so long that its far
+    # wall is below the threshold (no phantom second-time-around echoes either)
+    length = mx + backdrop_m + 0.05 if backdrop_m is not None else 30.0
     return Scenario(
         name="sonar-lab",
-        width=14.0,
+        width=length,
         height=8.0,
         start=StartPose(x, y, th),
         ball=Ball(mx + r * math.cos(th + angle_rad), my + r * math.sin(th + angle_rad),
                   ball_radius),
-        walls=walls,
         temperature_k=temperature_k,
         description="sonar bench hall (built in code)",
     )

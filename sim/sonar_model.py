@@ -67,6 +67,8 @@ class SonarSimParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fluctuation_db: float = 1.5  # sigma of the per-echo level fluctuation
     miss_probability: float = 0.03  # chance the first detectable echo is missed
     miss_offaxis: float = 0.3  # extra miss chance at the first null, growing as (phi/null)^2
+    miss_whole_packet: float = 0.5  # a miss also loses echoes overlapping it (floor bounce)
+    pulse_s: float = 16 / 49_400.0  # 16 transmit cycles: echoes closer than this overlap
     rays: int = 9  # rays across the main lobe for multipath
     multipath_max_incidence_deg: float = 8.0  # second surface must be hit this near normal
     side_lobes: bool = False
@@ -168,6 +170,24 @@ class SonarWorld:
         t, _ = raycast(self.segments, self._occluders(with_ball), sx, sy, ang)
         return t >= dist - 1e-3
 
+    def _fresnel_clear(self, sx, sy, fx, fy, ex, ey, r) -> float:
+        """Unobstructed fraction of the first Fresnel zone around a plane's specular point.
+
+        A small body (the ball) in front of a wall shadows only part of the zone that
+        returns the wall's echo, so it weakens the echo rather than removing it.
+        """
+        zone = math.sqrt(self.c / self.params.frequency_hz * r)
+        length = math.hypot(ex, ey)
+        ux, uy = ex / length, ey / length
+        clear = 0
+        offsets = (-1.0, -0.5, 0.0, 0.5, 1.0)
+        for k in offsets:
+            px, py = fx + k * zone * ux, fy + k * zone * uy
+            dist = math.hypot(px - sx, py - sy)
+            if self._clear(sx, sy, math.atan2(py - sy, px - sx), dist, with_ball=True):
+                clear += 1
+        return clear / len(offsets)
+
     def echoes(self, pose: tuple[float, float, float], sensor: int) -> list[Echo]:
         """Every echo one ping of ``sensor`` produces, unsorted, without detection."""
         p = self.params
@@ -214,10 +234,13 @@ class SonarWorld:
             ang = math.atan2(fy - sy, fx - sx)
             phi = _wrap(ang - th)
             d = float(self.directivity(phi))
-            if d <= 0 or not self._clear(sx, sy, ang, r, with_ball=True):
+            if d <= 0:
                 continue
-            out.append(Echo(2 * r / self.c, p.k_plane * d * self._spread(r, math.inf, math.inf),
-                            "plane", phi))
+            clear = self._fresnel_clear(sx, sy, fx, fy, ex, ey, r)
+            if clear <= 0:
+                continue
+            level = p.k_plane * d * clear * self._spread(r, math.inf, math.inf)
+            out.append(Echo(2 * r / self.c, level, "plane", phi))
 
         # cylinders: return along the line to the axis
         for cx, cy, a, _ in self.circles:
@@ -292,8 +315,9 @@ class SonarWorld:
         candidates.sort(key=lambda c: c[0])
         result = None
         missable = True
+        lost_until = -math.inf
         for arrival, e in candidates:
-            if e.level <= 0:
+            if e.level <= 0 or arrival <= lost_until:
                 continue
             level_db = 10 * math.log10(e.level) + self.gain_db(arrival)
             level_db += rng.normal(0.0, p.fluctuation_db)
@@ -308,6 +332,10 @@ class SonarWorld:
                 missable = False
                 q = p.miss_probability + p.miss_offaxis * min(1.0, (e.offaxis / self.null_rad) ** 2)
                 if rng.random() < q:
+                    # interference of the overlapping direct and floor paths can lose the
+                    # whole packet; otherwise the floor bounce is a "second chance" (Fig. 22)
+                    if rng.random() < p.miss_whole_packet:
+                        lost_until = arrival + p.pulse_s
                     continue
             result = arrival
             break
