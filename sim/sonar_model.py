@@ -63,7 +63,7 @@ class SonarSimParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     k_cylinder: float = 0.8
     k_ground: float = 0.5  # floor bounce of the ball echo (Fig. 22)
     gain_cap_m: float = 3.0  # range beyond which the time-varying gain stops rising
-    ball_limit_m: float = 4.4  # on-axis ball at threshold (ch. 4: lost beyond ~4.5 m)
+    ball_limit_m: float = 4.9  # on-axis ball at threshold: series lose it near 4.5 m (ch. 4)
     fluctuation_db: float = 1.5  # sigma of the per-echo level fluctuation
     miss_probability: float = 0.03  # chance the first detectable echo is missed
     miss_offaxis: float = 0.3  # extra miss chance at the first null, growing as (phi/null)^2

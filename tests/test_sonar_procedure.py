@@ -129,6 +129,7 @@ def test_different_objects_gives_nearer_distance_and_4_degrees():
     proc, _, _ = make([1.2], [2.5])
     result = proc.measure()
     assert result.reading.different_objects
+    assert result.pair_sigma_angle >= math.radians(4)  # no angle information
     assert result.pair_distance == pytest.approx(1.2)
     assert result.pair_angle == pytest.approx(math.radians(4))
     assert result.reading.angle > 0

@@ -60,9 +60,9 @@ def test_ball_straight_ahead_reads_its_range_plus_the_module_delay():
 
 def test_ball_is_lost_beyond_about_4_5_m():
     near = SonarWorld(lab_scenario(3.5, backdrop_m=None), seed=1)
-    far = SonarWorld(lab_scenario(5.2, backdrop_m=None), seed=1)
+    far = SonarWorld(lab_scenario(5.8, backdrop_m=None), seed=1)
     assert sum(r is not None for r in ranges(near, n=100)) > 90
-    assert sum(r is not None for r in ranges(far, n=100)) < 10
+    assert sum(r is not None for r in ranges(far, n=100)) < 5
 
 
 def test_missed_direct_echoes_come_back_late():

@@ -52,6 +52,9 @@ class SonarConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # geometrically possible but implausibly large angles as "different objects".
     different_objects_diff_m: float = 0.16
     different_objects_angle_deg: float = 4.0  # +-4 deg towards the sensor that saw it (Fig. 27)
+    # no angle information when the sensors see different objects: sigma of at least the
+    # +-4 deg rule's own bound, so fusion does not trust the arbitrary angle (Fig. 27)
+    different_objects_sigma_angle_deg: float = 4.0
     max_trusted_angle_deg: float = 7.0  # |angle| above this is not physically possible (Fig. 31)
     min_sigma_distance_m: float = 0.001  # floor so that a valid reading always has sigma > 0
     min_sigma_angle_deg: float = 0.05
@@ -78,8 +81,8 @@ class SonarConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         for name in ("recycle_s", "timeout_s", "min_range_m", "max_range_m", "temperature_k",
                      "reference_temperature_k", "gamma", "gas_constant", "speed_factor",
                      "calib_slope", "calib_offset_m", "different_objects_diff_m",
-                     "different_objects_angle_deg", "gate_sigmas", "min_sigma_distance_m",
-                     "min_sigma_angle_deg"):
+                     "different_objects_angle_deg", "different_objects_sigma_angle_deg",
+                     "gate_sigmas", "min_sigma_distance_m", "min_sigma_angle_deg"):
             value = getattr(self, name)
             if not math.isfinite(value):
                 raise SonarConfigError(f"[sonar].{name}: must be a finite number, got {value!r}")

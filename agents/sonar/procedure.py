@@ -195,9 +195,11 @@ class SonarProcedure:
         ma, sa = _mean_sigma(angles)
         sd = max(sd, cfg.min_sigma_distance_m)
         sa = max(sa, math.radians(cfg.min_sigma_angle_deg))
+        different = sum(f.different_objects for f in accepted_fixes) * 2 > len(accepted_fixes)
+        if different:
+            sa = max(sa, math.radians(cfg.different_objects_sigma_angle_deg))
         big_d, big_a, big_sd, big_sa = pair_to_reference(md, ma, sd, sa,
                                                          self.geometry.sonar_offset_m)
-        different = sum(f.different_objects for f in accepted_fixes) * 2 > len(accepted_fixes)
         now = self._now()
         reading = SonarReading(
             stamp=now, source=SOURCE, valid=True, status="ok",
