@@ -176,12 +176,17 @@ def plots(before, after, sig, ang, detect) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.scatter(*zip(*before, strict=True), s=10, c="saddlebrown", label="speed of sound only")
-    ax.scatter(*zip(*after, strict=True), s=10, c="green", label="linear correction")
-    ax.axhspan(-2, 2, color="0.9")
-    ax.set(xlabel="true distance (m)", ylabel="error (cm)", title="Distance error (cf. Fig. 29)")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for ax, zoom in zip(axes, (False, True), strict=True):
+        bx, by = zip(*before, strict=True)
+        ax.scatter(np.array(bx) - 0.02, by, s=10, c="saddlebrown", label="speed of sound only")
+        ax.scatter(*zip(*after, strict=True), s=10, c="green", label="linear correction")
+        ax.axhspan(-2, 2, color="0.9", zorder=0)
+        ax.set(xlabel="true distance (m)", ylabel="error (cm)",
+               title="Distance error (cf. Fig. 29)" + (", zoom" if zoom else ""))
+        if zoom:
+            ax.set_ylim(-4, 4)
+    axes[0].legend()
     fig.savefig(DOCS / "sonar_distance_error.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
 
@@ -204,8 +209,8 @@ def plots(before, after, sig, ang, detect) -> None:
     a1.legend()
     a2.scatter(s[~flag], (m - t)[~flag], s=10)
     a2.scatter(s[flag], (m - t)[flag], s=14, c="red", marker="x")
-    a2.axvspan(0, 0.7, color="0.9")
-    a2.set(xscale="log", xlabel="sigma of angle (deg)", ylabel="angle error (deg)",
+    a2.axvspan(0, 0.7, color="0.9", zorder=0)
+    a2.set(xlabel="sigma of angle (deg)", ylabel="angle error (deg)",
            title="Angle error vs sigma (cf. Fig. 32)")
     fig.savefig(DOCS / "sonar_angle_error.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -318,6 +323,12 @@ def write_doc(cal, table, in_band, in_band_before, big_sigma, small_sigma, ang_t
         "phantoms, so the bench hall keeps its far wall at 6.5 m.",
         "- Range noise: 25 µs (about 4 mm) per ping gives angle sigmas around 1° with 3 "
         "pings per series, so fewer readings fall under Fig. 32's 0.7° than in the thesis.",
+        "- Fig. 31's large errors are mostly under-estimates (an over-rated negative angle, "
+        "the left sensor reading too far). Here the left sensor mostly loses the ball beyond "
+        "about −6° (it is then about 8° off that sensor's axis, past the pulse-echo "
+        "half-power) and the ±4° different-objects rule takes over, so the errors at large "
+        "negative angles are positive (−4° reported). These readings carry sigma ≥ 4° and "
+        "the `different_objects` flag, so fusion can tell them apart.",
         "- Side lobes are switched off (the module's variable-bandwidth amplifier suppresses "
         "them, appendix B); the main lobe ends at the first null (12.7°). With "
         "`SonarSimParams(side_lobes=True)` walls are also seen through the side lobes.",
