@@ -244,6 +244,42 @@ def _refined_supmin(g: Gaussian, terms: Sequence[Membership]) -> np.ndarray:
     return res
 
 
+class TrapezoidBank:
+    """Several trapezoids evaluated at once: rows = terms (the fast path of fuzzification)."""
+
+    def __init__(self, traps: Sequence[Trapezoid]) -> None:
+        a = np.array([t.a for t in traps])[:, None]
+        b = np.array([t.b for t in traps])[:, None]
+        c = np.array([t.c for t in traps])[:, None]
+        d = np.array([t.d for t in traps])[:, None]
+        self.lramp = np.isfinite(a) & (b > a)
+        self.rramp = np.isfinite(d) & (d > c)
+        self.a = np.where(np.isfinite(a), a, 0.0)
+        self.d = np.where(np.isfinite(d), d, 0.0)
+        self.a_edge, self.d_edge = a, d
+        self.inv_l = np.where(self.lramp, 1.0 / np.where(self.lramp, b - self.a, 1.0), 0.0)
+        self.inv_r = np.where(self.rramp, 1.0 / np.where(self.rramp, self.d - c, 1.0), 0.0)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """x of shape (k,) or (n_terms, k) → degrees of shape (n_terms, k)."""
+        left = np.where(self.lramp, (x - self.a) * self.inv_l, x >= self.a_edge)
+        right = np.where(self.rramp, (self.d - x) * self.inv_r, x <= self.d_edge)
+        return np.clip(np.minimum(left, right), 0.0, 1.0)
+
+    def supmin_gaussian(self, m: float, s: float) -> np.ndarray:
+        """sup–min of G(m, s) against every trapezoid: the refined grid, vectorised."""
+        x = np.linspace(m - _LOCAL_SPAN * s, m + _LOCAL_SPAN * s, _LOCAL_POINTS)
+        h = x[1] - x[0]
+        gx = np.exp(-0.5 * ((x - m) / s) ** 2)
+        v = np.minimum(gx, self(x))
+        j = np.argmax(v, axis=1)
+        best = v[np.arange(v.shape[0]), j]
+        xf = x[j][:, None] + np.linspace(-h, h, _LOCAL_POINTS)[None, :]
+        vf = np.minimum(np.exp(-0.5 * ((xf - m) / s) ** 2), self(xf)).max(axis=1)
+        at_peak = self(np.array([m]))[:, 0]
+        return np.maximum(np.maximum(best, vf), at_peak)
+
+
 # --- linguistic variables --------------------------------------------------------------------
 
 
@@ -264,6 +300,8 @@ class Variable:
             raise FuzzyError(f"variable {self.name!r} has no terms")
         self.term_names = list(self.terms)
         self._index = {t: i for i, t in enumerate(self.term_names)}
+        mfs = list(self.terms.values())
+        self._bank = TrapezoidBank(mfs) if all(isinstance(t, Trapezoid) for t in mfs) else None
 
     def index(self, term: str) -> int:
         try:
@@ -277,9 +315,13 @@ class Variable:
         if not isinstance(value, int | float) or not math.isfinite(value):
             raise FuzzyError(f"input {self.name!r}: value must be a finite number, got {value!r}")
         if sigma is None:
+            if self._bank is not None:
+                return self._bank(np.array([float(value)]))[:, 0]
             return firing_degrees(Singleton(float(value)), list(self.terms.values()))
         if not isinstance(sigma, int | float) or not math.isfinite(sigma) or sigma <= 0:
             raise FuzzyError(f"input {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
+        if self._bank is not None:
+            return self._bank.supmin_gaussian(float(value), float(sigma))
         return firing_degrees(Gaussian(float(value), float(sigma)), list(self.terms.values()))
 
 
@@ -410,12 +452,20 @@ class FuzzySystem:
             self._by_output[oname] = (np.array(idx, dtype=int), np.array(terms, dtype=int))
         self._weights = np.array([r.weight for r in self.rules])
 
-    def rule_firing(self, inputs: Mapping[str, InputValue]) -> np.ndarray:
+    def rule_firing(self, inputs: Mapping[str, InputValue],
+                    outputs: Sequence[str] | None = None) -> np.ndarray:
         """Degree of firing of every rule (weight applied); rules on a missing input give 0.
 
         An input value is a crisp float, a ``(value, sigma)`` pair (Gaussian input set) or
-        None (missing: its rules do not fire).
+        None (missing: its rules do not fire). With ``outputs``, only the rules concluding on
+        those outputs are evaluated (the others report 0): a saving when a source is gated out.
         """
+        if outputs is None:
+            active = range(len(self.rules))
+        else:
+            wanted = set(outputs)
+            active = [i for i, r in enumerate(self.rules) if r.consequent[0] in wanted]
+        needed = {v for i in active for v, _ in self._ants[i]}
         unknown = set(inputs) - set(self.inputs)
         if unknown:
             raise FuzzyError(f"{self.name}: unknown inputs {sorted(unknown)}; inputs are "
@@ -423,7 +473,7 @@ class FuzzySystem:
         degrees: dict[str, np.ndarray | None] = {}
         for vname, var in self.inputs.items():
             v = inputs.get(vname)
-            if v is None:
+            if v is None or vname not in needed:
                 degrees[vname] = None
             elif isinstance(v, tuple):
                 if len(v) != 2:
@@ -432,7 +482,8 @@ class FuzzySystem:
             else:
                 degrees[vname] = var.fuzzify(v)
         tau = np.zeros(len(self.rules))
-        for i, (r, ants) in enumerate(zip(self.rules, self._ants, strict=True)):
+        for i in active:
+            r, ants = self.rules[i], self._ants[i]
             vals = []
             for vname, ti in ants:
                 d = degrees[vname]
@@ -459,7 +510,7 @@ class FuzzySystem:
         self, inputs: Mapping[str, InputValue], *, keep_sets: bool = False,
         outputs: Sequence[str] | None = None,
     ) -> Result:
-        tau = self.rule_firing(inputs)
+        tau = self.rule_firing(inputs, outputs)
         res: dict[str, float | None] = {}
         sets: dict[str, np.ndarray] = {}
         for oname in outputs if outputs is not None else self.outputs:

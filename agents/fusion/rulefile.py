@@ -117,7 +117,9 @@ def load_sets(path: Path, seen: frozenset[Path] = frozenset()) -> dict[str, dict
     return _sets(path, doc, seen | {path})
 
 
-def _sets(path: Path, doc: dict[str, Any], seen: frozenset[Path]) -> dict[str, dict[str, Membership]]:
+def _sets(
+    path: Path, doc: dict[str, Any], seen: frozenset[Path]
+) -> dict[str, dict[str, Membership]]:
     sets: dict[str, dict[str, Membership]] = {}
     include = doc.get("include", [])
     if not isinstance(include, list) or not all(isinstance(i, str) for i in include):
@@ -177,7 +179,9 @@ def load_system(path: str | Path, *, aggregation: str | None = None,
     if not isinstance(rules_raw, list) or not rules_raw or not all(
         isinstance(r, str) for r in rules_raw
     ):
-        raise FuzzyError(f"{path.name}: rules must be a non-empty list of 'IF ... THEN ...' strings")
+        raise FuzzyError(
+            f"{path.name}: rules must be a non-empty list of 'IF ... THEN ...' strings"
+        )
     rules = []
     for i, text in enumerate(rules_raw, start=1):
         try:

@@ -1,0 +1,354 @@
+"""The fusion step: explicit accuracy bounds decide who sees what, fuzzy rules weigh them.
+
+Thesis ch. 5. Four abstract sensors come in — sonar, camera, predicted target, predicted
+obstacle — and a target and an obstacle go out, each value a weighted average of the
+inputs that can see it (the formula under Fig. 48), with the weights from four fuzzy rule
+bases (target distance/angle, obstacle distance/angle) and the σ of an output averaged with
+the same weights. The explicit-accuracy-bounds gate ([x − 3σ, x + 3σ]) runs first and
+zeroes the weight of a sensor that measures another object: the sonar on an obstacle when
+its interval misses the camera's, or a prediction whose interval misses the new reading.
+Fuzzy COG cannot give an exact zero, which is why the thesis gates outside the controller.
+
+:class:`Fusion` holds the state (the latest readings, the two prediction sensors) and is
+what a bus process wraps: ``on_reading``, ``on_move_result``, ``estimate(now)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+
+from .config import FusionConfig
+from .fuzzy import FuzzyError, FuzzySystem
+from .prediction import SOURCE_OBSTACLE, SOURCE_TARGET, ObjectPrediction, PredictionError
+from .rulefile import load_system
+
+SONAR, CAMERA = "sonar", "camera"
+SOURCES = (SONAR, CAMERA, SOURCE_TARGET, SOURCE_OBSTACLE)
+# short names used in rule files: us_distance, k_cam, ...
+SHORT = {SONAR: "us", CAMERA: "cam", SOURCE_TARGET: "pt", SOURCE_OBSTACLE: "po"}
+QUANTITIES = ("target_distance", "target_angle", "obstacle_distance", "obstacle_angle")
+# which sources may carry weight for which quantity (the camera never sees obstacles,
+# the obstacle prediction never the target)
+ALLOWED = {
+    "target_distance": (SONAR, CAMERA, SOURCE_TARGET),
+    "target_angle": (SONAR, CAMERA, SOURCE_TARGET),
+    "obstacle_distance": (SONAR, SOURCE_OBSTACLE),
+    "obstacle_angle": (SONAR, SOURCE_OBSTACLE),
+}
+_FIELDS = ("distance", "distance_sigma", "angle", "angle_sigma")
+DISPLACING = ("completed", "recovered")
+
+
+class FusionError(ValueError):
+    """Bad input to the fusion (a reading, a move result, a rule file, the clock)."""
+
+
+def check_reading(r: AbstractReading) -> None:
+    """Raise FusionError unless a valid reading has finite numbers, σ > 0, |angle| ≤ π, d ≥ 0.
+
+    Decoded messages are already checked by the schema; this protects direct API use
+    (fields can be assigned after construction).
+    """
+    if not isinstance(r, AbstractReading):
+        raise FusionError(f"expected an AbstractReading, got {type(r).__name__}")
+    if not isinstance(r.stamp, int | float) or not math.isfinite(r.stamp):
+        raise FusionError(f"{r.source}: stamp must be finite, got {r.stamp!r}")
+    if not r.valid:
+        return
+    vals = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
+            "sigma_angle": r.sigma_angle}
+    for k, v in vals.items():
+        if v is None or not isinstance(v, int | float) or not math.isfinite(v):
+            raise FusionError(f"{r.source}: {k} must be a finite number, got {v!r}")
+    if r.distance < 0:
+        raise FusionError(f"{r.source}: distance must be >= 0, got {r.distance}")
+    if r.sigma_distance <= 0 or r.sigma_angle <= 0:
+        raise FusionError(f"{r.source}: sigma must be > 0, got sigma_distance="
+                          f"{r.sigma_distance}, sigma_angle={r.sigma_angle}")
+    if abs(r.angle) > math.pi:
+        raise FusionError(f"{r.source}: angle {r.angle} rad is outside [-pi, pi]")
+
+
+def overlap(a: AbstractReading, b: AbstractReading, k: float, field: str = "distance") -> bool:
+    """Do [x − kσ, x + kσ] of two valid readings overlap (explicit accuracy bounds)?"""
+    xa, xb = getattr(a, field), getattr(b, field)
+    sa, sb = getattr(a, f"sigma_{field}"), getattr(b, f"sigma_{field}")
+    return abs(xa - xb) <= k * (sa + sb)
+
+
+@dataclass
+class Gate:
+    """The accuracy-bounds decisions of one fusion step."""
+
+    sonar_on_target: bool = False
+    sonar_on_obstacle: bool = False
+    camera_sees_target: bool = False
+    predicted_target_kept: bool = False
+    predicted_obstacle_kept: bool = False
+    fallback_weights: bool = False
+
+    def as_dict(self) -> dict[str, bool]:
+        return dict(self.__dict__)
+
+
+def decide_gate(
+    readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float
+) -> Gate:
+    """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds)."""
+    s, c = readings.get(SONAR), readings.get(CAMERA)
+    pt, po = readings.get(SOURCE_TARGET), readings.get(SOURCE_OBSTACLE)
+    s = s if s is not None and s.valid else None
+    c = c if c is not None and c.valid else None
+    pt = pt if pt is not None and pt.valid else None
+    po = po if po is not None and po.valid else None
+    g = Gate(camera_sees_target=c is not None)
+
+    def in_sonar_view(r: AbstractReading) -> bool:
+        return abs(r.angle) - k * r.sigma_angle <= sonar_max_angle
+
+    # the prediction of the target survives only if it agrees with a fresh target reading
+    if pt is not None:
+        g.predicted_target_kept = overlap(pt, c, k) if c is not None else True
+    if s is not None:
+        if c is not None:
+            g.sonar_on_target = overlap(s, c, k) and in_sonar_view(c)
+        elif pt is not None:
+            g.sonar_on_target = overlap(s, pt, k) and in_sonar_view(pt)
+        g.sonar_on_obstacle = not g.sonar_on_target
+    if pt is not None and c is None and s is not None and not g.sonar_on_target \
+            and in_sonar_view(pt):
+        # the sonar looks where the target should be and sees something else, nearer
+        g.predicted_target_kept = s.distance > pt.distance
+    if po is not None:
+        if g.sonar_on_obstacle:
+            g.predicted_obstacle_kept = overlap(po, s, k)
+        elif s is not None or _no_echo(readings.get(SONAR)):
+            # the sonar looks straight on and saw the target or nothing: an obstacle it
+            # should have seen is gone (or was the target)
+            g.predicted_obstacle_kept = not in_sonar_view(po)
+            if g.sonar_on_target and overlap(po, s, k):
+                g.predicted_obstacle_kept = False
+        else:
+            g.predicted_obstacle_kept = True  # sonar silent for another reason: keep memory
+    return g
+
+
+def _no_echo(r: AbstractReading | None) -> bool:
+    return r is not None and not r.valid and r.status == "no_echo"
+
+
+class FusionCore:
+    """Stateless fusion of four readings with four rule bases."""
+
+    def __init__(self, config: FusionConfig | None = None,
+                 systems: Mapping[str, FuzzySystem] | None = None) -> None:
+        self.config = config or FusionConfig()
+        cfg = self.config
+        if cfg.aggregation not in ("sum", "max"):
+            raise FusionError(f"aggregation must be 'sum' or 'max', got {cfg.aggregation!r}")
+        if not (math.isfinite(cfg.gate_sigma_factor) and cfg.gate_sigma_factor > 0):
+            raise FusionError(f"gate_sigma_factor must be > 0, got {cfg.gate_sigma_factor}")
+        if systems is None:
+            systems = {}
+            for q in QUANTITIES:
+                try:
+                    systems[q] = load_system(cfg.rule_path(q), aggregation=cfg.aggregation,
+                                             resolution=cfg.resolution)
+                except FuzzyError as e:
+                    raise FusionError(f"{q} rules: {e}") from None
+        self.systems = dict(systems)
+        for q in QUANTITIES:
+            if q not in self.systems:
+                raise FusionError(f"missing rule base for {q}")
+            self._check_system(q, self.systems[q])
+
+    @staticmethod
+    def _check_system(q: str, system: FuzzySystem) -> None:
+        allowed_k = {f"k_{SHORT[s]}" for s in ALLOWED[q]}
+        bad = set(system.outputs) - allowed_k
+        if bad:
+            raise FusionError(f"{q} rules: outputs {sorted(bad)} are not weights of sources "
+                              f"that can see it; allowed are {sorted(allowed_k)}")
+        names = {f"{SHORT[s]}_{f}" for s in SOURCES for f in _FIELDS}
+        bad = set(system.inputs) - names
+        if bad:
+            raise FusionError(f"{q} rules: unknown inputs {sorted(bad)}; inputs are named "
+                              "<us|cam|pt|po>_<distance|distance_sigma|angle|angle_sigma>")
+
+    @staticmethod
+    def fuzzy_inputs(readings: Mapping[str, AbstractReading | None]) -> dict:
+        """The 16 controller inputs (metres, degrees; angles as magnitudes).
+
+        Distances and angles are Gaussian input sets with their measured σ (thesis Fig. 49);
+        the σ values themselves are singletons.
+        """
+        out: dict[str, object] = {}
+        for src in SOURCES:
+            r = readings.get(src)
+            p = SHORT[src]
+            if r is None or not r.valid:
+                out.update({f"{p}_{f}": None for f in _FIELDS})
+                continue
+            sa = math.degrees(r.sigma_angle)
+            out[f"{p}_distance"] = (r.distance, r.sigma_distance)
+            out[f"{p}_distance_sigma"] = r.sigma_distance
+            out[f"{p}_angle"] = (abs(math.degrees(r.angle)), sa)
+            out[f"{p}_angle_sigma"] = sa
+        return out
+
+    def fuse(self, readings: Mapping[str, AbstractReading | None], stamp: float = 0.0
+             ) -> FusionEstimate:
+        cfg = self.config
+        gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg))
+        usable_target = {
+            SONAR: gate.sonar_on_target,
+            CAMERA: gate.camera_sees_target,
+            SOURCE_TARGET: gate.predicted_target_kept,
+        }
+        usable_obstacle = {
+            SONAR: gate.sonar_on_obstacle,
+            SOURCE_OBSTACLE: gate.predicted_obstacle_kept,
+        }
+        inputs = self.fuzzy_inputs(readings)
+        weights: dict[str, dict[str, float]] = {}
+        firing: dict[str, list[float]] = {}
+        values: dict[str, tuple[float, float] | None] = {}
+        for q in QUANTITIES:
+            usable = usable_target if q.startswith("target") else usable_obstacle
+            field = "distance" if q.endswith("distance") else "angle"
+            system = self.systems[q]
+            want = [f"k_{SHORT[s]}" for s in ALLOWED[q]
+                    if usable.get(s) and f"k_{SHORT[s]}" in system.outputs]
+            sys_inputs = {k: inputs[k] for k in system.inputs}
+            res = system.evaluate(sys_inputs, outputs=want)
+            firing[q] = [float(t) for t in res.firing]
+            w: dict[str, float] = {}
+            for s in ALLOWED[q]:
+                k = res.outputs.get(f"k_{SHORT[s]}")
+                w[s] = float(k) if (usable.get(s) and k is not None) else 0.0
+            present = [s for s in ALLOWED[q] if usable.get(s)]
+            if present and sum(w.values()) <= 0.0:
+                # sources see it but no rule fired for any: average them equally
+                w = {s: (1.0 if s in present else 0.0) for s in ALLOWED[q]}
+                gate.fallback_weights = True
+            weights[q] = w
+            values[q] = _weighted(readings, w, field) if present else None
+        target = _reading("target", values["target_distance"], values["target_angle"], stamp)
+        obstacle = _reading("obstacle", values["obstacle_distance"], values["obstacle_angle"],
+                            stamp)
+        return FusionEstimate(
+            stamp=stamp, target=target, obstacle=obstacle, weights=weights, firing=firing,
+            behaviour="straight_ahead" if gate.sonar_on_target else "plan", gate=gate.as_dict(),
+        )
+
+
+def _weighted(readings: Mapping[str, AbstractReading | None], w: Mapping[str, float],
+              field: str) -> tuple[float, float] | None:
+    total = sum(w.values())
+    if total <= 0.0:
+        return None
+    x = sum(wi * getattr(readings[s], field) for s, wi in w.items() if wi > 0) / total
+    sx = sum(wi * getattr(readings[s], f"sigma_{field}") for s, wi in w.items() if wi > 0) / total
+    if not (math.isfinite(x) and math.isfinite(sx)) or sx <= 0:
+        return None
+    return x, sx
+
+
+def _reading(source: str, dist: tuple[float, float] | None, ang: tuple[float, float] | None,
+             stamp: float) -> AbstractReading:
+    if dist is None or ang is None:
+        return AbstractReading(stamp=stamp, source=source, valid=False, status="lost")
+    return AbstractReading(stamp=stamp, source=source, valid=True, status="ok",
+                           distance=max(dist[0], 0.0), sigma_distance=dist[1],
+                           angle=max(-math.pi, min(math.pi, ang[0])), sigma_angle=ang[1])
+
+
+class Fusion:
+    """The fusion agent's state: latest readings, the two prediction sensors, last estimate.
+
+    A process wrapper feeds ``on_reading`` (sonar and camera readings), ``on_move_result``
+    (motion results) and calls ``estimate(now)`` once per control cycle. Bad input raises
+    :class:`FusionError` and leaves the state defined (the offending source is cleared).
+    """
+
+    def __init__(self, config: FusionConfig | None = None, *,
+                 now: Callable[[], float] | None = None,
+                 systems: Mapping[str, FuzzySystem] | None = None) -> None:
+        self.config = config or FusionConfig()
+        cfg = self.config
+        if not (math.isfinite(cfg.max_reading_age_s) and cfg.max_reading_age_s > 0):
+            raise FusionError(f"max_reading_age_s must be > 0, got {cfg.max_reading_age_s}")
+        self.core = FusionCore(cfg, systems)
+        kw = dict(geometry=cfg.geometry, sigma_m=cfg.prediction_sigma_m,
+                  sigma_growth_m=cfg.prediction_sigma_growth_m,
+                  sigma_angle_min_deg=cfg.prediction_sigma_angle_min_deg,
+                  max_sigma_m=cfg.max_prediction_sigma_m)
+        try:
+            self.target_prediction = ObjectPrediction(SOURCE_TARGET, **kw)
+            self.obstacle_prediction = ObjectPrediction(SOURCE_OBSTACLE, **kw)
+        except PredictionError as e:
+            raise FusionError(str(e)) from None
+        self._now = now
+        self.readings: dict[str, AbstractReading | None] = {SONAR: None, CAMERA: None}
+        self.last: FusionEstimate | None = None
+        self.rejected = 0
+
+    def on_reading(self, reading: AbstractReading, kind: str | None = None) -> None:
+        """Store the latest sonar or camera reading (``kind`` defaults to its source)."""
+        kind = kind or getattr(reading, "source", None)
+        if kind not in self.readings:
+            self.rejected += 1
+            raise FusionError(f"reading from unknown source {kind!r}; expected 'sonar' or "
+                              "'camera' (or pass kind=)")
+        try:
+            check_reading(reading)
+        except FusionError:
+            self.readings[kind] = None
+            self.rejected += 1
+            raise
+        self.readings[kind] = reading
+
+    def on_move_result(self, result: MoveResult) -> None:
+        """Carry both predictions through a move that actually displaced the robot."""
+        if not isinstance(result, MoveResult):
+            raise FusionError(f"expected a MoveResult, got {type(result).__name__}")
+        if result.outcome not in DISPLACING:
+            return
+        try:
+            self.config.geometry.move_delta(result.move)
+        except ValueError as e:
+            self.rejected += 1
+            raise FusionError(f"move result {result.seq}: {e}") from None
+        self.target_prediction.apply_move(result.move)
+        self.obstacle_prediction.apply_move(result.move)
+
+    def current_readings(self, now: float) -> dict[str, AbstractReading | None]:
+        """Sonar and camera readings young enough to use, and both predictions."""
+        out: dict[str, AbstractReading | None] = {}
+        for k, r in self.readings.items():
+            out[k] = r if r is not None and abs(now - r.stamp) <= self.config.max_reading_age_s \
+                else None
+        out[SOURCE_TARGET] = self.target_prediction.reading(now)
+        out[SOURCE_OBSTACLE] = self.obstacle_prediction.reading(now)
+        return out
+
+    def estimate(self, now: float | None = None) -> FusionEstimate:
+        """Fuse what is known at ``now`` and re-anchor the predictions on the result."""
+        if now is None:
+            if self._now is None:
+                raise FusionError("estimate() needs now= or a now callable")
+            now = self._now()
+        if not isinstance(now, int | float) or not math.isfinite(now):
+            raise FusionError(f"now must be a finite time, got {now!r}")
+        readings = self.current_readings(float(now))
+        est = self.core.fuse(readings, stamp=float(now))
+        g = est.gate
+        target_seen = g["camera_sees_target"] or g["sonar_on_target"]
+        self.target_prediction.update(est.target, seen=target_seen)
+        self.obstacle_prediction.update(est.obstacle, seen=g["sonar_on_obstacle"])
+        self.last = est
+        return est
