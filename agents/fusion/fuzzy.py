@@ -28,6 +28,7 @@ import numpy as np
 # Points of the local grid used for the general sup–min path (two refinement passes).
 _LOCAL_POINTS = 65
 _LOCAL_SPAN = 6.0  # the Gaussian input set is searched over mean ± 6σ (exp(-18) beyond)
+_PASSES = 3  # each pass narrows the search 32-fold: final step ≈ 1e-4 σ
 
 
 class FuzzyError(ValueError):
@@ -228,19 +229,20 @@ def firing_degrees(
 
 
 def _refined_supmin(g: Gaussian, terms: Sequence[Membership]) -> np.ndarray:
-    """sup–min of a Gaussian against general terms: coarse grid, then a fine grid near the best."""
+    """sup–min of a Gaussian against general terms: a coarse grid, then finer grids at the best."""
     m, s = g.mean, g.sigma
-    x = np.linspace(m - _LOCAL_SPAN * s, m + _LOCAL_SPAN * s, _LOCAL_POINTS)
-    h = x[1] - x[0]
-    gx = g(x)
     res = np.empty(len(terms))
     for k, t in enumerate(terms):
-        v = np.minimum(gx, t(x))
-        j = int(np.argmax(v))
-        xf = np.linspace(x[j] - h, x[j] + h, _LOCAL_POINTS)
-        vf = np.minimum(g(xf), t(xf))
-        # also the peak of the input itself (exact when the term is 1 there)
-        res[k] = max(float(v[j]), float(np.max(vf)), float(min(1.0, t(m))))
+        x = np.linspace(m - _LOCAL_SPAN * s, m + _LOCAL_SPAN * s, _LOCAL_POINTS)
+        h = x[1] - x[0]
+        best = float(min(1.0, t(m)))  # the peak of the input (exact when the term is 1 there)
+        for _ in range(_PASSES):
+            v = np.minimum(g(x), t(x))
+            j = int(np.argmax(v))
+            best = max(best, float(v[j]))
+            x = np.linspace(x[j] - h, x[j] + h, _LOCAL_POINTS)
+            h = x[1] - x[0]
+        res[k] = best
     return res
 
 
@@ -270,14 +272,19 @@ class TrapezoidBank:
         """sup–min of G(m, s) against every trapezoid: the refined grid, vectorised."""
         x = np.linspace(m - _LOCAL_SPAN * s, m + _LOCAL_SPAN * s, _LOCAL_POINTS)
         h = x[1] - x[0]
-        gx = np.exp(-0.5 * ((x - m) / s) ** 2)
-        v = np.minimum(gx, self(x))
+        v = np.minimum(np.exp(-0.5 * ((x - m) / s) ** 2), self(x))
         j = np.argmax(v, axis=1)
         best = v[np.arange(v.shape[0]), j]
-        xf = x[j][:, None] + np.linspace(-h, h, _LOCAL_POINTS)[None, :]
-        vf = np.minimum(np.exp(-0.5 * ((xf - m) / s) ** 2), self(xf)).max(axis=1)
+        centre = x[j][:, None]
+        for _ in range(_PASSES - 1):
+            xf = centre + np.linspace(-h, h, _LOCAL_POINTS)[None, :]
+            vf = np.minimum(np.exp(-0.5 * ((xf - m) / s) ** 2), self(xf))
+            jf = np.argmax(vf, axis=1)
+            best = np.maximum(best, vf[np.arange(vf.shape[0]), jf])
+            centre = xf[np.arange(xf.shape[0]), jf][:, None]
+            h = 2.0 * h / (_LOCAL_POINTS - 1)
         at_peak = self(np.array([m]))[:, 0]
-        return np.maximum(np.maximum(best, vf), at_peak)
+        return np.maximum(best, at_peak)
 
 
 # --- linguistic variables --------------------------------------------------------------------
