@@ -441,12 +441,12 @@ class FuzzySystem:
                     hint = " (it is an output)" if var in self.outputs else ""
                     raise FuzzyError(f"{name}: rule {r.text!r} names unknown input {var!r}{hint}; "
                                      f"inputs are {sorted(self.inputs)}")
-                ants.append((var, self.inputs[var].index(term)))
+                ants.append((var, self._term_index(r, self.inputs[var], term)))
             self._ants.append(ants)
             if r.consequent[0] not in self.outputs:
                 raise FuzzyError(f"{name}: rule {r.text!r} concludes on unknown output "
                                  f"{r.consequent[0]!r}; outputs are {sorted(self.outputs)}")
-            self.outputs[r.consequent[0]].index(r.consequent[1])
+            self._term_index(r, self.outputs[r.consequent[0]], r.consequent[1])
         self._grid: dict[str, np.ndarray] = {}
         self._terms: dict[str, np.ndarray] = {}
         self._by_output: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -458,6 +458,12 @@ class FuzzySystem:
             terms = [var.index(self.rules[i].consequent[1]) for i in idx]
             self._by_output[oname] = (np.array(idx, dtype=int), np.array(terms, dtype=int))
         self._weights = np.array([r.weight for r in self.rules])
+
+    def _term_index(self, rule: Rule, var: Variable, term: str) -> int:
+        try:
+            return var.index(term)
+        except FuzzyError as e:
+            raise FuzzyError(f"{self.name}: rule {rule.text!r}: {e}") from None
 
     def rule_firing(self, inputs: Mapping[str, InputValue],
                     outputs: Sequence[str] | None = None) -> np.ndarray:
