@@ -13,7 +13,6 @@ from pneurob.agents.fusion.fuzzy import (
     PiecewiseLinear,
     Singleton,
     Trapezoid,
-    TrapezoidBank,
     Triangle,
     Variable,
     _refined_supmin,
@@ -73,10 +72,20 @@ def test_supmin_trapezoid_fast_path_against_brute_force():
         x = np.linspace(m - 8 * s, m + 8 * s, 400001)
         g = np.exp(-0.5 * ((x - m) / s) ** 2)
         brute = [float(np.max(np.minimum(g, t(x)))) for t in terms]
-        fast = TrapezoidBank(terms).supmin_gaussian(m, s)
+        exact = [t.supmin_gaussian(m, s) for t in terms]
         general = _refined_supmin(Gaussian(m, s), terms)
-        assert fast == pytest.approx(brute, abs=1e-3)
-        assert general == pytest.approx(brute, abs=1e-3)
+        assert exact == pytest.approx(brute, abs=2e-5)  # brute force grid step ~ 4e-5 σ
+        assert general == pytest.approx(exact, abs=1e-4)
+        assert all(e >= b - 1e-9 for e, b in zip(exact, brute, strict=True))  # a true sup
+
+
+def test_supmin_vertical_edges_and_cores():
+    edge = Trapezoid(2, 2, 3, 3)
+    assert edge.supmin_gaussian(1.0, 0.5) == pytest.approx(math.exp(-2))
+    assert edge.supmin_gaussian(4.0, 0.5) == pytest.approx(math.exp(-2))
+    assert edge.supmin_gaussian(2.5, 0.01) == 1.0
+    assert Trapezoid(-INF, -INF, 0, 1).supmin_gaussian(-50, 1) == 1.0
+    assert Trapezoid(-INF, -INF, 0, 1).supmin_gaussian(50, 1) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_singleton_input_is_membership_value():

@@ -107,6 +107,57 @@ class Trapezoid(Membership):
     def support(self) -> tuple[float, float]:
         return (self.a, self.d)
 
+    def value(self, x: float) -> float:
+        """Scalar evaluation (pure Python: faster than numpy for one point)."""
+        if x < self.b:
+            if x < self.a:
+                return 0.0
+            return 1.0 if self.b == self.a else (x - self.a) / (self.b - self.a)
+        if x > self.c:
+            if x > self.d:
+                return 0.0
+            return 1.0 if self.d == self.c else (self.d - x) / (self.d - self.c)
+        return 1.0
+
+    def supmin_gaussian(self, m: float, s: float) -> float:
+        """Exact sup_x min(G(m, s)(x), T(x)): where the Gaussian meets the nearer ramp.
+
+        On the side of the core facing m, G falls and the ramp rises towards each other, so
+        the sup is at their single crossing (a safeguarded Newton solve); at a vertical edge
+        it is G at the edge.
+        """
+        if self.b <= m <= self.c:
+            return 1.0
+        if m < self.b:
+            return _ramp_crossing(m, s, self.a, self.b)
+        return _ramp_crossing(-m, s, -self.d, -self.c)
+
+
+def _ramp_crossing(m: float, s: float, a: float, b: float) -> float:
+    """sup–min of G(m, s) and a ramp rising from a to b, for m < b (b finite)."""
+    if a == b:  # vertical edge at a
+        return math.exp(-0.5 * ((a - m) / s) ** 2)
+    lo, hi = max(m, a), b
+    inv = 1.0 / (b - a)
+    x = min(max(m + s, lo), hi)
+    for _ in range(60):
+        z = (x - m) / s
+        g = math.exp(-0.5 * z * z)
+        h = g - (x - a) * inv  # strictly decreasing on [lo, hi]
+        if h > 0:
+            lo = x
+        else:
+            hi = x
+        dh = -g * z / s - inv
+        xn = x - h / dh
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) <= 1e-13 * (1.0 + abs(x)) or hi - lo <= 1e-13 * (1.0 + abs(x)):
+            x = xn
+            break
+        x = xn
+    return max(0.0, min(1.0, (x - a) * inv))
+
 
 class Triangle(Trapezoid):
     """A trapezoid whose core is the single point b."""
@@ -200,7 +251,8 @@ def firing_degrees(
     """Degree of firing sup_x min(I(x), A_i(x)) of every term A_i (thesis Fig. 50).
 
     Singleton input: A_i(x0) exactly. Gaussian input against a Gaussian term: the closed
-    form. Gaussian input against anything else: a two-pass refined grid over mean ± 6σ.
+    form; against a trapezoid/triangle: the exact ramp crossing; against anything else
+    (the general path): a three-pass refined grid over mean ± 6σ.
     Any other input set: the universe grid (``universe`` required).
     """
     out = np.zeros(len(terms))
@@ -214,6 +266,8 @@ def firing_degrees(
         for i, t in enumerate(terms):
             if isinstance(t, Gaussian):
                 out[i] = gaussian_firing(m, s, t.mean, t.sigma)
+            elif isinstance(t, Trapezoid):
+                out[i] = t.supmin_gaussian(m, s)
             else:
                 others.append(i)
         if others:
@@ -246,47 +300,6 @@ def _refined_supmin(g: Gaussian, terms: Sequence[Membership]) -> np.ndarray:
     return res
 
 
-class TrapezoidBank:
-    """Several trapezoids evaluated at once: rows = terms (the fast path of fuzzification)."""
-
-    def __init__(self, traps: Sequence[Trapezoid]) -> None:
-        a = np.array([t.a for t in traps])[:, None]
-        b = np.array([t.b for t in traps])[:, None]
-        c = np.array([t.c for t in traps])[:, None]
-        d = np.array([t.d for t in traps])[:, None]
-        self.lramp = np.isfinite(a) & (b > a)
-        self.rramp = np.isfinite(d) & (d > c)
-        self.a = np.where(np.isfinite(a), a, 0.0)
-        self.d = np.where(np.isfinite(d), d, 0.0)
-        self.a_edge, self.d_edge = a, d
-        self.inv_l = np.where(self.lramp, 1.0 / np.where(self.lramp, b - self.a, 1.0), 0.0)
-        self.inv_r = np.where(self.rramp, 1.0 / np.where(self.rramp, self.d - c, 1.0), 0.0)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """x of shape (k,) or (n_terms, k) → degrees of shape (n_terms, k)."""
-        left = np.where(self.lramp, (x - self.a) * self.inv_l, x >= self.a_edge)
-        right = np.where(self.rramp, (self.d - x) * self.inv_r, x <= self.d_edge)
-        return np.clip(np.minimum(left, right), 0.0, 1.0)
-
-    def supmin_gaussian(self, m: float, s: float) -> np.ndarray:
-        """sup–min of G(m, s) against every trapezoid: the refined grid, vectorised."""
-        x = np.linspace(m - _LOCAL_SPAN * s, m + _LOCAL_SPAN * s, _LOCAL_POINTS)
-        h = x[1] - x[0]
-        v = np.minimum(np.exp(-0.5 * ((x - m) / s) ** 2), self(x))
-        j = np.argmax(v, axis=1)
-        best = v[np.arange(v.shape[0]), j]
-        centre = x[j][:, None]
-        for _ in range(_PASSES - 1):
-            xf = centre + np.linspace(-h, h, _LOCAL_POINTS)[None, :]
-            vf = np.minimum(np.exp(-0.5 * ((xf - m) / s) ** 2), self(xf))
-            jf = np.argmax(vf, axis=1)
-            best = np.maximum(best, vf[np.arange(vf.shape[0]), jf])
-            centre = xf[np.arange(xf.shape[0]), jf][:, None]
-            h = 2.0 * h / (_LOCAL_POINTS - 1)
-        at_peak = self(np.array([m]))[:, 0]
-        return np.maximum(best, at_peak)
-
-
 # --- linguistic variables --------------------------------------------------------------------
 
 
@@ -308,7 +321,7 @@ class Variable:
         self.term_names = list(self.terms)
         self._index = {t: i for i, t in enumerate(self.term_names)}
         mfs = list(self.terms.values())
-        self._bank = TrapezoidBank(mfs) if all(isinstance(t, Trapezoid) for t in mfs) else None
+        self._traps = mfs if all(isinstance(t, Trapezoid) for t in mfs) else None
 
     def index(self, term: str) -> int:
         try:
@@ -322,13 +335,14 @@ class Variable:
         if not isinstance(value, int | float) or not math.isfinite(value):
             raise FuzzyError(f"input {self.name!r}: value must be a finite number, got {value!r}")
         if sigma is None:
-            if self._bank is not None:
-                return self._bank(np.array([float(value)]))[:, 0]
+            if self._traps is not None:
+                return np.array([t.value(float(value)) for t in self._traps])
             return firing_degrees(Singleton(float(value)), list(self.terms.values()))
         if not isinstance(sigma, int | float) or not math.isfinite(sigma) or sigma <= 0:
             raise FuzzyError(f"input {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
-        if self._bank is not None:
-            return self._bank.supmin_gaussian(float(value), float(sigma))
+        if self._traps is not None:
+            m, sg = float(value), float(sigma)
+            return np.array([t.supmin_gaussian(m, sg) for t in self._traps])
         return firing_degrees(Gaussian(float(value), float(sigma)), list(self.terms.values()))
 
 
@@ -456,7 +470,7 @@ class FuzzySystem:
             self._terms[oname] = np.vstack([mf(y) for mf in var.terms.values()])
             idx = [i for i, r in enumerate(self.rules) if r.consequent[0] == oname]
             terms = [var.index(self.rules[i].consequent[1]) for i in idx]
-            self._by_output[oname] = (np.array(idx, dtype=int), np.array(terms, dtype=int))
+            self._by_output[oname] = (np.array(idx, dtype=int), self._terms[oname][terms])
         self._weights = np.array([r.weight for r in self.rules])
 
     def _term_index(self, rule: Rule, var: Variable, term: str) -> int:
@@ -506,10 +520,10 @@ class FuzzySystem:
 
     def aggregate(self, output: str, tau: np.ndarray) -> np.ndarray:
         """The aggregated output set P(y) on the output grid (thesis Figs. 51-52)."""
-        idx, terms = self._by_output[output]
+        idx, term_rows = self._by_output[output]
         if idx.size == 0:
             return np.zeros_like(self._grid[output])
-        clipped = np.minimum(tau[idx, None], self._terms[output][terms])
+        clipped = np.minimum(tau[idx, None], term_rows)
         return clipped.sum(axis=0) if self.aggregation == "sum" else clipped.max(axis=0)
 
     def defuzzify(self, output: str, p: np.ndarray) -> float | None:
