@@ -160,12 +160,13 @@ def _max_diff(a: dict, b: dict) -> float:
 def worked_example():
     """Figs. 50-52: the sonar's weight for the target distance, max vs sum aggregation.
 
-    A sonar reading at 1.8 m with σ 3.5 cm at 4.5° ± 1.2°: four rules call for K_VeryLarge
-    (distance medium, angle small, part of very small, part of σ small), the σ and the angle
-    partly for K_Large and K_Medium. With max they count once, with sum they add up.
+    A sonar reading at 1.8 m with σ 2 cm at 6° ± 2° (the uncertain angle is the thesis's
+    Fig. 49 input): the distance, its σ and the angle (small, very small) call for
+    K_VeryLarge, the angle partly also for K_Large and K_VerySmall (medium and large angle).
+    With max the agreeing K_VeryLarge rules count once, with sum they add up.
     """
-    inputs = {"us_distance": (1.8, 0.035), "us_distance_sigma": 0.035,
-              "us_angle": (4.5, 1.2)}
+    inputs = {"us_distance": (1.8, 0.02), "us_distance_sigma": 0.02,
+              "us_angle": (6.0, 2.0)}
     out = {}
     for agg in ("max", "sum"):
         s = load_system(RULES_DIR / "target_distance.toml", aggregation=agg, resolution=RES)

@@ -196,3 +196,14 @@ def test_stale_reading_is_ignored():
     f2.on_reading(w.camera(0.0))
     e = f2.estimate(5.0)
     assert not e.target.valid and not e.obstacle.valid
+
+
+def test_worked_example_sum_gives_sonar_more_weight_than_max():
+    """Thesis Figs. 50-52 in spirit: agreeing K_VeryLarge rules add up with sum aggregation."""
+    from pneurob.agents.fusion.config import RULES_DIR
+    from pneurob.agents.fusion.rulefile import load_system
+
+    inputs = {"us_distance": (1.8, 0.02), "us_distance_sigma": 0.02, "us_angle": (6.0, 2.0)}
+    k = {agg: load_system(RULES_DIR / "target_distance.toml", aggregation=agg)
+         .evaluate(inputs, outputs=["k_us"]).outputs["k_us"] for agg in ("sum", "max")}
+    assert k["sum"] > k["max"] + 0.08
