@@ -24,6 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
 from pneurob.agents.fusion.config import RULES_DIR, FusionConfig  # noqa: E402
 from pneurob.agents.fusion.fusion import QUANTITIES, Fusion, FusionCore  # noqa: E402
 from pneurob.agents.fusion.fuzzy import FuzzySystem, Gaussian  # noqa: E402

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+
 from pneurob.agents.sonar.calibrate import collect_pairs, fit_calibration
 from pneurob.agents.sonar.config import SonarConfig
 from pneurob.agents.sonar.daq import SimulatedSonarDaq

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import msgspec
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 
 from .scenario import Scenario, raycast

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
+
 from pneurob.agents.fusion.config import RULES_DIR, FusionConfig
 from pneurob.agents.fusion.fusion import Fusion, FusionError
 from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, SonarReading

@@ -7,6 +7,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+
 from pneurob.agents.fusion.config import FusionConfig
 from pneurob.agents.fusion.fusion import Fusion
 from pneurob.agents.fusion.prediction import displace

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from pneurob.agents.fusion.prediction import (
     SOURCE_TARGET,
     ObjectPrediction,

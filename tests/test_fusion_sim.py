@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pneurob.agents.fusion.fusion import Fusion
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import AbstractReading, MoveResult, SonarReading

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pneurob.agents.fusion.fuzzy import (
     FuzzyError,
     FuzzySystem,

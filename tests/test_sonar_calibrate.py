@@ -5,6 +5,7 @@ import json
 import math
 
 import pytest
+
 from pneurob.agents.sonar.calibrate import (
     Calibration,
     fit_calibration,

@@ -6,6 +6,7 @@ import pytest
 from nidaqmx.constants import Edge, LineGrouping, TimeUnits
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.errors import DaqError, DaqNotFoundError
+
 from pneurob.agents.sonar.config import SonarConfig
 from pneurob.agents.sonar.daq import NidaqSonarDaq, SimulatedSonarDaq, make_daq
 from pneurob.agents.sonar.errors import SonarDaqError

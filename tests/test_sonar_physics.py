@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pneurob.agents.sonar.errors import SonarError
 from pneurob.agents.sonar.physics import (
     correct_range,

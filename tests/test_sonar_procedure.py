@@ -4,6 +4,7 @@ import math
 
 import msgspec
 import pytest
+
 from pneurob.agents.sonar.config import SonarConfig
 from pneurob.agents.sonar.errors import SonarDaqError
 from pneurob.agents.sonar.physics import speed_of_sound

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import Ball, PolygonObstacle, Scenario, StartPose, Wall
 from pneurob.sim.sonar_lab import ROBOT_POSE, lab_scenario

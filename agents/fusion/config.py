@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import msgspec
+
 from pneurob.blackboard.robot import RobotGeometry
 
 RULES_DIR = Path(__file__).with_name("rules")

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import tomli_w
+
 from pneurob.blackboard.robot import RobotGeometry
 
 from .config import SonarConfig, config_from_table

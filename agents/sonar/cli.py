@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import msgspec
+
 from pneurob.blackboard.robot import RobotGeometry
 
 from .calibrate import DEFAULT_DISTANCES, collect_pairs, fit_calibration, write_calibration
