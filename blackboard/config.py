@@ -50,7 +50,7 @@ class AgentSpec(_Table):
 
 
 def _default_agents() -> dict[str, AgentSpec]:
-    wired = ("world", "motion")
+    wired = ("world", "motion", "sonar", "fusion")
     return {name: AgentSpec(enabled=name in wired)
             for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
 

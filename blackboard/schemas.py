@@ -163,6 +163,7 @@ class FusionEstimate(Message, kw_only=True):
     firing: dict[str, list[float]] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
     gate: dict[str, bool] = {}
+    sensed_at: float = 0.0  # wall-clock start of the newest sonar measurement behind it
 
 
 # --- planner (thesis ch. 6) ------------------------------------------------------------------

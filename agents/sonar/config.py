@@ -20,6 +20,10 @@ class SonarConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     enabled: bool = True
     backend: Literal["sim", "nidaqmx"] = "sim"  # DESIGN.md §4: simulated is the default
+    # When the agent measures: "stationary" = back to back while the robot stands still
+    # (readings that overlap a move are dropped; thesis Fig. 8 measures between moves),
+    # "cycle" = once per supervisor/cycle tick, "continuous" = back to back always.
+    mode: Literal["stationary", "cycle", "continuous"] = "stationary"
 
     # --- statistical procedure (thesis Fig. 26, ch. 4 "Programming issues") ---------------
     # The thesis gives no counts, only that they were lowered from the test stage for speed.

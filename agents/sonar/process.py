@@ -1,0 +1,130 @@
+"""The sonar agent process: the two Polaroid channels as one abstract sensor on the bus.
+
+It measures with the Fig. 26 procedure (``procedure.py``) and publishes ``sonar/reading``
+and every ping on ``sonar/raw``. By default it measures while the robot stands still and
+drops a reading during which a move started or ended: a reading taken mid-step mixes two
+positions. On the simulated board the echo times come from the world's true pose, read
+from the simulated DAQ segment (the simulated hardware, not the agent's logic, sees it).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import msgspec
+
+from pneurob.agents.sonar.daq import make_daq
+from pneurob.agents.sonar.errors import SonarError
+from pneurob.agents.sonar.procedure import SonarProcedure
+from pneurob.blackboard import shm
+from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
+from pneurob.sim.scenario import ScenarioError, load_scenario
+
+
+class TruePose:
+    """The simulated robot's pose from the world's part of the simulated DAQ segment."""
+
+    def __init__(self, robot_id: str) -> None:
+        self.segment = shm.attach_daq(robot_id)
+
+    def __call__(self) -> tuple[float, float, float]:
+        truth = self.segment.snapshot(("truth",))["truth"]
+        return float(truth[0]), float(truth[1]), float(truth[2])
+
+
+class SonarAgent:
+    def __init__(self, rt: AgentRuntime) -> None:
+        self.rt = rt
+        cfg = rt.config
+        self.config = cfg.sonar
+        self.config.validate()
+        scenario, pose = None, None
+        if self.config.backend == "sim":
+            scenario = load_scenario(cfg.world.scenario)
+            pose = TruePose(cfg.bus.robot_id)
+        scale = rt.clock.time_scale
+
+        def now() -> float:  # nominal robot seconds
+            return time.monotonic() * scale
+
+        self.daq = make_daq(self.config, pose=pose, scenario=scenario, geometry=cfg.robot,
+                            now=now, sleep=rt.clock.sleep)
+        self.procedure = SonarProcedure.from_daq(self.config, self.daq, cfg.robot, now=now,
+                                                 sleep=rt.clock.sleep)
+        self.moving = False
+        self.moves_seen = 0
+        self.cycle_request = threading.Event()
+        self.cycle_seq = -1
+
+    def on_motion_state(self, state: MotionState) -> None:
+        self.moving = state.state in ("moving", "reflex", "recovering")
+
+    def on_result(self, _result: MoveResult) -> None:
+        self.moves_seen += 1
+        self.moving = False
+
+    def on_cycle(self, cycle: Cycle) -> None:
+        self.cycle_seq = cycle.seq
+        self.cycle_request.set()
+
+    def wanted(self) -> bool:
+        mode = self.config.mode
+        if mode == "continuous":
+            return True
+        if mode == "cycle":
+            if self.cycle_request.is_set():
+                self.cycle_request.clear()
+                return True
+            return False
+        return not self.moving
+
+    def run(self) -> None:
+        rt = self.rt
+        rt.subscribe("motion/state", self.on_motion_state)
+        rt.subscribe("motion/result", self.on_result)
+        rt.subscribe("supervisor/cycle", self.on_cycle)
+        rt.ready()
+        while not rt.stopping:
+            rt.beat()
+            if not self.wanted():
+                rt.wait(0.01)
+                continue
+            moves_before = self.moves_seen
+            result = self.procedure.measure(cycle_seq=self.cycle_seq)
+            rt.beat()
+            if self.config.mode == "stationary" and (self.moving or self.moves_seen != moves_before):
+                continue  # the robot moved while we measured: the reading mixes two places
+            stamp = time.time()  # the procedure's clock is nominal; the bus wants wall clock
+            for ping in result.pings:
+                if ping.sensor in (0, 1):
+                    rt.publish("sonar/raw", msgspec.structs.replace(ping, stamp=stamp))
+            rt.publish("sonar/reading", msgspec.structs.replace(result.reading, stamp=stamp))
+            if result.error:
+                rt.set_state("degraded", result.error)
+            elif rt.state != "running":
+                rt.set_state("running")
+
+
+def main(argv: list[str] | None = None) -> int:
+    rt = AgentRuntime("sonar", argv)
+
+    def body(rt: AgentRuntime) -> None:
+        try:
+            agent = SonarAgent(rt)
+        except (SonarError, ScenarioError, shm.ShmLayoutError) as exc:
+            rt.log.error("sonar unavailable", error=str(exc))
+            print(f"sonar: {exc}", file=sys.stderr)
+            raise SystemExit(4) from None
+        try:
+            agent.run()
+        finally:
+            agent.daq.close()
+
+    return run_agent(rt, body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
