@@ -9,3 +9,96 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """Every field has a default; cite the thesis section a constant comes from."""
 
     enabled: bool = True
+
+    # --- VISCA link (appendix C, "Communication specification") --------------------------
+    # "embedded" starts the in-process EVI-D31 emulator (sim/visca_emulator.py) and connects
+    # to it over socket://127.0.0.1:PORT; anything else is a pyserial URL or device name
+    # (/dev/ttyUSB0, COM3, socket://host:port, loop://).
+    serial_url: str = "embedded"
+    baudrate: int = 9600  # 9600 bps, 8 data bits, no parity, 1 stop bit (appendix C)
+    address: int = 1  # first camera on the daisy chain after AddressSet (appendix C)
+    ack_timeout_s: float = 0.5  # an ACK arrives within a few character times at 9600 bps
+    completion_timeout_s: float = 6.0  # a full ±100° pan at the slowest useful speed
+    inquiry_timeout_s: float = 0.5
+    reconnect_interval_s: float = 1.0  # retry period while the link is down
+
+    # --- pan/tilt head (appendix C "Pan/Tilt", ch. 4 Fig. 11) ----------------------------
+    pan_limit_deg: float = 100.0  # ±100° horizontal (appendix C; VISCA FC90h..0370h)
+    tilt_limit_deg: float = 25.0  # ±25° vertical (appendix C; VISCA FED4h..012Ch)
+    pan_max_speed_dps: float = 80.0  # max pan speed 80°/s (appendix C)
+    tilt_max_speed_dps: float = 50.0  # max tilt speed 50°/s (appendix C)
+    pan_speed_max: int = 0x18  # VISCA pan speed code 01h..18h (appendix C, Pan-tiltDrive)
+    tilt_speed_max: int = 0x14  # VISCA tilt speed code 01h..14h (appendix C, Pan-tiltDrive)
+    search_speed: int = 0x10  # pan speed code used while scanning for the target (ours)
+
+    # --- optics (appendix C "Specifications") --------------------------------------------
+    hfov_deg: float = 48.8  # horizontal angle of view at the wide end (appendix C)
+    image_width: int = 640  # capture size; the CCD has 752x585 effective pixels (appendix C)
+    image_height: int = 480
+    # Focal length in pixels; 0 = derive from hfov_deg and image_width (f = W/2 / tan(HFOV/2)).
+    focal_px: float = 0.0
+    ball_diameter_m: float = 0.24  # basketball painted red (thesis ch. 1; radius 0.12 m)
+    # Distance model d = distance_a / w_px + distance_b, fitted by `pneurob camera calibrate`
+    # (ch. 4 "Experimental results": "this measurement must be carefully calibrated").
+    # The file overrides the two coefficients and the σ model below when it exists.
+    calibration_file: str = ""
+    distance_a: float = 0.0  # 0 = f·D (the pinhole model)
+    distance_b: float = 0.0
+    sigma_distance_floor_m: float = 0.03  # calibration residual floor (ch. 4, "about 10 cm")
+    sigma_distance_rel: float = 0.02  # grows with range (ch. 4 Fig. 13)
+    sigma_width_px: float = 1.0  # blob width quantisation
+    sigma_angle_floor_deg: float = 0.5  # pan readback (0.11°/unit) and centroid noise
+
+    # --- hue classification (ch. 4 "Colour classification") ------------------------------
+    # OpenCV hue is 0..179 (degrees / 2); red wraps around 0/180.
+    hue_center: float = 0.0  # prior for red before any training
+    hue_halfwidth: float = 10.0  # prior half-width, OpenCV hue units
+    hue_halfwidth_min: float = 4.0
+    hue_halfwidth_max: float = 18.0
+    hue_adapt_rate: float = 0.05  # per-frame re-estimation weight (ch. 4: "new hue region")
+    hue_sigma_k: float = 2.5  # interval = circular mean ± k·σ of the segmented target hue
+    sat_min: int = 90  # grey/brown floor and white glare have low saturation
+    val_min: int = 35  # reject black pixels whose hue is noise
+    training_frames: int = 10  # learning phase length (ch. 4 "learning phase")
+    constants_file: str = ""  # stored "system constants" (ch. 4 "In practice"); "" = none
+
+    # --- segmentation (ch. 4 "Shape detection") ------------------------------------------
+    median_ksize: int = 3  # noise reduction
+    morph_ksize: int = 3  # opening then closing
+    min_area_px: int = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
+    max_area_frac: float = 0.45  # a blob larger than this is a red wall, not the ball
+    min_fill: float = 0.45  # area / area of the bounding circle: rejects streaks and floors
+
+    # --- window, Kalman filter and PI controller (ch. 4 "Camera control", "Window") ------
+    use_window: bool = True
+    window_scale: float = 3.0  # window side = scale · ball diameter in px + margin
+    window_margin_px: int = 24
+    kalman_q_dps2: float = 60.0  # process noise (angular acceleration, °/s²)
+    kalman_r_deg: float = 0.3  # measurement noise of the pan/tilt bearing
+    pi_kp: float = 4.0  # 1/s: pan/tilt rate per radian of error
+    pi_ki: float = 0.8  # 1/s²
+    pi_deadband_deg: float = 0.5  # no command when centred this well
+    velocity_feedforward: float = 1.0  # use the Kalman target rate (the "adaptive" part)
+    lock_frames: int = 2  # consecutive detections before "tracking"
+    lost_frames: int = 5  # consecutive misses before "lost"
+
+    # --- search procedure (ch. 2 control cycle: "search the target") ---------------------
+    search_pan_deg: list[float] = msgspec.field(
+        default_factory=lambda: [0.0, 35.0, -35.0, 70.0, -70.0, 100.0, -100.0]
+    )
+    search_tilt_deg: float = -10.0  # look slightly down: the ball lies on the floor
+    search_dwell_frames: int = 3  # frames examined at each scan position
+
+    # --- frames ---------------------------------------------------------------------------
+    frame_source: str = "sim"  # "sim", a device index ("0") or a file path / URL
+    frame_publish_hz: float = 2.0  # annotated JPEG on camera/frame at a low rate
+    jpeg_quality: int = 70
+    loop_hz: float = 25.0  # PAL frame rate (appendix C "Video Signal: PAL")
+
+    def focal_length_px(self) -> float:
+        """Focal length in pixels, from the configuration or from the field of view."""
+        import math
+
+        if self.focal_px > 0:
+            return self.focal_px
+        return (self.image_width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
