@@ -207,7 +207,7 @@ class ViscaEmulator:
         while not self._stop.is_set():
             try:
                 conn, _ = self._server.accept()
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -225,7 +225,7 @@ class ViscaEmulator:
         while link.alive and not self._stop.is_set():
             try:
                 data = link.conn.recv(256)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 break

@@ -47,6 +47,9 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     sigma_distance_floor_m: float = 0.03  # calibration residual floor (ch. 4, "about 10 cm")
     sigma_distance_rel: float = 0.02  # grows with range (ch. 4 Fig. 13)
     sigma_width_px: float = 1.0  # blob width quantisation
+    # The ball lies on the floor, so its elevation gives a second distance; when the two
+    # disagree beyond their σ, σ_distance is widened to the disagreement (ours).
+    ground_check: bool = True
     sigma_angle_floor_deg: float = 0.5  # pan readback (0.11°/unit) and centroid noise
 
     # --- hue classification (ch. 4 "Colour classification") ------------------------------
@@ -55,6 +58,7 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     hue_halfwidth: float = 10.0  # prior half-width, OpenCV hue units
     hue_halfwidth_min: float = 4.0
     hue_halfwidth_max: float = 18.0
+    hue_max_shift: float = 12.0  # learned centre may move this far from the prior (ours)
     hue_adapt_rate: float = 0.05  # per-frame re-estimation weight (ch. 4: "new hue region")
     hue_sigma_k: float = 2.5  # interval = circular mean ± k·σ of the segmented target hue
     sat_min: int = 90  # grey/brown floor and white glare have low saturation
@@ -63,11 +67,16 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     constants_file: str = ""  # stored "system constants" (ch. 4 "In practice"); "" = none
 
     # --- segmentation (ch. 4 "Shape detection") ------------------------------------------
-    median_ksize: int = 3  # noise reduction
+    blur_ksize: int = 5  # box pre-filter before the hue conversion: sensor noise scatters hue
+    median_ksize: int = 3  # noise reduction on the mask
     morph_ksize: int = 3  # opening then closing
     min_area_px: int = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
     max_area_frac: float = 0.45  # a blob larger than this is a red wall, not the ball
     min_fill: float = 0.45  # area / area of the bounding circle: rejects streaks and floors
+    min_fill_partial: float = 0.2  # a ball cut by the robot body or the image border
+    # Fit a circle to the visible outline of a cut ball instead of taking its chord: removes
+    # most of the thesis's short-range over-estimate (ch. 4 Fig. 13). Ours.
+    partial_circle_fit: bool = True
 
     # --- window, Kalman filter and PI controller (ch. 4 "Camera control", "Window") ------
     use_window: bool = True

@@ -11,6 +11,7 @@ burst of line noise costs one reply, not the link.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ class ViscaError(Exception):
     """Base of every VISCA driver error."""
 
 
-class ViscaTimeout(ViscaError):
+class ViscaTimeoutError(ViscaError):
     """No (complete) reply within the time-out."""
 
 
@@ -74,26 +75,26 @@ class ViscaSyntaxError(ViscaReplyError):
     code, meaning = 0x02, "syntax error"
 
 
-class ViscaBufferFull(ViscaReplyError):
+class ViscaBufferFullError(ViscaReplyError):
     code, meaning = 0x03, "command buffer full"
 
 
-class ViscaCancelled(ViscaReplyError):
+class ViscaCancelledError(ViscaReplyError):
     code, meaning = 0x04, "command cancelled"
 
 
-class ViscaNoSocket(ViscaReplyError):
+class ViscaNoSocketError(ViscaReplyError):
     code, meaning = 0x05, "no socket (nothing to cancel)"
 
 
-class ViscaNotExecutable(ViscaReplyError):
+class ViscaNotExecutableError(ViscaReplyError):
     code, meaning = 0x41, "command not executable"
 
 
 ERRORS: dict[int, type[ViscaReplyError]] = {
     cls.code: cls
-    for cls in (ViscaLengthError, ViscaSyntaxError, ViscaBufferFull, ViscaCancelled,
-                ViscaNoSocket, ViscaNotExecutable)
+    for cls in (ViscaLengthError, ViscaSyntaxError, ViscaBufferFullError, ViscaCancelledError,
+                ViscaNoSocketError, ViscaNotExecutableError)
 }
 
 
@@ -204,10 +205,8 @@ class ViscaCamera:
     def close(self) -> None:
         ser, self._ser = self._ser, None
         if ser is not None:
-            try:
+            with contextlib.suppress(serial.SerialException, OSError):
                 ser.close()
-            except (serial.SerialException, OSError):
-                pass
 
     def reconnect(self) -> None:
         """Close and reopen the port, then AddressSet + IF_Clear."""
@@ -251,7 +250,7 @@ class ViscaCamera:
                 # a half packet never completes: forget it so the next reply parses clean
                 self.garbage_bytes += len(self._rx)
                 self._rx.clear()
-                raise ViscaTimeout(f"no complete VISCA reply from {self.url!r}")
+                raise ViscaTimeoutError(f"no complete VISCA reply from {self.url!r}")
             try:
                 ser.timeout = min(remaining, 0.05)
                 chunk = ser.read(max(1, ser.in_waiting))
@@ -364,7 +363,7 @@ class ViscaCamera:
         while self.pending:
             try:
                 reply = self._next_reply(deadline)
-            except ViscaTimeout:
+            except ViscaTimeoutError:
                 return
             if reply.kind in ("completion", "error"):
                 self.pending.discard(reply.socket)
@@ -377,7 +376,8 @@ class ViscaCamera:
         count = None
         while count is None:
             reply = self._next_reply(deadline)
-            if reply.kind == "broadcast" and reply.payload[:1] == b"\x30" and len(reply.payload) == 2:
+            if (reply.kind == "broadcast" and reply.payload[:1] == b"\x30"
+                    and len(reply.payload) == 2):
                 count = reply.payload[1] - 1
         self._write(b"\x88\x01\x00\x01\xff")
         while True:
@@ -405,7 +405,7 @@ class ViscaCamera:
             if reply.kind == "error" and reply.socket == socket:
                 self.pending.discard(socket)
                 err = error_for(reply)
-                if isinstance(err, ViscaCancelled):
+                if isinstance(err, ViscaCancelledError):
                     return
                 raise err
             if reply.kind == "completion":
@@ -424,7 +424,8 @@ class ViscaCamera:
         try:
             dir_bytes = DIRECTIONS[direction]
         except KeyError:
-            raise ValueError(f"unknown direction {direction!r}; one of {sorted(DIRECTIONS)}") from None
+            raise ValueError(
+                f"unknown direction {direction!r}; one of {sorted(DIRECTIONS)}") from None
         self.command(b"\x01\x06\x01" + self._speeds(pan_speed, tilt_speed) + dir_bytes)
 
     def stop(self) -> None:

@@ -1,0 +1,321 @@
+"""The camera control loop without the bus: VISCA head + frame source + hue tracker + search.
+
+A process wrapper builds a :class:`CameraRig` (embedded emulator if configured, driver,
+frame source), then calls :meth:`CameraLoop.step` at ``loop_hz`` and publishes what it
+returns. All timing goes through the injected ``now``; the loop never sleeps itself.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
+
+from .config import CameraConfig
+from .frames import FrameSource, OpenCVSource, SimSource
+from .tracking import HueTracker, TrackResult, annotate
+from .visca import (
+    ViscaCamera,
+    ViscaError,
+    ViscaLinkError,
+    ViscaNotExecutableError,
+    ViscaReplyError,
+    ViscaTimeoutError,
+)
+
+
+class SearchProcedure:
+    """Scan the configured pan positions, dwelling a few frames at each (thesis Fig. 8)."""
+
+    def __init__(self, cfg: CameraConfig) -> None:
+        if not cfg.search_pan_deg:
+            raise ValueError("camera.search_pan_deg must list at least one pan position")
+        self.positions = [math.radians(p) for p in cfg.search_pan_deg]
+        self.tilt = math.radians(cfg.search_tilt_deg)
+        self.dwell = max(1, cfg.search_dwell_frames)
+        self.index = 0
+        self.frames_here = 0
+        self.scans = 0  # completed sweeps without a lock
+
+    def reset(self, start_near: float | None = None) -> None:
+        self.frames_here = 0
+        if start_near is None:
+            self.index = 0
+        else:
+            self.index = min(range(len(self.positions)),
+                             key=lambda i: abs(self.positions[i] - start_near))
+
+    @property
+    def target(self) -> tuple[float, float]:
+        return self.positions[self.index], self.tilt
+
+    def arrived(self, pan: float, tilt: float, tol: float = math.radians(1.0)) -> bool:
+        return abs(pan - self.positions[self.index]) < tol and abs(tilt - self.tilt) < tol
+
+    def advance(self) -> tuple[float, float]:
+        self.index += 1
+        self.frames_here = 0
+        if self.index >= len(self.positions):
+            self.index = 0
+            self.scans += 1
+        return self.target
+
+
+@dataclass
+class LoopOutput:
+    reading: AbstractReading
+    state: CameraState
+    result: TrackResult | None
+    frame: np.ndarray | None
+
+
+class CameraLoop:
+    """One owner thread calls :meth:`step`; ``close`` stops the head and closes the link."""
+
+    def __init__(self, cfg: CameraConfig, camera: ViscaCamera, frames: FrameSource, *,
+                 tracker: HueTracker | None = None, now: Callable[[], float] = time.monotonic,
+                 robot_turn: Callable[[], float] | None = None) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.frames = frames
+        self.tracker = tracker or HueTracker(cfg)
+        self.search = SearchProcedure(cfg)
+        self.now = now
+        self.robot_turn = robot_turn or (lambda: 0.0)
+        self.mode = "starting"  # starting | searching | tracking | link_down
+        self.link_ok = False
+        self.link_detail = ""
+        self._next_reconnect = 0.0
+        self._last_codes: tuple[int, int] | None = None
+        self._last_frame_pub = -math.inf
+        self._pan_rate = 0.0
+        self.search_started: float | None = None
+        self.locked_at: float | None = None
+        self.refused = 0  # "not executable" answers seen
+
+    # --- link -------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the link, initialise the camera and begin the search."""
+        self._connect()
+
+    def _connect(self) -> None:
+        try:
+            self.camera.close()
+            self.camera.open()
+            self.camera.initialise()
+            if not self.camera.power_on():
+                self.camera.power(True)
+            self.camera.zoom(0, wait=False)  # wide end: the tracker's 48.8° intrinsics
+            self.link_ok, self.link_detail = True, ""
+            self._begin_search(None)
+        except ViscaError as exc:
+            self._link_down(exc)
+
+    def _link_down(self, exc: Exception) -> None:
+        self.link_ok = False
+        self.link_detail = str(exc)
+        self.mode = "link_down"
+        self._last_codes = None
+        self.tracker.reset()
+        self._next_reconnect = self.now() + self.cfg.reconnect_interval_s
+        if isinstance(exc, ViscaLinkError):
+            self.camera.close()
+
+    def _begin_search(self, near: float | None) -> None:
+        self.mode = "searching"
+        self.search.reset(near)
+        self.tracker.reset()
+        self._last_codes = None
+        self.search_started = self.now()
+        self.locked_at = None
+        self._goto_scan_position()
+
+    def _goto_scan_position(self) -> None:
+        pan, tilt = self.search.target
+        self.camera.drain()
+        self.camera.point(pan, tilt, self.cfg.search_speed, self.cfg.tilt_speed_max, wait=False)
+
+    def close(self) -> None:
+        try:
+            if self.camera.is_open:
+                self.camera.stop()
+        except ViscaError:
+            pass
+        self.camera.close()
+        self.frames.close()
+
+    # --- one cycle --------------------------------------------------------------------
+    def step(self) -> LoopOutput:
+        t = self.now()
+        if self.mode == "link_down" or not self.link_ok:
+            if t >= self._next_reconnect:
+                self._connect()
+            if not self.link_ok:
+                return self._down_output(t)
+        try:
+            self.camera.drain()
+            pan, tilt = self.camera.position()
+        except ViscaError as exc:
+            if isinstance(exc, ViscaTimeoutError):
+                # one lost reply is not a dead link; report it and try again next frame
+                self.link_detail = f"position inquiry: {exc}"
+                return LoopOutput(
+                    AbstractReading(stamp=t, source="camera", valid=False, status="fault"),
+                    CameraState(stamp=t, state="lost" if self.mode == "tracking" else self.mode,
+                                link_ok=False, detail=self.link_detail), None, None)
+            self._link_down(exc)
+            return self._down_output(t)
+        frame = self.frames.read()
+        turn = self.robot_turn()
+        result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate)
+        try:
+            self._act(result, pan, tilt, t)
+        except ViscaNotExecutableError as exc:
+            self.refused += 1
+            self.link_detail = str(exc)
+            self._last_codes = None
+        except ViscaReplyError as exc:
+            self.link_detail = str(exc)
+            self._last_codes = None
+        except ViscaError as exc:
+            self._link_down(exc)
+            return self._down_output(t)
+        state = self._state(result, pan, tilt, t)
+        return LoopOutput(result.reading, state, result, frame)
+
+    def _act(self, result: TrackResult, pan: float, tilt: float, t: float) -> None:
+        if self.mode == "searching":
+            if result.locked:
+                self.mode = "tracking"
+                self.locked_at = t
+                self._drive(result.pan_rate, result.tilt_rate)
+                return
+            if self.search.arrived(pan, tilt):
+                self.search.frames_here += 1
+                if self.search.frames_here >= self.search.dwell and result.detection is None:
+                    self.search.advance()
+                    self._goto_scan_position()
+            return
+        if self.mode == "tracking":
+            if not result.locked and result.state.detail.startswith("no target") \
+                    and self.tracker.misses >= self.cfg.lost_frames:
+                self.camera.stop()
+                self._begin_search(pan)
+                return
+            self._drive(result.pan_rate, result.tilt_rate)
+
+    def _drive(self, pan_rate: float, tilt_rate: float) -> None:
+        from .units import pan_speed_code, tilt_speed_code
+
+        codes = (int(math.copysign(pan_speed_code(pan_rate), pan_rate)),
+                 int(math.copysign(tilt_speed_code(tilt_rate), tilt_rate)))
+        if codes == self._last_codes:
+            return
+        self.camera.drive_rates(pan_rate, tilt_rate)
+        self._last_codes = codes
+        self._pan_rate = pan_rate
+
+    def _state(self, result: TrackResult, pan: float, tilt: float, t: float) -> CameraState:
+        if self.mode == "searching":
+            name, detail = "searching", f"scan position {self.search.index}"
+        elif result.locked:
+            name, detail = "tracking", result.state.detail
+        else:
+            name, detail = "lost", result.state.detail
+        if self.link_detail:
+            detail = f"{detail}; {self.link_detail}" if detail else self.link_detail
+        return CameraState(stamp=t, state=name, pan=pan, tilt=tilt, link_ok=self.link_ok,
+                           detail=detail)
+
+    def _down_output(self, t: float) -> LoopOutput:
+        return LoopOutput(
+            AbstractReading(stamp=t, source="camera", valid=False, status="fault"),
+            CameraState(stamp=t, state="link_down", link_ok=False, detail=self.link_detail),
+            None, None)
+
+    # --- viewer frames ----------------------------------------------------------------
+    def frame_message(self, out: LoopOutput) -> CameraFrame | None:
+        """An annotated JPEG at most ``frame_publish_hz`` times per second."""
+        t = self.now()
+        if out.frame is None or out.result is None or self.cfg.frame_publish_hz <= 0:
+            return None
+        if t - self._last_frame_pub < 1.0 / self.cfg.frame_publish_hz:
+            return None
+        self._last_frame_pub = t
+        img = annotate(out.frame, out.result)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
+        if not ok:
+            return None
+        return CameraFrame(stamp=t, width=img.shape[1], height=img.shape[0], jpeg=buf.tobytes())
+
+
+class CameraRig:
+    """Owns the embedded emulator (if any), the driver and the frame source; closes all.
+
+    ``pose`` gives the robot's (x, y, θ) for the simulated renderer; ``scenario`` the room.
+    """
+
+    def __init__(self, cfg: CameraConfig, *, scenario=None,
+                 pose: Callable[[], tuple[float, float, float]] | None = None,
+                 now: Callable[[], float] = time.monotonic, light: float | None = None,
+                 glare: float = 0.0) -> None:
+        self.cfg = cfg
+        self.emulator = None
+        self.camera: ViscaCamera | None = None
+        self.frames: FrameSource | None = None
+        self.now = now
+        self._scenario, self._pose, self._light, self._glare = scenario, pose, light, glare
+
+    def __enter__(self) -> CameraRig:
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _open(self) -> None:
+        from pneurob.sim.camera_render import CameraRenderer, Intrinsics
+
+        cfg = self.cfg
+        url = cfg.serial_url
+        if url == "embedded":
+            from pneurob.sim.visca_emulator import ViscaEmulator
+
+            self.emulator = ViscaEmulator(now=self.now).start()
+            url = self.emulator.url
+        self.camera = ViscaCamera(url, address=cfg.address, baudrate=cfg.baudrate,
+                                  ack_timeout=cfg.ack_timeout_s,
+                                  completion_timeout=cfg.completion_timeout_s,
+                                  inquiry_timeout=cfg.inquiry_timeout_s, now=self.now)
+        if cfg.frame_source == "sim":
+            if self.emulator is None or self._scenario is None or self._pose is None:
+                raise ValueError("frame_source 'sim' needs the embedded emulator, a scenario "
+                                 "and a pose callable")
+            renderer = CameraRenderer(
+                self._scenario, Intrinsics(cfg.image_width, cfg.image_height, cfg.hfov_deg),
+                light=self._light, glare=self._glare)
+            self.frames = SimSource(renderer, self._pose, self.emulator.pan_tilt)
+        else:
+            self.frames = OpenCVSource(cfg.frame_source, cfg.image_width, cfg.image_height)
+
+    def loop(self, **kwargs) -> CameraLoop:
+        assert self.camera is not None and self.frames is not None
+        return CameraLoop(self.cfg, self.camera, self.frames, now=self.now, **kwargs)
+
+    def close(self) -> None:
+        if self.camera is not None:
+            self.camera.close()
+        if self.frames is not None:
+            self.frames.close()
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator = None
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

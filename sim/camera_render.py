@@ -1,0 +1,269 @@
+"""What the EVI-D31 would see: a simple ray-cast renderer of the simulated room.
+
+Given the scenario, the robot pose and the head's pan/tilt it draws, per pixel, the nearest of
+the walls and obstacles (extruded segments and cylinders with their heights), the brown floor,
+the shaded red ball with its specular highlight and shadow, and the robot's own body, which
+hides the lower image when the camera looks steeply down. That last effect is what makes the
+thesis's camera over-estimate the distance at short range (ch. 4 "Experimental results",
+Fig. 13): the ball is then only partly visible. Light level scales the exposure and raises the
+sensor noise; glare washes the ball out (the thesis's "blinds removed" series).
+
+Walls are ray-cast per azimuth bin rather than per pixel: vertical edges are exact to the bin
+width (0.05°), which is far below a pixel (0.076° at 640 px and 48.8°).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.sim.scenario import Scenario
+
+BGR = tuple[int, int, int]
+FLOOR_BGR: BGR = (45, 75, 120)  # brown floor (ch. 4: "the brown floor" confused in dim light)
+BALL_BGR: BGR = (30, 35, 200)  # basketball painted red
+BORDER_BGR: BGR = (185, 200, 210)
+WALL_BGR: BGR = (160, 165, 170)
+POLY_BGR: BGR = (140, 100, 70)
+CIRCLE_BGR: BGR = (70, 140, 80)
+BODY_BGR: BGR = (70, 70, 75)
+CEIL_BGR: BGR = (215, 215, 215)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 48.8  # appendix C, wide end
+
+    @property
+    def focal_px(self) -> float:
+        return (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
+
+
+class CameraRenderer:
+    """Renders BGR uint8 frames; one instance per camera, not thread-safe."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        intrinsics: Intrinsics | None = None,
+        geometry: RobotGeometry | None = None,
+        *,
+        light: float | None = None,
+        glare: float = 0.0,
+        body_top_m: float = 0.25,
+        seed: int = 0,
+        bin_deg: float = 0.05,
+        layers: int = 3,
+    ) -> None:
+        self.scenario = scenario
+        self.k = intrinsics or Intrinsics()
+        self.geometry = geometry or RobotGeometry()
+        self.light = scenario.light if light is None else light
+        self.glare = glare
+        self.body_top_m = body_top_m  # top of the robot body below the camera stand (ch. 2)
+        self.bin = math.radians(bin_deg)
+        self.layers = layers
+        self.rng = np.random.default_rng(seed)
+        w, h = self.k.width, self.k.height
+        u, v = np.meshgrid(np.arange(w, dtype=np.float32) + 0.5,
+                           np.arange(h, dtype=np.float32) + 0.5)
+        f = self.k.focal_px
+        self._fwd = np.full((h, w), f, np.float32)
+        self._left = (w / 2 - u).astype(np.float32)
+        self._up = (h / 2 - v).astype(np.float32)
+        self._noise = self.rng.standard_normal((4, h, w, 3)).astype(np.float32)
+        self._frame_no = 0
+        self._build_world()
+
+    def _build_world(self) -> None:
+        s = self.scenario
+        segs, cols = [], []
+        n_border = 4 * 4
+        for i, row in enumerate(s.segments()):
+            segs.append(row)
+            if i < n_border:
+                cols.append(BORDER_BGR)
+            elif i < n_border + 4 * len(s.walls):
+                cols.append(WALL_BGR)
+            else:
+                cols.append(POLY_BGR)
+        self._segs = np.asarray(segs, float).reshape(-1, 5)
+        self._circ = s.circle_array()
+        cols += [CIRCLE_BGR] * len(self._circ)
+        self._colors = np.asarray(cols, np.float32).reshape(-1, 3)
+
+    # --- ray casting per azimuth bin -----------------------------------------------------
+    def _cast(self, ox: float, oy: float, az: np.ndarray):
+        """Nearest ``layers`` hits per azimuth: distance, height, shade, object index."""
+        dx, dy = np.cos(az)[:, None], np.sin(az)[:, None]
+        parts_t, parts_shade = [], []
+        if len(self._segs):
+            x0, y0, x1, y1 = (self._segs[:, i][None, :] for i in range(4))
+            ex, ey = x1 - x0, y1 - y0
+            den = dx * ey - dy * ex
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((x0 - ox) * ey - (y0 - oy) * ex) / den
+                uu = ((x0 - ox) * dy - (y0 - oy) * dx) / den
+            ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (uu >= 0) & (uu <= 1)
+            parts_t.append(np.where(ok, t, np.inf))
+            parts_shade.append(np.abs(den) / np.hypot(ex, ey))
+        if len(self._circ):
+            cx, cy, r = (self._circ[:, i][None, :] for i in range(3))
+            fx, fy = ox - cx, oy - cy
+            b = fx * dx + fy * dy
+            c = fx * fx + fy * fy - r * r
+            disc = b * b - c
+            with np.errstate(invalid="ignore"):
+                t = -b - np.sqrt(disc)
+            ok = (disc >= 0) & (t > 1e-6)
+            t = np.where(ok, t, np.inf)
+            hx, hy = ox + t * dx - cx, oy + t * dy - cy
+            with np.errstate(invalid="ignore"):
+                shade = np.abs(hx * dx + hy * dy) / r
+            parts_t.append(t)
+            parts_shade.append(np.nan_to_num(shade))
+        T = np.concatenate(parts_t, axis=1)
+        SH = np.concatenate(parts_shade, axis=1)
+        heights = np.concatenate([self._segs[:, 4], self._circ[:, 3]]) if len(self._circ) \
+            else self._segs[:, 4]
+        k = min(self.layers, T.shape[1])
+        idx = np.argsort(T, axis=1)[:, :k]
+        rows = np.arange(T.shape[0])[:, None]
+        return T[rows, idx], heights[idx], SH[rows, idx], idx
+
+    # --- frame ------------------------------------------------------------------------
+    def render(self, pose: tuple[float, float, float], pan: float, tilt: float) -> np.ndarray:
+        """BGR frame for robot pose (x, y, θ) and head pan/tilt (robot frame, radians)."""
+        px, py, theta = pose
+        h = self.geometry.camera_height_m
+        yaw = theta + pan
+        ct, st = math.cos(tilt), math.sin(tilt)
+        fwd2 = self._fwd * ct - self._up * st
+        up2 = self._fwd * st + self._up * ct
+        cy_, sy_ = math.cos(yaw), math.sin(yaw)
+        X = fwd2 * cy_ - self._left * sy_
+        Y = fwd2 * sy_ + self._left * cy_
+        Z = up2
+        hn = np.sqrt(X * X + Y * Y)
+        tan_el = Z / hn
+        az = np.arctan2(Y, X)
+        # azimuth relative to yaw keeps the bins contiguous across ±π
+        rel = np.mod(az - yaw + math.pi, 2 * math.pi) - math.pi
+        lo = float(rel.min())
+        nb = int((float(rel.max()) - lo) / self.bin) + 2
+        bins = np.minimum(((rel - lo) / self.bin).astype(np.int32), nb - 1)
+        T, H, SH, IDX = self._cast(px, py, yaw + lo + (np.arange(nb) + 0.5) * self.bin)
+
+        img = np.empty(tan_el.shape + (3,), np.float32)
+        img[:] = CEIL_BGR
+        dist = np.full(tan_el.shape, np.inf, np.float32)  # horizontal distance of the surface
+        # floor
+        floor = tan_el < 0
+        with np.errstate(divide="ignore"):
+            fd = np.where(floor, h / np.maximum(-tan_el, 1e-6), 1e4)
+        fx = px + fd * X / hn
+        fy = py + fd * Y / hn
+        plank = 0.92 + 0.08 * np.sin(np.nan_to_num(fx) * 25.0)
+        b = self.scenario.ball
+        shadow = np.hypot(np.nan_to_num(fx) - b.x, np.nan_to_num(fy) - b.y) < b.radius * 0.9
+        fshade = np.where(shadow, 0.45, plank).astype(np.float32)
+        fl = floor
+        img[fl] = np.asarray(FLOOR_BGR, np.float32) * fshade[fl][:, None]
+        dist[fl] = fd[fl]
+        # walls and obstacles, nearest covering layer wins: paint far to near
+        for k in range(T.shape[1] - 1, -1, -1):
+            d = T[bins, k]
+            top = (H[bins, k] - h) / d
+            bottom = -h / d
+            cover = np.isfinite(d) & (tan_el >= bottom) & (tan_el <= top) & (d < dist)
+            col = self._colors[IDX[bins, k]] * (0.55 + 0.45 * SH[bins, k])[..., None]
+            img[cover] = col[cover]
+            dist[cover] = d[cover]
+        self._draw_ball(img, dist, X, Y, Z, (px, py, h))
+        self._draw_body(img, tan_el, X, Y, hn, (px, py, theta, h))
+        return self._expose(img)
+
+    def _draw_ball(self, img, dist, X, Y, Z, origin) -> None:
+        ox, oy, oz = origin
+        b = self.scenario.ball
+        cx, cy, cz = b.x - ox, b.y - oy, b.radius - oz
+        n = np.sqrt(X * X + Y * Y + Z * Z)
+        # bounding box: pixels whose ray passes within the radius (angular test)
+        dd = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if dd <= b.radius:
+            return
+        cosang = (X * cx + Y * cy + Z * cz) / (n * dd)
+        lim = math.cos(math.asin(min(1.0, b.radius / dd)))
+        mask = cosang >= lim
+        if not mask.any():
+            return
+        Dx, Dy, Dz = X[mask] / n[mask], Y[mask] / n[mask], Z[mask] / n[mask]
+        bb = Dx * cx + Dy * cy + Dz * cz
+        disc = bb * bb - (dd * dd - b.radius ** 2)
+        t = bb - np.sqrt(np.maximum(disc, 0))
+        hdist = t * np.sqrt(Dx * Dx + Dy * Dy)
+        vis = (disc >= 0) & (hdist < dist[mask])
+        nx, ny, nz = (Dx * t - cx) / b.radius, (Dy * t - cy) / b.radius, (Dz * t - cz) / b.radius
+        L = np.array([0.3, 0.2, 0.93])  # ceiling light, slightly in front
+        lam = np.clip(nx * L[0] + ny * L[1] + nz * L[2], 0, 1)
+        shade = 0.35 + 0.75 * lam
+        rdot = 2 * (nx * L[0] + ny * L[1] + nz * L[2])
+        rx, ry, rz = rdot * nx - L[0], rdot * ny - L[1], rdot * nz - L[2]
+        spec = np.clip(-(rx * Dx + ry * Dy + rz * Dz), 0, 1) ** 30 * (0.25 + 2.5 * self.glare)
+        col = np.asarray(BALL_BGR, np.float32)[None, :] * shade[:, None] + 255 * spec[:, None]
+        sub = img[mask]
+        sub[vis] = col[vis]
+        img[mask] = sub
+        dsub = dist[mask]
+        dsub[vis] = hdist[vis]
+        dist[mask] = dsub
+
+    def _draw_body(self, img, tan_el, X, Y, hn, pose) -> None:
+        """The robot's own body top, seen when the camera looks steeply down."""
+        px, py, theta, h = pose
+        g = self.geometry
+        down = tan_el < 0
+        s = np.where(down, (h - self.body_top_m) / np.maximum(-tan_el, 1e-6), 1e4)
+        wx, wy = s * X / hn, s * Y / hn
+        c, si = math.cos(theta), math.sin(theta)
+        rx, ry = wx * c + wy * si, -wx * si + wy * c
+        body = down & (rx <= g.body_front_m) & (rx >= -g.body_rear_m) \
+            & (np.abs(ry) <= g.body_width_m / 2)
+        img[body] = BODY_BGR
+
+    def _expose(self, img: np.ndarray) -> np.ndarray:
+        """Auto exposure compensates part of the light level; gain raises the noise."""
+        light = max(0.02, self.light)
+        gain = light ** 0.6
+        out = img * gain
+        if self.glare > 0:
+            out = out * (1 - 0.3 * self.glare) + 255 * 0.3 * self.glare  # veiling glare
+        sigma = 2.0 + 8.0 * max(0.0, 1.0 - light)
+        self._frame_no += 1
+        noise = self._noise[self._frame_no % len(self._noise)]
+        out = out + noise * sigma
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,
+              tilt: float | None = None) -> np.ndarray:
+    """A view with the ball straight ahead at ``distance`` (horizontal, from the socle).
+
+    Used by calibration and benchmarks: the robot is placed on the line through the ball.
+    The head is tilted to centre the ball unless ``tilt`` is given.
+    """
+    b = renderer.scenario.ball
+    x = b.x - distance * math.cos(bearing)
+    y = b.y - distance * math.sin(bearing)
+    h = renderer.geometry.camera_height_m
+    if tilt is None:
+        tilt = max(-math.radians(25), math.atan2(b.radius - h, distance))
+    return renderer.render((x, y, bearing), 0.0, tilt)
+
+
+PoseFn = Callable[[], tuple[float, float, float]]
