@@ -189,6 +189,14 @@ class ViscaEmulator:
         if link.thread is not threading.current_thread():
             link.thread.join(timeout=2.0)
 
+    def abort(self, socket_no: int) -> None:
+        """Fault hook: the camera cancels a running command and says so (z0 6y 04 FF)."""
+        with self._lock:
+            replies = self._cancel(socket_no)
+        link = self._link
+        if link is not None and replies and replies[0][2] == 0x04:
+            self._send(link, replies[0])
+
     # --- shared state -----------------------------------------------------------------
     def state(self) -> HeadState:
         with self._lock:

@@ -305,7 +305,13 @@ class ViscaCamera:
 
     def command(self, body: bytes, *, wait: bool = True, timeout: float | None = None) -> int:
         """Send a command; return its socket once ACKed (and completed when ``wait``)."""
-        self._write(self._packet(body))
+        return self.command_packet(self._packet(body), wait=wait, timeout=timeout)
+
+    def command_packet(self, packet: bytes, *, wait: bool = True,
+                       timeout: float | None = None) -> int:
+        """Like :meth:`command` for a complete packet (header to FF), sent as it is."""
+        body = packet[1:-1]
+        self._write(packet)
         deadline = self.now() + self.ack_timeout
         while True:
             reply = self._next_reply(deadline)
