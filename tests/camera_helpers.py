@@ -19,8 +19,8 @@ def cluttered_background(w: int, h: int, seed: int = 1) -> np.ndarray:
         c = palette[rng.integers(len(palette))]
         x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
         if rng.random() < 0.6:
-            cv2.rectangle(img, (x, y), (x + int(rng.integers(10, 80)), y + int(rng.integers(10, 80))),
-                          c, -1)
+            x1, y1 = x + int(rng.integers(10, 80)), y + int(rng.integers(10, 80))
+            cv2.rectangle(img, (x, y), (x1, y1), c, -1)
         else:
             cv2.circle(img, (x, y), int(rng.integers(5, 30)), c, -1)
     noise = rng.normal(0, 4, img.shape)

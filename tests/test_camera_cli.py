@@ -9,7 +9,6 @@ import tomllib
 
 import pytest
 from camera_helpers import write_video
-
 from pneurob.agents.camera import cli
 
 

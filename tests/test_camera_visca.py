@@ -7,7 +7,6 @@ import threading
 import time
 
 import pytest
-
 from pneurob.agents.camera import units
 from pneurob.agents.camera.visca import (
     ERRORS,
@@ -273,10 +272,9 @@ def test_unopenable_port_is_link_error():
 
 
 def test_loop_url_times_out_cleanly():
-    with ViscaCamera("loop://", inquiry_timeout=0.1) as cam:
-        # loop:// echoes our own packet: it is a command header, never a reply from camera 1
-        with pytest.raises(ViscaTimeoutError):
-            cam.position_units()
+    # loop:// echoes our own packet: a command header, never a reply from camera 1
+    with ViscaCamera("loop://", inquiry_timeout=0.1) as cam, pytest.raises(ViscaTimeoutError):
+        cam.position_units()
 
 
 def test_emulator_threads_and_socket_cleaned(emu):

@@ -12,7 +12,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import Ball, Scenario, StartPose
 
@@ -51,7 +50,7 @@ def fit(samples: Iterable[tuple[float, float]], cfg: CameraConfig) -> DistanceMo
     """Least squares of slant = a·(1/wn) + b over (angular width, true slant) pairs."""
     pts = [(wn, s) for wn, s in samples if wn > 0]
     if len(pts) < 3:
-        raise TrackerError(f"calibration needs at least 3 views with the ball found, got {len(pts)}")
+        raise TrackerError(f"calibration needs 3 views with the ball found, got {len(pts)}")
     x = np.array([1 / wn for wn, _ in pts])
     y = np.array([s for _, s in pts])
     A = np.column_stack([x, np.ones_like(x)])

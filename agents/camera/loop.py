@@ -97,6 +97,7 @@ class CameraLoop:
         self.search_started: float | None = None
         self.locked_at: float | None = None
         self.refused = 0  # "not executable" answers seen
+        self._scan_pending = False
 
     # --- link -------------------------------------------------------------------------
     def start(self) -> None:
@@ -136,9 +137,18 @@ class CameraLoop:
         self._goto_scan_position()
 
     def _goto_scan_position(self) -> None:
+        """Head to the current scan position; a refusal is retried on the next step."""
         pan, tilt = self.search.target
         self.camera.drain()
-        self.camera.point(pan, tilt, self.cfg.search_speed, self.cfg.tilt_speed_max, wait=False)
+        try:
+            self.camera.point(pan, tilt, self.cfg.search_speed, self.cfg.tilt_speed_max,
+                              wait=False)
+            self._scan_pending = False
+            self.link_detail = ""
+        except ViscaReplyError as exc:
+            self._scan_pending = True
+            self.refused += isinstance(exc, ViscaNotExecutableError)
+            self.link_detail = str(exc)
 
     def close(self) -> None:
         try:
@@ -175,6 +185,8 @@ class CameraLoop:
         result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate)
         try:
             self._act(result, pan, tilt, t)
+            if self.mode == "tracking" and not self._scan_pending:
+                self.link_detail = ""
         except ViscaNotExecutableError as exc:
             self.refused += 1
             self.link_detail = str(exc)
@@ -190,6 +202,9 @@ class CameraLoop:
 
     def _act(self, result: TrackResult, pan: float, tilt: float, t: float) -> None:
         if self.mode == "searching":
+            if self._scan_pending and not result.locked:
+                self._goto_scan_position()
+                return
             if result.locked:
                 self.mode = "tracking"
                 self.locked_at = t

@@ -139,8 +139,9 @@ class BallDetector:
         roi = frame[y0:y1, x0:x1]
         if roi.size == 0:
             return None
-        if self.cfg.blur_ksize > 1:
-            roi = cv2.blur(roi, (self.cfg.blur_ksize, self.cfg.blur_ksize))
+        k = round(self.cfg.blur_ksize * W / self.cfg.image_width)  # same blur in angle
+        if k > 1:
+            roi = cv2.blur(roi, (k, k))
         hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
         mask = self.hue.classify(hsv)
         if self.cfg.median_ksize > 1:
@@ -337,13 +338,18 @@ class HueTracker:
         if self.hits >= self.cfg.lock_frames:
             self.locked = True
         self._maybe_save()
-        slant = self.distance.slant(2 * det.radius, f)
+        # an off-axis sphere images as an ellipse ~1/cos θ wider and 1/cos² θ longer
+        cos_off = f / math.sqrt(f * f + (det.u - W / 2) ** 2 + (det.v - H / 2) ** 2)
+        width = 2 * det.radius * cos_off ** 1.5
+        slant = self.distance.slant(width, f)
         dist = slant * math.cos(el)
         pr, tr = self._control(pan, tilt, dt)
         sig_a = math.sqrt(math.radians(self.cfg.sigma_angle_floor_deg) ** 2
                           + (1.0 / f) ** 2 + (abs(head_rate) * dt) ** 2
                           + ((det.radius / f) if det.partial else 0.0) ** 2)
-        sig_d = self.distance.sigma(dist, 2 * det.radius, det.partial)
+        sig_d = self.distance.sigma(dist, width, det.partial)
+        trained = min(1.0, self.hue.samples / max(1, self.cfg.training_frames))
+        sig_d *= 1.0 + 4.0 * (1.0 - trained)  # the hue interval is still being learned
         if self.cfg.ground_check and el < -0.02:
             drop = self.geometry_height - self.cfg.ball_diameter_m / 2
             d_ground = drop / math.tan(-el)
