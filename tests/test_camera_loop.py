@@ -6,7 +6,6 @@ import math
 import time
 
 import pytest
-
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import CameraLoop, CameraRig
 from pneurob.agents.camera.visca import ViscaCamera
@@ -139,19 +138,21 @@ def test_no_frames_and_not_executable_are_reported():
         emu.faults.not_executable = True
         loop = CameraLoop(CFG, ViscaCamera(emu.url), frames)
         loop.start()
-        assert loop.mode == "searching" and loop.refused == 1
+        assert loop.mode == "searching" and loop.refused == 2  # zoom and first scan
         for _ in range(3):
             out = loop.step()
             assert out.state.state == "searching" and "not executable" in out.state.detail
             assert not out.reading.valid
-        assert loop.refused == 4
+        assert loop.refused == 5
         emu.faults.not_executable = False
         out = loop.step()
         assert "not executable" not in out.state.detail
         assert not loop._scan_pending
-        for _ in range(6):  # dwell at 0°, then on to the next scan position (35° left)
+        for _ in range(60):  # reach 0°/-10°, dwell, then on to the next position (35° left)
             loop.step()
-        time.sleep(0.3)
+            time.sleep(0.02)
+            if emu.state().pan_units < -100:
+                break
         assert emu.state().pan_units < -100
         loop.close()
         assert frames.closed

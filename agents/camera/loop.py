@@ -109,10 +109,14 @@ class CameraLoop:
             self.camera.close()
             self.camera.open()
             self.camera.initialise()
-            if not self.camera.power_on():
-                self.camera.power(True)
-            self.camera.zoom(0, wait=False)  # wide end: the tracker's 48.8° intrinsics
             self.link_ok, self.link_detail = True, ""
+            try:
+                if not self.camera.power_on():
+                    self.camera.power(True)
+                self.camera.zoom(0, wait=False)  # wide end: the tracker's 48.8° intrinsics
+            except ViscaReplyError as exc:  # the camera answers but refuses: link is up
+                self.refused += isinstance(exc, ViscaNotExecutableError)
+                self.link_detail = str(exc)
             self._begin_search(None)
         except ViscaError as exc:
             self._link_down(exc)
