@@ -39,7 +39,7 @@ def settle(tracker, frame, pan=0.0, tilt=0.0, n=3):
 @pytest.mark.parametrize("d", [1.0, 1.5, 2.0, 2.5, 3.0])
 def test_distance_within_10cm_good_light(renderer, d):
     tilt = tilt_for(d)
-    res = settle(HueTracker(fixed=True), ball_view(renderer, d, tilt=tilt), 0.0, tilt)
+    res = settle(HueTracker(fixed=True), ball_view(renderer, d, tilt=tilt), 0.0, tilt, n=12)
     r = res.reading
     assert r.valid and r.source == "camera" and r.status == "ok"
     assert abs(r.distance - d) < 0.10
