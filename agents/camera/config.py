@@ -58,7 +58,9 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     hue_halfwidth: float = 10.0  # prior half-width, OpenCV hue units
     hue_halfwidth_min: float = 4.0
     hue_halfwidth_max: float = 18.0
-    hue_max_shift: float = 12.0  # learned centre may move this far from the prior (ours)
+    # The learned centre may move this far from the prior: the brown floor sits ~12 units
+    # away and must not capture the interval in dim light (ch. 4 "Experimental results").
+    hue_max_shift: float = 8.0
     hue_adapt_rate: float = 0.05  # per-frame re-estimation weight (ch. 4: "new hue region")
     hue_sigma_k: float = 2.5  # interval = circular mean ± k·σ of the segmented target hue
     sat_min: int = 90  # grey/brown floor and white glare have low saturation
@@ -73,6 +75,9 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     min_area_px: int = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
     max_area_frac: float = 0.45  # a blob larger than this is a red wall, not the ball
     min_fill: float = 0.45  # area / area of the bounding circle: rejects streaks and floors
+    # Nearest possible ball: the robot's front (RobotGeometry.body_front_m); a blob larger
+    # than the ball would look from there is not the ball.
+    min_range_m: float = 0.36
     min_fill_partial: float = 0.2  # a ball cut by the robot body or the image border
     # Fit a circle to the visible outline of a cut ball instead of taking its chord: removes
     # most of the thesis's short-range over-estimate (ch. 4 Fig. 13). Ours.

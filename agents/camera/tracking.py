@@ -125,9 +125,10 @@ class Detection:
 class BallDetector:
     """Hue classification, noise reduction, morphology and blob choice on one window."""
 
-    def __init__(self, cfg: CameraConfig, hue: HueModel) -> None:
+    def __init__(self, cfg: CameraConfig, hue: HueModel, camera_height_m: float = 0.45) -> None:
         self.cfg = cfg
         self.hue = hue
+        self.camera_height_m = camera_height_m
         k = max(1, cfg.morph_ksize)
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
 
@@ -190,6 +191,11 @@ class BallDetector:
             m = cv2.moments(comp, binaryImage=True)
             u = bx + x0 + m["m10"] / m["m00"] + 0.5
             v = by + y0 + m["m01"] / m["m00"] + 0.5
+        f = self.cfg.focal_length_px() * W / self.cfg.image_width
+        drop = self.camera_height_m - self.cfg.ball_diameter_m / 2
+        nearest = math.hypot(self.cfg.min_range_m, drop)
+        if radius > 1.2 * f * self.cfg.ball_diameter_m / (2 * nearest):
+            return None  # bigger than the ball can look: a red wall or the floor
         fill = min(1.0, area / (math.pi * radius * radius))
         if learn and not partial and fill > 0.7:
             sel = hsv[by:by + bh, bx:bx + bw, 0][comp.astype(bool)]
@@ -263,7 +269,7 @@ class HueTracker:
                                    prior_center=c.hue_center, max_shift=c.hue_max_shift)
         if hue is None and c.constants_file and Path(c.constants_file).is_file():
             self.hue.load(c.constants_file)
-        self.detector = BallDetector(c, self.hue)
+        self.detector = BallDetector(c, self.hue, camera_height_m)
         self.distance = distance_model or DistanceModel.from_config(c)
         self.geometry_height = camera_height_m
         self.kf = BearingKalman(math.radians(c.kalman_q_dps2), math.radians(c.kalman_r_deg))
@@ -350,13 +356,22 @@ class HueTracker:
         sig_d = self.distance.sigma(dist, width, det.partial)
         trained = min(1.0, self.hue.samples / max(1, self.cfg.training_frames))
         sig_d *= 1.0 + 4.0 * (1.0 - trained)  # the hue interval is still being learned
+        consistent = True
         if self.cfg.ground_check and el < -0.02:
             drop = self.geometry_height - self.cfg.ball_diameter_m / 2
             d_ground = drop / math.tan(-el)
             sig_g = drop / math.sin(el) ** 2 * sig_a
             gap = abs(d_ground - dist)
-            if gap > 3 * math.hypot(sig_d, sig_g):
+            base = math.hypot(sig_d, sig_g)
+            if gap > 3 * base:
+                # wildly apart: the blob is not the ball alone (floor, red clutter)
+                consistent = gap < 0.5 * min(dist, d_ground) + 3 * base
                 sig_d = max(sig_d, gap)
+        if not consistent:
+            reading = AbstractReading(stamp=now, source="camera", valid=False, status="invalid")
+            state = CameraState(stamp=now, state="tracking" if self.locked else "searching",
+                                pan=pan, tilt=tilt, detail="size and elevation disagree")
+            return TrackResult(reading, state, det, pr, tr, window, self.locked, slant)
         if self.locked and math.isfinite(dist) and dist > 0 and math.isfinite(sig_d):
             reading = AbstractReading(
                 stamp=now, source="camera", valid=True, status="ok", distance=dist,
