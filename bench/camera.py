@@ -15,6 +15,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
 from pneurob.agents.camera.calibrate import calibrate_sim, range_scenario  # noqa: E402
 from pneurob.agents.camera.config import CameraConfig  # noqa: E402
 from pneurob.agents.camera.loop import CameraRig  # noqa: E402

@@ -50,7 +50,7 @@ class AgentSpec(_Table):
 
 
 def _default_agents() -> dict[str, AgentSpec]:
-    wired = ("world", "motion", "sonar", "fusion")
+    wired = ("world", "motion", "sonar", "camera", "fusion")
     return {name: AgentSpec(enabled=name in wired)
             for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
 
@@ -141,7 +141,10 @@ class Config(_Table):
     world: WorldConfig = msgspec.field(default_factory=WorldConfig)
     log: LogConfig = msgspec.field(default_factory=LogConfig)
     sonar: SonarConfig = msgspec.field(default_factory=SonarConfig)
-    camera: CameraConfig = msgspec.field(default_factory=CameraConfig)
+    # 320x240 keeps the simulated renderer affordable on 2 cores; a real capture card can
+    # take the camera module's own default of 640x480.
+    camera: CameraConfig = msgspec.field(
+        default_factory=lambda: CameraConfig(image_width=320, image_height=240))
     fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
 

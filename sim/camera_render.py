@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import Scenario
 

@@ -9,6 +9,7 @@ import tomllib
 
 import pytest
 from camera_helpers import write_video
+
 from pneurob.agents.camera import cli
 
 

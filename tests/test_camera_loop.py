@@ -6,6 +6,7 @@ import math
 import time
 
 import pytest
+
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import CameraLoop, CameraRig
 from pneurob.agents.camera.visca import ViscaCamera

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from camera_helpers import cluttered_background, draw_ball
+
 from pneurob.agents.camera.calibrate import range_scenario
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.hue import HueModel, HueModelError, circular_stats, hue_distance

@@ -7,6 +7,7 @@ import threading
 import time
 
 import pytest
+
 from pneurob.agents.camera import units
 from pneurob.agents.camera.visca import (
     ERRORS,

@@ -12,6 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import Ball, Scenario, StartPose
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
 
 from .config import CameraConfig
