@@ -9,6 +9,7 @@ import sys
 from pneurob.blackboard.config import ConfigError
 from pneurob.cli.client import NoSupervisorError, fail
 from pneurob.cli.operator import register as register_operator
+from pneurob.cli.recording import register as register_recording
 
 # Agent command groups register themselves if their module is present.
 _AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli")
@@ -18,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pneurob", description="pneurob robot tools")
     sub = parser.add_subparsers(dest="command", required=True)
     register_operator(sub)
+    register_recording(sub)
     for module_name in _AGENT_CLIS:
         try:
             module = importlib.import_module(module_name)

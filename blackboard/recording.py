@@ -1,0 +1,123 @@
+"""Record bus traffic to MCAP and read it back, salvaging files cut short.
+
+Each key becomes an MCAP channel whose schema is the key's msgspec type exported as JSON
+Schema, so a recording documents itself. Chunks are kept small: a recorder killed before
+``finish()`` leaves a file whose summary is missing; ``read_messages`` then falls back to
+``StreamReader``, which recovers every message up to the last complete chunk (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from pneurob.blackboard.schemas import SCHEMAS
+
+CHUNK_BYTES = 64 * 1024
+
+
+class RecordingError(RuntimeError):
+    """A file that is not a pneurob recording, or cannot be read at all."""
+
+
+@dataclass(frozen=True)
+class Recorded:
+    key: str
+    log_time_ns: int
+    data: bytes
+
+
+class Recorder:
+    """Thread-safe MCAP writer: one channel per relative key."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._handle = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        self._writer = Writer(self._handle, chunk_size=CHUNK_BYTES,
+                              compression=CompressionType.NONE)
+        self._writer.start(profile="pneurob", library="pneurob")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.count = 0
+
+    def _channel(self, key: str) -> int:
+        channel = self._channels.get(key)
+        if channel is not None:
+            return channel
+        schema_type = SCHEMAS.get(key)
+        name = schema_type.__name__ if schema_type else "raw"
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            data = msgspec.json.encode(msgspec.json.schema(schema_type)) if schema_type else b""
+            schema_id = self._writer.register_schema(name, "jsonschema" if data else "", data)
+            self._schemas[name] = schema_id
+        channel = self._writer.register_channel(key, "json", schema_id)
+        self._channels[key] = channel
+        return channel
+
+    def add(self, key: str, data: bytes, log_time_ns: int) -> None:
+        with self._lock:
+            channel = self._channel(key)
+            self._writer.add_message(channel, log_time_ns, data, log_time_ns)
+            self.count += 1
+
+    def finish(self) -> None:
+        with self._lock:
+            self._writer.finish()
+            self._handle.close()
+
+
+def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None) -> bool:
+    if patterns and not any(fnmatch.fnmatchcase(key, p) for p in patterns):
+        return False
+    return not (excludes and any(fnmatch.fnmatchcase(key, p) for p in excludes))
+
+
+def read_messages(path: str | Path, keys: list[str] | None = None,
+                  exclude: list[str] | None = None) -> Iterator[Recorded]:
+    """Messages in log-time order; a truncated file yields what its closed chunks hold."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            reader = make_reader(handle)
+            summary = reader.get_summary()
+            if summary is None:
+                raise McapError("no summary")
+            items = [Recorded(ch.topic, msg.log_time, msg.data)
+                     for _, ch, msg in reader.iter_messages(log_time_order=True)
+                     if _matches(ch.topic, keys, exclude)]
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
+    except Exception:
+        items = list(_salvage(path, keys, exclude))
+    yield from items
+
+
+def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> Iterator[Recorded]:
+    channels: dict[int, str] = {}
+    out: list[Recorded] = []
+    try:
+        with open(path, "rb") as handle:
+            for record in StreamReader(handle).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic is not None and _matches(topic, keys, exclude):
+                        out.append(Recorded(topic, record.log_time, record.data))
+    except Exception as exc:
+        if not out and not channels:
+            raise RecordingError(f"{path}: not an MCAP recording ({exc})") from None
+    out.sort(key=lambda r: r.log_time_ns)
+    yield from out

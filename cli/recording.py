@@ -1,0 +1,89 @@
+"""``pneurob record`` and ``pneurob replay``: run one agent alone against a recorded session.
+
+Replay publishes the recorded payloads on the same relative keys, with their original
+spacing (optionally sped up), to any robot id and port. ``--router`` opens a router of its
+own, so an agent can be started against the replay with no supervisor at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+import time
+
+from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
+from pneurob.cli.client import connect, fail
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    bus = connect(config)
+    recorder = Recorder(args.out)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+
+    def on_raw(key: str, payload: bytes) -> None:
+        if not stop.is_set():
+            recorder.add(key, payload, time.time_ns())
+
+    try:
+        for pattern in args.keys or ["**"]:
+            bus.subscribe_raw(pattern, on_raw)
+        stop.wait(args.duration if args.duration else None)
+    finally:
+        stop.set()
+        bus.close()
+        recorder.finish()
+    print(f"recorded {recorder.count} messages to {args.out}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    if args.speed <= 0:
+        return fail("pneurob replay: --speed must be > 0", 2)
+    config = config_from_args(args)
+    try:
+        messages = list(read_messages(args.file, args.keys, args.exclude))
+    except RecordingError as exc:
+        return fail(f"pneurob replay: {exc}", 2)
+    if not messages:
+        return fail("pneurob replay: no message matches", 1)
+    bus = Bus(config.bus, mode="router") if args.router else connect(config)
+    try:
+        time.sleep(args.wait)
+        start_wall, start_log = time.monotonic(), messages[0].log_time_ns
+        for m in messages:
+            due = start_wall + (m.log_time_ns - start_log) / 1e9 / args.speed
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            bus.put_raw(m.key, m.data)
+        time.sleep(0.1)
+    finally:
+        bus.close()
+    print(f"replayed {len(messages)} messages from {args.file}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    record = sub.add_parser("record", help="record keys of a running robot to an MCAP file")
+    record.add_argument("out", help="output .mcap file")
+    record.add_argument("--keys", nargs="*", help="key expressions (default: everything)")
+    record.add_argument("--duration", type=float, default=None, help="seconds (default: until ^C)")
+    record.set_defaults(handler=cmd_record)
+    replay = sub.add_parser("replay", help="publish a recording again, whole or filtered")
+    replay.add_argument("file")
+    replay.add_argument("--keys", nargs="*", help="only these keys (glob patterns)")
+    replay.add_argument("--exclude", nargs="*", help="leave these keys out (glob patterns)")
+    replay.add_argument("--speed", type=float, default=1.0)
+    replay.add_argument("--router", action="store_true",
+                        help="open a router on the port (no supervisor running)")
+    replay.add_argument("--wait", type=float, default=0.5,
+                        help="seconds to let subscribers connect before the first message")
+    replay.set_defaults(handler=cmd_replay)
+    for p in (record, replay):
+        common_arguments(p)
