@@ -211,7 +211,7 @@ class PlannerMap(Message):
 Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 
 
-class MoveResult(Message):
+class MoveResult(Message, kw_only=True):
     """What became of one move: odometry (intended displacement) and bumper history."""
 
     seq: int

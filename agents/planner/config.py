@@ -1,6 +1,17 @@
-"""Configuration of the planner agent (the [planner] table of pneurob.toml)."""
+"""Configuration of the planner agent (the [planner] table of pneurob.toml).
+
+Interpretation of the thesis's obstacle growth (ch. 6, "Grid parameters"): the smallest
+door is w = 2·s + d_robot + d_security = 2·2 cm + 30 cm + 15 cm ≈ 50 cm. Read as the
+classic "grow every obstacle, then plan for a point robot" rule (appendix D, vertex-graph
+and grid navigation), a door of width w stays passable for a point when each side is
+grown by (d_robot + d_security)/2 = 22.5 cm: 50 cm − 2·22.5 cm leaves 5 cm ≈ 2 cells
+(the 2·s term). The growth is therefore ``(RobotGeometry.diameter_m +
+RobotGeometry.security_m) / 2`` unless ``growth_m`` overrides it.
+"""
 
 from __future__ import annotations
+
+from typing import Literal
 
 import msgspec
 
@@ -9,3 +20,49 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """Every field has a default; cite the thesis section a constant comes from."""
 
     enabled: bool = True
+
+    # --- grid (thesis ch. 6 "Grid parameters": 250 x 250 cells of 2 cm = 5 m x 5 m) ---------
+    rows: int = 250
+    cols: int = 250
+    resolution_m: float = 0.02
+    # Odometry frame: the robot's start pose (0, 0, 0) sits at this fraction of the grid
+    # (0.5, 0.5 = centre). Our choice; the thesis map was robot-relative (ch. 6, "Position
+    # estimation"), which needs a resampling at every 16° turn (DESIGN.md §6).
+    start_fraction_x: float = 0.5
+    start_fraction_y: float = 0.5
+
+    # --- solver (DESIGN.md §6; thesis ch. 6 "The Gauss-Seidel method") ---------------------
+    mode: Literal["optimized", "thesis"] = "optimized"
+    omega: Literal["optimal"] | float = "optimal"  # optimal: 2/(1+sqrt(1-mu^2)) of the grid
+    tolerance: float = 1e-6  # stop when no free cell changes by more than tol * its value
+    max_iterations: int = 20000  # safety cap of the optimized solver
+    check_every: int = 4  # sweeps between convergence tests
+    # Thesis-faithful mode: omega 1.3 "found by trial and error", short integers, obstacles
+    # +32767, target -32768, free cells initialised to 25000, fixed iteration counts. The
+    # thesis does not print its counts; these are ours.
+    thesis_omega: float = 1.3
+    thesis_first_iterations: int = 1000
+    thesis_update_iterations: int = 200
+
+    # --- obstacles (thesis ch. 6 "Interpretation", "Grid parameters") ----------------------
+    growth_m: float | None = None  # None: (diameter_m + security_m) / 2 = 22.5 cm, see above
+    core_sigmas: float = 1.0  # the Gaussian blob is "solid" inside this many sigmas
+    occupancy_threshold: int = 128  # belief (0..255) at which a cell counts as an obstacle
+    max_sigma_distance_m: float = 0.5  # a vaguer obstacle estimate is not stamped
+    max_sigma_angle_rad: float = 0.35  # about 20°: wider arcs would wall the robot in
+    obstacle_decay: float = 1.0  # belief factor per move; 1.0 keeps obstacles for the run
+    target_is_obstacle_m: float = 0.25  # an obstacle this close to the target is the ball
+    # --- target -----------------------------------------------------------------------------
+    target_radius_m: float = 0.04  # goal cells stamped around the fused target position
+    goal_reached_m: float = 0.5  # bumper 0.36 m ahead + ball radius 0.12 m (ch. 2, ch. 1)
+    clamp_target_to_map: bool = True  # a target beyond the map pulls toward the map edge
+
+    # --- the robot as an obstacle (thesis ch. 6 "Potential Field Navigation") --------------
+    trail_repulsion: bool = True
+    trail_radius_m: float = 0.03  # disk marked repulsive at every past pose
+    trail_clearance_m: float = 0.06  # no trail mark this close to an obstacle: keeps doors open
+
+    # --- move choice (thesis ch. 3: execute only the first move of the best sequence) ------
+    sequence_depth: int = 3  # all move sequences up to this length ...
+    max_turns: int = 11  # ... plus "k turns then a step", k up to 11·16° = 176°
+    flat_tolerance: float = 1e-4  # improvement below this share of the value is noise

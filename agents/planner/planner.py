@@ -1,0 +1,313 @@
+"""The planner: fused estimates and move results in, one discrete move and a state out.
+
+A thin process wrapper feeds ``on_estimate`` (fusion/estimate) and ``on_move_result``
+(motion/result), calls ``plan()`` once per control cycle and publishes what it returns on
+planner/move and planner/state, and ``snapshot_map()`` on planner/map. Bad input raises
+``PlannerInputError`` before anything is changed; the wrapper counts it and carries on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import (
+    AbstractReading,
+    FusionEstimate,
+    MoveCommand,
+    MoveResult,
+    PlannerMap,
+    PlannerState,
+)
+
+from .config import PlannerConfig
+from .grid import Grid, GridError
+from .moves import MoveEvaluator, apply_move, candidate_sequences
+from .solver import SolverError, solve, solve_thesis
+from .stamp import (
+    decay_obstacles,
+    mark_visit,
+    polar_to_world,
+    stamp_goal,
+    stamp_obstacle,
+    trail_mask,
+)
+
+
+class PlannerInputError(ValueError):
+    """An estimate, move result or grid the planner refuses; the message names the problem."""
+
+
+def growth_m(config: PlannerConfig, geometry: RobotGeometry) -> float:
+    """Obstacle growth: (d_robot + d_security) / 2 unless configured (see config.py)."""
+    if config.growth_m is not None:
+        return config.growth_m
+    return 0.5 * (geometry.diameter_m + geometry.security_m)
+
+
+def _check_reading(name: str, r: AbstractReading) -> None:
+    if not r.valid:
+        return
+    vals = (r.distance, r.sigma_distance, r.angle, r.sigma_angle)
+    if any(v is None or not math.isfinite(v) for v in vals):
+        raise PlannerInputError(f"{name}: distance/angle and their sigmas must be finite: {vals}")
+    if r.sigma_distance <= 0 or r.sigma_angle <= 0:  # type: ignore[operator]
+        raise PlannerInputError(f"{name}: sigmas must be > 0, got {r.sigma_distance}, "
+                                f"{r.sigma_angle}")
+    if r.distance < 0:  # type: ignore[operator]
+        raise PlannerInputError(f"{name}: distance must be >= 0, got {r.distance}")
+
+
+class Planner:
+    """Map building, field solving and move choice over one ``Grid``."""
+
+    def __init__(
+        self,
+        config: PlannerConfig | None = None,
+        geometry: RobotGeometry | None = None,
+        grid: Grid | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or PlannerConfig()
+        self.geometry = geometry or RobotGeometry()
+        self.clock = clock
+        cfg = self.config
+        res = cfg.resolution_m
+        if grid is None:
+            origin = (-cfg.cols * res * cfg.start_fraction_x,
+                      -cfg.rows * res * cfg.start_fraction_y)
+            grid = Grid.allocate(cfg.rows, cfg.cols, res, origin)
+        self.grid = grid
+        self.growth_cells = growth_m(cfg, self.geometry) / grid.resolution
+        self.sequences = candidate_sequences(cfg.sequence_depth, cfg.max_turns)
+        self.behaviour = "plan"
+        self.goal_clamped = False
+        self.target_out_of_map = False
+        self.rejected = 0
+        self._omega: float | None = None  # adapted relaxation factor, kept between solves
+        self._seq = int(grid.get("last_planner_seq")) + 1
+        self._iterations_done = grid.get("field_valid") > 0
+        # restart: rebuild the derived masks from what the segment holds
+        grid.rebuild(self.growth_cells, cfg.occupancy_threshold)
+        if grid.get("target_valid") > 0:
+            self._place_goal(grid.get("target_x"), grid.get("target_y"))
+
+    # --- inputs --------------------------------------------------------------------------------
+
+    def on_estimate(self, estimate: FusionEstimate) -> None:
+        """Stamp the fused target and obstacle (relative to the present pose)."""
+        _check_reading("target", estimate.target)
+        _check_reading("obstacle", estimate.obstacle)
+        cfg = self.config
+        pose = self.grid.pose
+        self.behaviour = estimate.behaviour
+        t = estimate.target
+        target_xy = None
+        if t.valid:
+            target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
+            self.grid.put("target_x", target_xy[0])
+            self.grid.put("target_y", target_xy[1])
+            self.grid.put("target_valid", 1.0)
+            self._place_goal(*target_xy)
+        elif self.grid.get("target_valid") > 0:
+            target_xy = (self.grid.get("target_x"), self.grid.get("target_y"))
+        o = estimate.obstacle
+        if not o.valid:
+            return
+        if o.sigma_distance > cfg.max_sigma_distance_m or o.sigma_angle > cfg.max_sigma_angle_rad:
+            return  # too vague to stamp: a wide arc would wall the robot in
+        oxy = polar_to_world(pose, o.distance, o.angle)  # type: ignore[arg-type]
+        if target_xy is not None and math.dist(oxy, target_xy) < cfg.target_is_obstacle_m:
+            return  # the sonar sees the ball itself
+        stamp_obstacle(
+            self.grid, o.distance, o.sigma_distance, o.angle, o.sigma_angle,  # type: ignore[arg-type]
+            growth_cells=self.growth_cells, core_sigmas=cfg.core_sigmas,
+            threshold=cfg.occupancy_threshold,
+        )
+
+    def on_move_result(self, result: MoveResult) -> None:
+        """Dead reckoning: completed and recovered moves displace the pose by their nominal
+        delta (RobotGeometry.move_delta); reversed, aborted and refused ones do not."""
+        if result.move not in ("forward", "backward", "left", "right"):
+            raise PlannerInputError(f"move result for unknown move {result.move!r}")
+        grid = self.grid
+        if result.source == "planner":
+            if result.seq <= grid.get("last_planner_seq"):
+                return  # already applied (duplicate, or replay after a restart)
+            grid.put("last_planner_seq", float(result.seq))
+            self._seq = max(self._seq, result.seq + 1)
+        if result.outcome not in ("completed", "recovered"):
+            return
+        mark_visit(grid)
+        grid.pose = apply_move(grid.pose, result.move, self.geometry)
+        decay_obstacles(grid, self.config.obstacle_decay, self.growth_cells,
+                        self.config.occupancy_threshold)
+
+    # --- planning ------------------------------------------------------------------------------
+
+    def _place_goal(self, tx: float, ty: float) -> None:
+        grid = self.grid
+        margin = 2
+        self.target_out_of_map = not grid.inside_margin(tx, ty, margin)
+        self.goal_clamped = False
+        if self.target_out_of_map:
+            if not self.config.clamp_target_to_map:
+                grid.goal[:] = False
+                return
+            tx, ty = self._clamp(tx, ty, margin)
+            self.goal_clamped = True
+        stamp_goal(grid, tx, ty, self.config.target_radius_m / grid.resolution)
+
+    def _clamp(self, tx: float, ty: float, margin: int) -> tuple[float, float]:
+        """Where the ray robot → target leaves the map (shrunk by a margin)."""
+        g = self.grid
+        x, y, _ = g.pose
+        H, W = g.shape
+        r = g.resolution
+        lo_x, hi_x = g.origin[0] + (margin + 0.5) * r, g.origin[0] + (W - margin - 0.5) * r
+        lo_y, hi_y = g.origin[1] + (margin + 0.5) * r, g.origin[1] + (H - margin - 0.5) * r
+        dx, dy = tx - x, ty - y
+        t = 1.0
+        for p, d, lo, hi in ((x, dx, lo_x, hi_x), (y, dy, lo_y, hi_y)):
+            if d > 0:
+                t = min(t, (hi - p) / d)
+            elif d < 0:
+                t = min(t, (lo - p) / d)
+        t = max(0.0, t)
+        return min(max(x + t * dx, lo_x), hi_x), min(max(y + t * dy, lo_y), hi_y)
+
+    def _state(self, state: str, detail: str = "", **kw) -> PlannerState:
+        return PlannerState(stamp=self.clock(), state=state, behaviour=self.behaviour,
+                            detail=detail, **kw)
+
+    def plan(self) -> tuple[MoveCommand | None, PlannerState]:
+        """One planning step: a move to execute (or None) and the state to publish."""
+        cfg, grid = self.config, self.grid
+        if grid.get("target_valid") <= 0:
+            return None, self._state("no_target", "no target estimate yet")
+        x, y, th = grid.pose
+        tx, ty = grid.get("target_x"), grid.get("target_y")
+        dist = math.hypot(tx - x, ty - y)
+        if dist <= cfg.goal_reached_m:
+            return None, self._state("reached", f"target {dist:.2f} m away")
+        if self.target_out_of_map and not cfg.clamp_target_to_map:
+            return None, self._state("unreachable", "target outside the map")
+        blocked = grid.blocked()
+        evaluator_blocked = blocked
+        if self.behaviour == "straight_ahead":
+            ev = MoveEvaluator(blocked, grid.to_cell, grid.potential, grid.resolution,
+                               self.geometry)
+            ahead = apply_move(grid.pose, "forward", self.geometry)
+            start_blocked = not ev.point_free(x, y)
+            if ev.segment_free(grid.pose, ahead, start_blocked):
+                return self._command("forward"), self._state(
+                    "straight_ahead", "target straight ahead, way clear", best_sequence=["forward"])
+        if not (grid.goal & ~blocked).any():
+            return None, self._state("unreachable", "target inside an obstacle")
+        if cfg.trail_repulsion:
+            trail = trail_mask(grid, cfg.trail_radius_m / grid.resolution,
+                               cfg.trail_clearance_m / grid.resolution)
+            blocked = blocked | trail
+        try:
+            result = self._solve(blocked)
+        except SolverError as exc:
+            return None, self._state("unreachable", str(exc))
+        stats = dict(iterations=result.iterations, residual=result.residual,
+                     solve_ms=result.solve_ms)
+        value = grid.potential if cfg.mode == "optimized" else -grid.potential
+        # collisions against obstacles only: the trail repels through the field, it is no wall
+        ev = MoveEvaluator(evaluator_blocked, grid.to_cell, value, grid.resolution, self.geometry)
+        best, n_free = ev.best(grid.pose, self.sequences)
+        if best is None:
+            return None, self._state("boxed_in", "no collision-free move sequence", **stats)
+        here = ev.score(grid.pose)
+        here_free = ev.point_free(x, y)
+        seq = list(best.sequence)
+        if cfg.mode == "optimized" and best.score <= 0.0:
+            detail = "robot enclosed: no free cell around it connects to the target"
+            return None, self._state("unreachable", detail, best_sequence=seq, **stats)
+        if here_free and self._flat_at_robot(value, result.residual):
+            return None, self._state("flat", "gradient at the robot below the field's precision",
+                                     best_sequence=seq, **stats)
+        if here_free and best.score <= here:
+            return None, self._state(
+                "boxed_in", f"none of the {n_free} collision-free sequences improves the potential",
+                best_sequence=seq, **stats)
+        detail = "goal clamped to the map edge" if self.goal_clamped else ""
+        return self._command(seq[0]), self._state("planning", detail, best_sequence=seq, **stats)
+
+    def _flat_at_robot(self, value: np.ndarray, residual: float) -> bool:
+        """The field's differences around the robot are no larger than its error."""
+        grid = self.grid
+        cell = grid.cell_of(grid.pose[0], grid.pose[1])
+        if cell is None:
+            return True
+        i, j = cell
+        H, W = grid.shape
+        here = float(value[i, j])
+        nb = [float(value[a, b]) for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))
+              if 0 <= a < H and 0 <= b < W]
+        spread = max(abs(v - here) for v in nb)
+        if self.config.mode == "thesis":
+            return spread < 1.0  # one unit of the short-integer field
+        if here <= 0.0:
+            return True  # reachable (the target is) yet no value: underflow or not solved
+        noise = max(self.config.flat_tolerance, 10.0 * residual) * here
+        return spread <= noise
+
+    def _solve(self, blocked: np.ndarray):
+        cfg, grid = self.config, self.grid
+        warm = grid.get("field_valid") > 0
+        if cfg.mode == "thesis":
+            n = cfg.thesis_update_iterations if warm else cfg.thesis_first_iterations
+            r = solve_thesis(grid.potential, blocked, grid.goal, iterations=n,
+                             omega=cfg.thesis_omega, warm=warm)
+        else:
+            adapt = cfg.omega == "optimal"
+            omega = self._omega if adapt else float(cfg.omega)
+            r = solve(grid.potential, blocked, grid.goal, omega=omega, tol=cfg.tolerance,
+                      max_iter=cfg.max_iterations, check_every=cfg.check_every, warm=warm,
+                      adapt=adapt)
+            self._omega = r.omega if adapt else omega
+        grid.put("field_valid", 1.0)
+        return r
+
+    def _command(self, move: str) -> MoveCommand:
+        cmd = MoveCommand(stamp=self.clock(), seq=self._seq, move=move, source="planner")
+        self._seq += 1
+        return cmd
+
+    # --- viewers -------------------------------------------------------------------------------
+
+    def snapshot_map(self, max_side: int = 125) -> PlannerMap:
+        """Downsampled uint8 copy: potential on a log scale (16 decades), occupancy max-pooled."""
+        grid = self.grid
+        H, W = grid.shape
+        f = max(1, math.ceil(max(H, W) / max_side))
+        h, w = math.ceil(H / f), math.ceil(W / f)
+        phi = grid.potential
+        if self.config.mode == "optimized":
+            with np.errstate(divide="ignore"):
+                pot = np.clip(1.0 + np.log10(np.maximum(phi, 1e-300)) / 16.0, 0.0, 1.0)
+        else:
+            pot = np.clip((32767.0 - phi) / 65535.0, 0.0, 1.0)
+        occ = np.where(grid.blocked(), 255, grid.occupancy).astype(np.uint8)
+        pot_p = np.zeros((h * f, w * f))
+        occ_p = np.zeros((h * f, w * f), np.uint8)
+        pot_p[:H, :W] = pot
+        occ_p[:H, :W] = occ
+        pot_s = (pot_p.reshape(h, f, w, f).mean(axis=(1, 3)) * 255).astype(np.uint8)
+        occ_s = occ_p.reshape(h, f, w, f).max(axis=(1, 3))
+        x, y, th = grid.pose
+        return PlannerMap(
+            stamp=self.clock(), width=w, height=h, resolution=grid.resolution * f,
+            origin_x=grid.origin[0], origin_y=grid.origin[1],
+            potential=pot_s.tobytes(), occupancy=occ_s.tobytes(),
+            robot_x=x, robot_y=y, robot_theta=th,
+        )
+
+
+__all__ = ["Planner", "PlannerInputError", "GridError", "growth_m"]
