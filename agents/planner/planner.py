@@ -128,6 +128,15 @@ class Planner:
             threshold=cfg.occupancy_threshold,
         )
 
+    def set_target_xy(self, x: float, y: float) -> None:
+        """Place the target at a point of the odometry frame (stand-alone planning, tests)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PlannerInputError(f"target must be finite, got ({x!r}, {y!r})")
+        self.grid.put("target_x", x)
+        self.grid.put("target_y", y)
+        self.grid.put("target_valid", 1.0)
+        self._place_goal(x, y)
+
     def on_move_result(self, result: MoveResult) -> None:
         """Dead reckoning: completed and recovered moves displace the pose by their nominal
         delta (RobotGeometry.move_delta); reversed, aborted and refused ones do not."""
@@ -150,7 +159,7 @@ class Planner:
 
     def _place_goal(self, tx: float, ty: float) -> None:
         grid = self.grid
-        margin = 2
+        margin = 1  # inside the blocked border ring
         self.target_out_of_map = not grid.inside_margin(tx, ty, margin)
         self.goal_clamped = False
         if self.target_out_of_map:
