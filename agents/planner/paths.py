@@ -24,13 +24,7 @@ def _improving(value, region, goal):
             total += 1
             v = value[i, j]
             ok = False
-            if i > 0 and region[i - 1, j] and value[i - 1, j] > v:
-                ok = True
-            elif i < H - 1 and region[i + 1, j] and value[i + 1, j] > v:
-                ok = True
-            elif j > 0 and region[i, j - 1] and value[i, j - 1] > v:
-                ok = True
-            elif j < W - 1 and region[i, j + 1] and value[i, j + 1] > v:
+            if i > 0 and region[i - 1, j] and value[i - 1, j] > v or i < H - 1 and region[i + 1, j] and value[i + 1, j] > v or j > 0 and region[i, j - 1] and value[i, j - 1] > v or j < W - 1 and region[i, j + 1] and value[i, j + 1] > v:
                 ok = True
             if ok:
                 good += 1
