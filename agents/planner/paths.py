@@ -23,9 +23,12 @@ def _improving(value, region, goal):
                 continue
             total += 1
             v = value[i, j]
-            ok = False
-            if i > 0 and region[i - 1, j] and value[i - 1, j] > v or i < H - 1 and region[i + 1, j] and value[i + 1, j] > v or j > 0 and region[i, j - 1] and value[i, j - 1] > v or j < W - 1 and region[i, j + 1] and value[i, j + 1] > v:
-                ok = True
+            ok = (
+                (i > 0 and region[i - 1, j] and value[i - 1, j] > v)
+                or (i < H - 1 and region[i + 1, j] and value[i + 1, j] > v)
+                or (j > 0 and region[i, j - 1] and value[i, j - 1] > v)
+                or (j < W - 1 and region[i, j + 1] and value[i, j + 1] > v)
+            )
             if ok:
                 good += 1
     return good, total
