@@ -1,0 +1,271 @@
+"""The Planner: estimates in, moves and clear states out; restart from an existing grid."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pneurob.agents.planner.config import PlannerConfig
+from pneurob.agents.planner.grid import STATE_LEN, Grid, GridError
+from pneurob.agents.planner.planner import Planner, PlannerInputError, growth_m
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, PlannerMap
+
+CFG = PlannerConfig(rows=150, cols=150)  # 3 m x 3 m keeps the tests fast
+
+
+def reading(d: float, a: float, sd: float = 0.05, sa: float = 0.05) -> AbstractReading:
+    return AbstractReading(source="fusion", valid=True, distance=d, sigma_distance=sd, angle=a,
+                           sigma_angle=sa)
+
+
+NONE = AbstractReading(source="fusion", valid=False, status="no_echo")
+
+
+def estimate(target=None, obstacle=None, behaviour="plan") -> FusionEstimate:
+    return FusionEstimate(target=target or NONE, obstacle=obstacle or NONE, behaviour=behaviour)
+
+
+def target_estimate(planner: Planner, tx: float, ty: float, **kw) -> FusionEstimate:
+    x, y, th = planner.grid.pose
+    a = math.atan2(ty - y, tx - x) - th
+    return estimate(reading(math.hypot(tx - x, ty - y), math.atan2(math.sin(a), math.cos(a))),
+                    **kw)
+
+
+def done(planner: Planner, cmd) -> None:
+    planner.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
+
+
+def block(planner: Planner, x0: float, y0: float, x1: float, y1: float) -> None:
+    """Put a known obstacle (belief 255) into the map, in metres, and regrow the mask."""
+    g = planner.grid
+    i0, j0 = g.cell_of(x0, y0)
+    i1, j1 = g.cell_of(x1, y1)
+    g.occupancy[i0 : i1 + 1, j0 : j1 + 1] = 255
+    g.rebuild(planner.growth_cells, planner.config.occupancy_threshold)
+
+
+def test_growth_is_half_of_diameter_plus_security():
+    assert growth_m(PlannerConfig(), RobotGeometry()) == pytest.approx(0.225)
+    assert growth_m(PlannerConfig(growth_m=0.1), RobotGeometry()) == 0.1
+
+
+def test_no_target_then_planning_then_reached():
+    p = Planner(CFG)
+    assert p.plan()[1].state == "no_target"
+    p.on_estimate(estimate(reading(1.2, 0.0)))
+    cmd, st = p.plan()
+    assert st.state == "planning" and cmd is not None and cmd.move == "forward"
+    assert st.iterations > 0 and st.solve_ms > 0 and st.best_sequence[0] == "forward"
+    p2 = Planner(CFG)
+    p2.on_estimate(estimate(reading(0.3, 0.2)))
+    cmd, st = p2.plan()
+    assert cmd is None and st.state == "reached"
+
+
+def test_walks_round_an_obstacle_to_the_target_without_collision():
+    p = Planner(CFG)
+    block(p, 0.35, -0.3, 0.45, 0.3)  # a 60 cm wall between robot and target
+    p.on_estimate(target_estimate(p, 1.1, 0.0))
+    blocked = p.grid.blocked()
+    for _ in range(60):
+        p.on_estimate(target_estimate(p, 1.1, 0.0))
+        cmd, st = p.plan()
+        if cmd is None:
+            break
+        done(p, cmd)
+        assert not blocked[p.grid.cell_of(*p.grid.pose[:2])]
+    assert st.state == "reached", st
+
+
+def test_obstacle_estimate_is_stamped_as_a_grown_gaussian():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.0), obstacle=reading(0.6, 0.0, 0.04, 0.04)))
+    g = p.grid
+    i, j = g.cell_of(0.6, 0.0)
+    assert g.occupancy[i, j] == 255 and g.obstacle[i, j]
+    # grown by 22.5 cm, not much more
+    assert g.obstacle[g.cell_of(0.6 - 0.04 - 0.2, 0.0)]
+    assert not g.obstacle[g.cell_of(0.6 - 0.04 - 0.3, 0.0)]
+    # the tail of the Gaussian stays below the obstacle threshold
+    ti, tj = g.cell_of(0.6 + 0.12, 0.0)
+    assert 0 < g.occupancy[ti, tj] < CFG.occupancy_threshold
+    # an obstacle right at the target is the ball itself, not stamped
+    q = Planner(CFG)
+    q.on_estimate(estimate(reading(1.0, 0.0), obstacle=reading(1.05, 0.0)))
+    assert q.grid.occupancy.max() == 0
+    # too vague to stamp
+    q.on_estimate(estimate(reading(1.0, 0.0), obstacle=reading(0.6, 0.0, 0.04, 1.0)))
+    assert q.grid.occupancy.max() == 0
+
+
+def test_target_moves_with_its_estimate():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.0, 0.0)))
+    first = np.argwhere(p.grid.goal).mean(axis=0)
+    p.on_estimate(estimate(reading(1.0, math.pi / 2)))
+    second = np.argwhere(p.grid.goal).mean(axis=0)
+    i, j = p.grid.cell_of(0.0, 1.0)
+    assert np.hypot(*(second - (i, j))) < 2 and np.hypot(*(second - first)) > 40
+
+
+def test_straight_ahead_steps_without_iterating_only_when_clear():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.0), behaviour="straight_ahead"))
+    cmd, st = p.plan()
+    assert cmd.move == "forward" and st.state == "straight_ahead" and st.iterations == 0
+    q = Planner(CFG)
+    block(q, 0.1, -0.05, 0.15, 0.05)
+    q.on_estimate(estimate(reading(1.2, 0.0), behaviour="straight_ahead"))
+    cmd, st = q.plan()
+    assert st.state != "straight_ahead" and st.iterations > 0
+
+
+def test_unreachable_when_target_inside_an_obstacle():
+    p = Planner(CFG)
+    block(p, 0.9, -0.1, 1.1, 0.1)
+    p.on_estimate(estimate(reading(1.0, 0.0)))
+    cmd, st = p.plan()
+    assert cmd is None and st.state == "unreachable" and "inside" in st.detail
+
+
+def test_unreachable_when_target_enclosed():
+    p = Planner(CFG.__class__(rows=150, cols=150, growth_m=0.02))
+    block(p, 0.7, -0.4, 0.72, 0.4)
+    block(p, 1.3, -0.4, 1.32, 0.4)
+    block(p, 0.7, -0.42, 1.32, -0.4)
+    block(p, 0.7, 0.4, 1.32, 0.42)
+    p.on_estimate(estimate(reading(1.0, 0.0)))
+    cmd, st = p.plan()
+    assert cmd is None and st.state == "unreachable" and "enclosed" in st.detail
+
+
+def test_boxed_in_when_no_step_is_free():
+    p = Planner(CFG.__class__(rows=150, cols=150, growth_m=0.0))
+    g = p.grid
+    i, j = g.cell_of(0.0, 0.0)
+    yy, xx = np.mgrid[: g.shape[0], : g.shape[1]]
+    g.occupancy[(yy - i) ** 2 + (xx - j) ** 2 > 8**2] = 255  # a 16 cm pocket ...
+    g.occupancy[i, j : j + 30] = 0  # ... with a 2 cm slot out to the target's room
+    g.occupancy[:, j + 30 :] = 0
+    g.occupancy[0, :] = 255
+    g.rebuild(p.growth_cells, 128)
+    g.pose = (0.0, 0.0, math.radians(8.0))  # no heading of the 16° lattice fits the slot
+    p.on_estimate(target_estimate(p, 1.0, 0.0))
+    assert g.blocked()[i, j + 20] == 0  # the slot is open: the target is reachable
+    cmd, st = p.plan()
+    assert cmd is None and st.state == "boxed_in"
+
+
+def test_flat_field_is_reported_not_followed():
+    cfg = PlannerConfig(rows=150, cols=150, mode="thesis", thesis_first_iterations=2)
+    p = Planner(cfg)
+    p.on_estimate(estimate(reading(1.3, 0.0)))
+    cmd, st = p.plan()
+    assert cmd is None and st.state == "flat"
+
+
+def test_thesis_mode_plans_when_iterated_enough():
+    cfg = PlannerConfig(rows=100, cols=100, mode="thesis", thesis_first_iterations=1500)
+    p = Planner(cfg)
+    p.on_estimate(estimate(reading(0.8, 0.0)))
+    cmd, st = p.plan()
+    assert st.state == "planning" and cmd.move == "forward"
+
+
+def test_trail_repels_and_is_kept():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.0)))
+    for _ in range(3):
+        cmd, _ = p.plan()
+        done(p, cmd)
+    assert p.grid.visits.sum() == 3
+    assert p.grid.potential[p.grid.cell_of(0.0, 0.0)] == 0.0  # the start is repulsive now
+
+
+def _buffers(rows=150, cols=150):
+    return (np.zeros((rows, cols)), np.zeros((rows, cols), np.uint8),
+            np.zeros((rows, cols), np.uint8), np.zeros(STATE_LEN))
+
+
+def test_restart_continues_from_an_existing_grid():
+    bufs = _buffers()
+    bufs[3][6] = -1.0
+    res, origin = 0.02, (-1.5, -1.5)
+    a = Planner(CFG, grid=Grid.from_buffers(*bufs, res, origin))
+    a.on_estimate(estimate(reading(1.2, 0.3), obstacle=reading(0.5, -0.3)))
+    cold = None
+    for _ in range(3):
+        cmd, st = a.plan()
+        cold = cold or st
+        done(a, cmd)
+    pose, goal, obstacle = a.grid.pose, a.grid.goal.copy(), a.grid.obstacle.copy()
+    last_seq = cmd.seq
+    del a  # the planner "crashes"; the buffers survive
+    b = Planner(CFG, grid=Grid.from_buffers(*bufs, res, origin))
+    assert b.grid.pose == pose
+    assert np.array_equal(b.grid.goal, goal) and np.array_equal(b.grid.obstacle, obstacle)
+    b.on_move_result(MoveResult(seq=last_seq, move="forward", outcome="completed"))  # replay
+    assert b.grid.pose == pose
+    cmd, st = b.plan()
+    assert st.state == "planning" and cmd.seq == last_seq + 1
+    assert st.iterations < cold.iterations  # warm start from the stored field
+
+
+def test_bad_estimates_are_refused_without_changing_the_map():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.0)))
+    before = (p.grid.state.copy(), p.grid.occupancy.copy())
+    for field, value in (("distance", math.nan), ("angle", math.inf),
+                         ("sigma_distance", 0.0), ("sigma_angle", -0.1)):
+        bad = estimate(reading(1.0, 0.1), obstacle=reading(0.5, 0.0))
+        setattr(bad.obstacle if field != "angle" else bad.target, field, value)
+        with pytest.raises(PlannerInputError):
+            p.on_estimate(bad)
+    assert np.array_equal(p.grid.state, before[0])
+    assert np.array_equal(p.grid.occupancy, before[1])
+    with pytest.raises(PlannerInputError, match="unknown move"):
+        p.on_move_result(MoveResult(seq=1, move="jump", outcome="completed"))
+    with pytest.raises(PlannerInputError):
+        p.set_target_xy(math.nan, 0.0)
+
+
+def test_target_outside_the_map():
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(4.0, 0.0)))  # the map ends 1.5 m ahead
+    cmd, st = p.plan()
+    assert st.state == "planning" and "clamped" in st.detail and cmd.move == "forward"
+    q = Planner(PlannerConfig(rows=150, cols=150, clamp_target_to_map=False))
+    q.on_estimate(estimate(reading(4.0, 0.0)))
+    cmd, st = q.plan()
+    assert cmd is None and st.state == "unreachable" and "outside" in st.detail
+
+
+def test_corrupt_buffers_are_refused():
+    pot, occ, vis, state = _buffers()
+    state[0] = math.nan
+    with pytest.raises(GridError, match="non-finite"):
+        Grid.from_buffers(pot, occ, vis, state, 0.02, (0.0, 0.0))
+    with pytest.raises(GridError, match="float64"):
+        Grid.from_buffers(pot.astype(np.float32), occ, vis, np.zeros(STATE_LEN), 0.02, (0, 0))
+    with pytest.raises(GridError, match="occupancy"):
+        Grid.from_buffers(pot, occ[:10], vis, np.zeros(STATE_LEN), 0.02, (0, 0))
+    with pytest.raises(GridError, match="state"):
+        Grid.from_buffers(pot, occ, vis, np.zeros(3), 0.02, (0, 0))
+    with pytest.raises(GridError, match="resolution"):
+        Grid.from_buffers(pot, occ, vis, np.zeros(STATE_LEN), -1.0, (0, 0))
+
+
+def test_snapshot_is_a_downsampled_uint8_map():
+    p = Planner(PlannerConfig())
+    p.on_estimate(estimate(reading(1.2, 0.0), obstacle=reading(0.6, 0.3)))
+    p.plan()
+    m = p.snapshot_map(max_side=125)
+    assert isinstance(m, PlannerMap) and (m.width, m.height) == (125, 125)
+    assert len(m.potential) == len(m.occupancy) == 125 * 125
+    assert m.resolution == pytest.approx(0.04)
+    occ = np.frombuffer(m.occupancy, np.uint8)
+    assert occ.max() == 255

@@ -1,0 +1,169 @@
+"""The harmonic solver: correctness, robustness far from the goal, the thesis mode."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from pneurob.agents.planner.maps import load_map, scale_map
+from pneurob.agents.planner.paths import descent_path, navigation_share
+from pneurob.agents.planner.solver import (
+    SolverError,
+    flood_from_goal,
+    optimal_omega,
+    solve,
+    solve_thesis,
+)
+
+MAPS = Path("/work/shared/maps")
+
+
+def _direct(blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The same linear system solved directly (goal 1, blocked 0)."""
+    H, W = blocked.shape
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    free = ~b & ~goal
+    idx = -np.ones((H, W), int)
+    idx[free] = np.arange(free.sum())
+    rows, cols, vals = [], [], []
+    rhs = np.zeros(free.sum())
+    for i, j in np.argwhere(free):
+        k = idx[i, j]
+        rows.append(k), cols.append(k), vals.append(4.0)
+        for a, c in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            if free[a, c]:
+                rows.append(k), cols.append(idx[a, c]), vals.append(-1.0)
+            elif goal[a, c]:
+                rhs[k] += 1.0
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(free.sum(), free.sum()))
+    out = np.zeros((H, W))
+    out[free] = spla.spsolve(A, rhs)
+    out[goal] = 1.0
+    return out
+
+
+def _room(n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    b = np.zeros((n, n), bool)
+    b[5:30, 20] = True  # a wall with a way round it
+    g = np.zeros((n, n), bool)
+    g[10, 30] = True
+    return b, g
+
+
+def test_optimal_omega_matches_the_square_grid_formula():
+    n = 250
+    assert optimal_omega(n, n) == pytest.approx(2 / (1 + math.sin(math.pi / (n - 1))), rel=1e-9)
+    with pytest.raises(SolverError):
+        optimal_omega(2, 10)
+
+
+def test_sor_matches_the_direct_solution():
+    b, g = _room()
+    phi = np.zeros(b.shape)
+    r = solve(phi, b, g, warm=False, tol=1e-10)
+    assert r.converged
+    exact = _direct(b, g)
+    free = exact > 0
+    assert np.max(np.abs(phi[free] - exact[free]) / exact[free]) < 1e-6
+
+
+def test_corridor_decay_is_the_discrete_harmonic_rate():
+    """A strip w cells wide: far from its ends the field decays by exp(-k) per cell with
+    cosh k = 2 - cos(pi / (w + 1)), the separable discrete harmonic solution."""
+    w, L = 10, 200
+    b = np.ones((w + 2, L + 2), bool)
+    b[1:-1, 1:-1] = False
+    g = np.zeros_like(b)
+    g[1:-1, 1] = True
+    b[1:-1, -1] = True
+    phi = np.zeros(b.shape)
+    assert solve(phi, b, g, warm=False, tol=1e-9).converged
+    k = math.acosh(2 - math.cos(math.pi / (w + 1)))
+    mid = (w + 2) // 2
+    ratio = phi[mid, 60] / phi[mid, 59]
+    assert ratio == pytest.approx(math.exp(-k), rel=1e-5)
+
+
+def test_no_flatness_in_a_long_corridor_where_the_thesis_convention_goes_flat():
+    """40 cm corridor of 2 cm cells, 8 m long (DESIGN.md §6)."""
+    w, L = 20, 400
+    b = np.ones((w + 2, L + 2), bool)
+    b[1:-1, 1:-1] = False
+    g = np.zeros_like(b)
+    g[1:-1, 1] = True
+    phi = np.zeros(b.shape)
+    r = solve(phi, b, g, warm=False)
+    assert r.converged
+    free = ~b & ~g
+    assert navigation_share(phi, free, g) == 1.0
+    path, reached = descent_path(phi, b, g, (w // 2, L))
+    assert reached
+    # the same field in the thesis convention (walls 1, goal 0) rounds to exactly 1.0
+    thesis_view = 1.0 - phi
+    assert navigation_share(-thesis_view, free, g) < 0.8
+    row = thesis_view[w // 2 + 1, 2:-1]
+    flat_from = 2 + int(np.argmax(row == 1.0))
+    assert row[-1] == 1.0 and 3.0 < flat_from * 0.02 < 6.0  # DESIGN.md §6: about 4.6 m
+    # and the thesis's integer solver is flat much sooner
+    th = np.zeros(b.shape)
+    solve_thesis(th, b, g, iterations=3000, warm=False, stop_when_still=True)
+    assert navigation_share(-th, free, g) < 0.5
+
+
+def test_warm_start_reconverges_after_a_new_obstacle_in_fewer_iterations():
+    b, g = _room(60)
+    phi = np.zeros(b.shape)
+    cold = solve(phi, b, g, warm=False)
+    b2 = b.copy()
+    b2[40:44, 40:44] = True
+    warm = solve(phi, b2, g, warm=True, omega=cold.omega, adapt=True)
+    assert warm.converged and warm.iterations < cold.iterations
+    assert np.all(phi[b2 & ~b] == 0.0)
+    exact = _direct(b2, g)
+    free = exact > 0
+    assert np.max(np.abs(phi[free] - exact[free]) / exact[free]) < 1e-4
+
+
+def test_enclosed_cells_are_exactly_zero_and_unreached():
+    b, g = _room()
+    b[30:36, 2:8] = True
+    b[31:35, 3:7] = False  # a closed box
+    phi = np.ones(b.shape)
+    solve(phi, b, g, warm=True)
+    assert np.all(phi[31:35, 3:7] == 0.0)
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8))
+    assert not reach[32, 4]
+
+
+def test_bad_arrays_are_refused():
+    b, g = _room()
+    with pytest.raises(SolverError, match="float64"):
+        solve(np.zeros(b.shape, np.float32), b, g)
+    with pytest.raises(SolverError, match="shapes"):
+        solve(np.zeros((10, 10)), b, g)
+    with pytest.raises(SolverError, match="goal"):
+        solve(np.zeros(b.shape), b, np.zeros_like(g))
+    with pytest.raises(SolverError, match="omega"):
+        solve(np.zeros(b.shape), b, g, omega=2.5)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in MAPS.glob("*.map")))
+def test_navigation_function_on_the_shared_maps(name):
+    raw = load_map(MAPS / name)
+    k = max(1, 64 // max(raw.shape))
+    b = np.pad(scale_map(raw, k), 1, constant_values=True)
+    free = np.argwhere(~b)
+    g = np.zeros_like(b)
+    g[tuple(free[len(free) // 2])] = True
+    phi = np.zeros(b.shape)
+    assert solve(phi, b, g, warm=False).converged
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    assert navigation_share(phi, reach & ~g, g) == 1.0
+    far = tuple(np.argwhere(reach)[0])
+    assert descent_path(phi, b, g, far)[1]
