@@ -153,8 +153,8 @@ def test_boxed_in_when_no_step_is_free():
     g.occupancy[:, j + 30 :] = 0
     g.occupancy[0, :] = 255
     g.rebuild(p.growth_cells, 128)
-    # no heading of the 16° lattice (forward or backward: 180 mod 16 = 4) fits the slot
-    g.pose = (0.01, 0.01, math.radians(6.0))
+    # no heading 10° + k·16° (k = -11..11), forward or backward, is within 6° of the slot
+    g.pose = (0.01, 0.01, math.radians(10.0))
     p.on_estimate(target_estimate(p, 1.0, 0.0))
     assert g.blocked()[i, j + 20] == 0  # the slot is open: the target is reachable
     cmd, st = p.plan()
