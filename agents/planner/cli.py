@@ -116,6 +116,9 @@ def plan_on_map(args: argparse.Namespace) -> dict:
     grid.pose = (sx, sy, math.atan2(gy - sy, gx - sx))
     planner = Planner(config, grid=grid)
     planner.set_target_xy(gx, gy)
+    grid.goal[:] = False  # the goal is exactly the goal's map cell
+    r0, c0 = int(math.floor(args.goal[1])) * k + 1, int(math.floor(args.goal[0])) * k + 1
+    grid.goal[r0 : r0 + k, c0 : c0 + k] = True
     blocked = grid.blocked()
     if blocked[si, sj] or blocked[gi, gj]:
         raise PlanError(f"start or goal lies within {args.grow_m} m of an obstacle", 2)

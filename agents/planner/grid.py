@@ -75,8 +75,8 @@ class Grid:
             raise GridError(f"potential must be 2-D float64, got {potential.dtype} {shape}")
         if not potential.flags.c_contiguous:
             raise GridError("potential must be C-contiguous")
-        if shape[0] < 8 or shape[1] < 8:
-            raise GridError(f"grid must be at least 8 x 8 cells, got {shape}")
+        if shape[0] < 3 or shape[1] < 3:
+            raise GridError(f"grid must be at least 3 x 3 cells, got {shape}")
         for name, arr in (("occupancy", occupancy), ("visits", visits)):
             if arr.shape != shape or arr.dtype != np.uint8:
                 raise GridError(f"{name} must be uint8 {shape}, got {arr.dtype} {arr.shape}")
