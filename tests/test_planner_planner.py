@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.grid import STATE_LEN, Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError, growth_m
