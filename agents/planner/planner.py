@@ -87,7 +87,6 @@ class Planner:
         self.goal_clamped = False
         self.target_out_of_map = False
         self.rejected = 0
-        self._omega: float | None = None  # adapted relaxation factor, kept between solves
         self._seq = int(grid.get("last_planner_seq")) + 1
         self._iterations_done = grid.get("field_valid") > 0
         # restart: rebuild the derived masks from what the segment holds
@@ -276,11 +275,10 @@ class Planner:
                              omega=cfg.thesis_omega, warm=warm)
         else:
             adapt = cfg.omega == "optimal"
-            omega = self._omega if adapt else float(cfg.omega)
+            omega = None if adapt else float(cfg.omega)  # adapt afresh: the map changed
             r = solve(grid.potential, blocked, grid.goal, omega=omega, tol=cfg.tolerance,
                       max_iter=cfg.max_iterations, check_every=cfg.check_every, warm=warm,
                       adapt=adapt)
-            self._omega = r.omega if adapt else omega
         grid.put("field_valid", 1.0)
         return r
 

@@ -85,36 +85,50 @@ def flood_from_goal(blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _half_sweep(phi, free, colour, keep, quarter):
+    H, W = phi.shape
+    for i in range(1, H - 1):
+        start = 1 + ((i + colour + 1) & 1)
+        row, up, down, fr = phi[i], phi[i - 1], phi[i + 1], free[i]
+        for j in range(start, W - 1, 2):
+            if fr[j]:
+                row[j] = keep * row[j] + quarter * (up[j] + down[j] + row[j - 1] + row[j + 1])
+
+
+@njit(cache=True)
+def _half_sweep_check(phi, free, colour, keep, quarter, worst):
+    H, W = phi.shape
+    for i in range(1, H - 1):
+        start = 1 + ((i + colour + 1) & 1)
+        row, up, down, fr = phi[i], phi[i - 1], phi[i + 1], free[i]
+        for j in range(start, W - 1, 2):
+            if fr[j]:
+                old = row[j]
+                new = keep * old + quarter * (up[j] + down[j] + row[j - 1] + row[j + 1])
+                row[j] = new
+                d = abs(new - old)
+                if d > worst * abs(new):
+                    worst = d / abs(new) if new != 0.0 else np.inf
+    return worst
+
+
+@njit(cache=True)
 def _sor_sweeps(phi, free, omega, tol, max_iter, check_every):
     """Red-black SOR over the free cells; the outer ring must not be free."""
-    H, W = phi.shape
     quarter = 0.25 * omega
     keep = 1.0 - omega
     it = 0
     worst = np.inf
     while it < max_iter:
         it += 1
-        test = (it % check_every) == 0 or it == max_iter
-        worst = 0.0
-        for colour in range(2):
-            for i in range(1, H - 1):
-                start = 1 + ((i + colour + 1) & 1)
-                for j in range(start, W - 1, 2):
-                    if free[i, j]:
-                        old = phi[i, j]
-                        new = keep * old + quarter * (
-                            phi[i - 1, j] + phi[i + 1, j] + phi[i, j - 1] + phi[i, j + 1]
-                        )
-                        phi[i, j] = new
-                        if test:
-                            d = abs(new - old)
-                            if d > 0.0:
-                                a = abs(new)
-                                rel = d / a if a > 1e-300 else np.inf
-                                if rel > worst:
-                                    worst = rel
-        if test and worst <= tol:
-            return it, worst, True
+        if (it % check_every) == 0 or it == max_iter:
+            worst = _half_sweep_check(phi, free, 0, keep, quarter, 0.0)
+            worst = _half_sweep_check(phi, free, 1, keep, quarter, worst)
+            if worst <= tol:
+                return it, worst, True
+        else:
+            _half_sweep(phi, free, 0, keep, quarter)
+            _half_sweep(phi, free, 1, keep, quarter)
     return it, worst, False
 
 

@@ -1,0 +1,380 @@
+"""Planner benchmark: solver speed, navigation-function share, path quality.
+
+Run: ``python -m bench.planner`` (writes docs/planner.md and docs/planner-field.png).
+One process, one core (numba kernels are single-threaded), every figure from this run.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from pneurob.agents.planner.grid import dilate
+from pneurob.agents.planner.maps import load_map, rasterise_scenario, scale_map
+from pneurob.agents.planner.paths import (
+    astar_length,
+    descent_path,
+    navigation_share,
+    path_length,
+)
+from pneurob.agents.planner.solver import flood_from_goal, solve, solve_thesis
+from pneurob.sim.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+MAPS = Path("/work/shared/maps")
+DOCS = ROOT / "docs"
+COMMAND = "python -m bench.planner"
+THESIS_FIRST, THESIS_UPDATE = 1000, 200  # PlannerConfig defaults (the thesis prints none)
+THESIS_STILL_CAP = {250: 20000, 1000: 1500}
+
+
+# --- worlds ----------------------------------------------------------------------------------
+
+
+def thesis_room(n: int) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The thesis-room scenario rasterised on n x n cells, obstacles grown by 22.5 cm."""
+    scn = load_scenario("thesis-room")
+    res = scn.width / n
+    blocked = dilate(rasterise_scenario(scn, res), 0.225 / res)
+    goal = np.zeros_like(blocked)
+    gi, gj = int(scn.ball.y / res), int(scn.ball.x / res)
+    r = max(1, int(round(0.04 / res)))
+    goal[gi - r : gi + r + 1, gj - r : gj + r + 1] = True
+    start = (int(scn.start.y / res), int(scn.start.x / res))
+    return blocked, goal & ~blocked, start
+
+
+def fit(raw: np.ndarray, n: int) -> np.ndarray:
+    """A map scaled by the largest integer factor that fits n x n, padded blocked."""
+    k = max(1, n // max(raw.shape))
+    b = scale_map(raw, k)
+    out = np.ones((max(n, b.shape[0] + 2), max(n, b.shape[1] + 2)), bool)
+    out[1 : 1 + b.shape[0], 1 : 1 + b.shape[1]] = b
+    return out
+
+
+def centre_goal(blocked: np.ndarray) -> np.ndarray:
+    """Goal: the free cell nearest the centre of the largest connected free region."""
+    free = np.argwhere(~blocked)
+    c = np.array(blocked.shape) / 2
+    best = None
+    for idx in np.argsort(((free - c) ** 2).sum(axis=1))[:50]:
+        g = np.zeros_like(blocked)
+        g[tuple(free[idx])] = True
+        n = int(flood_from_goal(blocked.view(np.uint8), g.view(np.uint8)).sum())
+        if best is None or n > best[0]:
+            best = (n, g)
+    return best[1]
+
+
+def maze(n: int) -> tuple[np.ndarray, np.ndarray, None]:
+    b = fit(load_map(MAPS / "lak103d.map"), n)
+    return b, centre_goal(b), None
+
+
+# --- solvers ---------------------------------------------------------------------------------
+
+
+def linear_system(blocked: np.ndarray, goal: np.ndarray):
+    """The free cells' equations 4u - sum(free neighbours) = sum(goal neighbours)."""
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    reach = flood_from_goal(b.view(np.uint8), goal.view(np.uint8)).astype(bool)
+    free = reach & ~goal
+    idx = -np.ones(b.shape, np.int64)
+    idx[free] = np.arange(int(free.sum()))
+    rows, cols = [np.arange(int(free.sum()))], [np.arange(int(free.sum()))]
+    vals = [np.full(int(free.sum()), 4.0)]
+    rhs = np.zeros(int(free.sum()))
+    for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nb = np.roll(np.roll(idx, -di, 0), -dj, 1)
+        g = np.roll(np.roll(goal, -di, 0), -dj, 1)
+        m = free & (nb >= 0)
+        rows.append(idx[m]), cols.append(nb[m]), vals.append(-np.ones(int(m.sum())))
+        np.add.at(rhs, idx[free & g], 1.0)
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(len(rhs), len(rhs)))
+    return A, rhs, free
+
+
+def pyamg_solve(blocked, goal, x0=None):
+    import pyamg
+
+    t0 = time.perf_counter()
+    A, rhs, free = linear_system(blocked, goal)
+    t1 = time.perf_counter()
+    ml = pyamg.smoothed_aggregation_solver(A)
+    t2 = time.perf_counter()
+    residuals: list[float] = []
+    x = ml.solve(rhs, x0=None if x0 is None else x0[free], tol=1e-8, residuals=residuals,
+                 maxiter=200)
+    t3 = time.perf_counter()
+    out = np.zeros(blocked.shape)
+    out[free] = x
+    out[goal] = 1.0
+    return out, dict(assemble_ms=(t1 - t0) * 1e3, setup_ms=(t2 - t1) * 1e3,
+                     solve_ms=(t3 - t2) * 1e3, iterations=len(residuals) - 1)
+
+
+def new_obstacle(blocked: np.ndarray, phi: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """One new 20 cm obstacle (10 % of the side) where the field is at its median."""
+    reach = (phi > 0) & ~goal & ~blocked
+    vals = phi[reach]
+    med = np.median(vals)
+    cells = np.argwhere(reach)
+    i, j = cells[np.argmin(np.abs(vals - med))]
+    r = max(2, blocked.shape[0] // 50)
+    out = blocked.copy()
+    yy, xx = np.ogrid[: blocked.shape[0], : blocked.shape[1]]
+    out[(yy - i) ** 2 + (xx - j) ** 2 <= r * r] = True
+    out &= ~goal
+    return out
+
+
+def median_ms(fn, repeats: int):
+    best = []
+    res = None
+    for _ in range(repeats):
+        res = fn()
+        best.append(res[0])
+    return float(np.median(best)), res[1]
+
+
+def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
+    repeats = 3 if n <= 250 else 1
+    rows = []
+
+    def cold():
+        phi = np.zeros(blocked.shape)
+        r = solve(phi, blocked, goal, warm=False)
+        return r.solve_ms, (r, phi)
+
+    ms, (r, phi) = median_ms(cold, repeats)
+    moved = new_obstacle(blocked, phi, goal)
+
+    def warm():
+        p = phi.copy()
+        rr = solve(p, moved, goal, warm=True)
+        return rr.solve_ms, rr
+
+    wms, rw = median_ms(warm, repeats)
+    rows.append(dict(map=name, n=n, solver="optimized SOR", cold_ms=ms, cold_it=r.iterations,
+                     warm_ms=wms, warm_it=rw.iterations, note=f"ω {r.omega:.3f}, "
+                     f"converged {r.converged and rw.converged}"))
+
+    def th_fixed():
+        p = np.zeros(blocked.shape)
+        rr = solve_thesis(p, blocked, goal, iterations=THESIS_FIRST, warm=False)
+        return rr.solve_ms, (rr, p)
+
+    tms, (tr, tphi) = median_ms(th_fixed, 1)
+    trw = solve_thesis(tphi.copy(), moved, goal, iterations=THESIS_UPDATE, warm=True)
+    rows.append(dict(map=name, n=n, solver="thesis, fixed counts", cold_ms=tms,
+                     cold_it=tr.iterations, warm_ms=trw.solve_ms, warm_it=trw.iterations,
+                     note=f"{THESIS_FIRST}/{THESIS_UPDATE} iterations (our counts)"))
+    cap = THESIS_STILL_CAP[n]
+    p = np.zeros(blocked.shape)
+    ts = solve_thesis(p, blocked, goal, iterations=cap, warm=False, stop_when_still=True)
+    tsw = solve_thesis(p, moved, goal, iterations=cap, warm=True, stop_when_still=True)
+    rows.append(dict(map=name, n=n, solver="thesis, until no integer changes",
+                     cold_ms=ts.solve_ms, cold_it=ts.iterations, warm_ms=tsw.solve_ms,
+                     warm_it=tsw.iterations,
+                     note=("still" if ts.converged else f"capped at {cap}, not still")))
+    amg, info = pyamg_solve(blocked, goal)
+    _, winfo = pyamg_solve(moved, goal, x0=amg)
+    rows.append(dict(map=name, n=n, solver="pyamg SA (setup + solve)",
+                     cold_ms=info["setup_ms"] + info["solve_ms"], cold_it=info["iterations"],
+                     warm_ms=winfo["setup_ms"] + winfo["solve_ms"], warm_it=winfo["iterations"],
+                     note=f"solve only {info['solve_ms']:.1f} / {winfo['solve_ms']:.1f} ms, "
+                     f"assembly {info['assemble_ms']:.0f} ms not counted, tol 1e-8"))
+    return rows
+
+
+# --- field quality ---------------------------------------------------------------------------
+
+
+def quality(name: str, blocked, goal, start=None) -> dict:
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    reach = flood_from_goal(b.view(np.uint8), goal.view(np.uint8)).astype(bool)
+    phi = np.zeros(b.shape)
+    r = solve(phi, b, goal, warm=False)
+    share = navigation_share(phi, reach & ~goal, goal)
+    th = np.zeros(b.shape)
+    solve_thesis(th, b, goal, iterations=THESIS_FIRST, warm=False)
+    th_share = navigation_share(-th, reach & ~goal, goal)
+    ths = np.zeros(b.shape)
+    still = solve_thesis(ths, b, goal, iterations=THESIS_STILL_CAP[250], warm=False,
+                         stop_when_still=True)
+    ths_share = navigation_share(-ths, reach & ~goal, goal)
+    if start is None or not reach[start]:
+        cand = np.argwhere(reach & ~goal)
+        start = tuple(cand[np.argmin(phi[reach & ~goal])])
+    path, ok = descent_path(phi, b, goal, start)
+    shortest = astar_length(b, start, goal)
+    tpath, tok = descent_path(-th, b, goal, start)
+    return dict(map=name, shape=f"{b.shape[1]}x{b.shape[0]}", cells=int((reach & ~goal).sum()),
+                share=share, th_share=th_share, ths_share=ths_share, still_it=still.iterations,
+                still=still.converged, reached=ok, ratio=path_length(path) / shortest if ok
+                else math.nan, th_reached=tok, iterations=r.iterations, phi=phi, th=th,
+                path=path, tpath=tpath, blocked=b, goal=goal, min_phi=float(phi[reach].min()))
+
+
+# --- report ----------------------------------------------------------------------------------
+
+
+def table(rows: list[dict], cols: list[tuple[str, str, str]]) -> str:
+    head = "| " + " | ".join(c[1] for c in cols) + " |"
+    sep = "|" + "|".join("---" for _ in cols) + "|"
+    body = ["| " + " | ".join(format(r[c[0]], c[2]) for c in cols) + " |" for r in rows]
+    return "\n".join([head, sep, *body])
+
+
+def plot(q: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.2))
+    for ax, field, p, title in (
+        (axes[0], np.log10(np.maximum(q["phi"], 1e-300)), q["path"],
+         "optimized: log10 potential (goal 1, obstacles 0)"),
+        (axes[1], q["th"], q["tpath"], f"thesis mode: {THESIS_FIRST} iterations, int16 values"),
+    ):
+        f = np.ma.masked_where(q["blocked"], field)
+        if field is q["th"]:
+            f = np.ma.masked_where(q["blocked"], -field)
+        im = ax.imshow(f, origin="lower", cmap="viridis", interpolation="nearest")
+        pr = np.array(p)
+        ax.plot(pr[:, 1], pr[:, 0], "r-", lw=1.5)
+        ax.plot(pr[0, 1], pr[0, 0], "wo")
+        gi = np.argwhere(q["goal"]).mean(axis=0)
+        ax.plot(gi[1], gi[0], "r+", ms=12, mew=2)
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.suptitle(f"{q['map']} ({q['shape']}): field and steepest-ascent path", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main() -> int:
+    t_start = time.perf_counter()
+    # compile (numba cache) outside the timings
+    b0, g0, _ = thesis_room(64)
+    solve(np.zeros(b0.shape), b0, g0, warm=False)
+    solve_thesis(np.zeros(b0.shape), b0, g0, iterations=2, warm=False)
+    descent_path(np.zeros(b0.shape), b0, g0, (1, 1), max_steps=2)
+    navigation_share(np.zeros(b0.shape), ~b0, g0)
+
+    speed: list[dict] = []
+    for n in (250, 1000):
+        for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
+            blocked, goal, _ = world(n)
+            speed.extend(speed_rows(name, blocked, goal, n))
+            print(f"speed {name} {n}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+
+    qual: list[dict] = []
+    b, g, s = thesis_room(250)
+    qual.append(quality("thesis room", b, g, s))
+    for f in sorted(MAPS.glob("*.map")):
+        bb = fit(load_map(f), 250)
+        qual.append(quality(f.name, bb, centre_goal(bb)))
+    print(f"quality: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+
+    DOCS.mkdir(exist_ok=True)
+    png = DOCS / "planner-field.png"
+    plot(qual[0], png)
+    total = time.perf_counter() - t_start
+
+    by = {(r["map"], r["n"], r["solver"]): r for r in speed}
+    ratio_rows = []
+    for n in (250, 1000):
+        for name in ("thesis room", "maze (lak103d)"):
+            o = by[(name, n, "optimized SOR")]
+            t = by[(name, n, "thesis, until no integer changes")]
+            a = by[(name, n, "pyamg SA (setup + solve)")]
+            ratio_rows.append(dict(map=name, n=n, vs_thesis=t["cold_ms"] / o["cold_ms"],
+                                   vs_amg=a["cold_ms"] / o["cold_ms"],
+                                   warm_vs_amg=a["warm_ms"] / o["warm_ms"]))
+    for r in speed:
+        print(f"{r['map']:16s} {r['n']:5d} {r['solver']:34s} cold {r['cold_ms']:9.1f} ms "
+              f"({r['cold_it']:6d} it)  warm {r['warm_ms']:9.1f} ms ({r['warm_it']:6d} it)  "
+              f"{r['note']}")
+    for q in qual:
+        print(f"{q['map']:22s} {q['shape']:9s} share {q['share']:.4f} thesis {q['th_share']:.4f}"
+              f"/{q['ths_share']:.4f} path/A* {q['ratio']:.3f}")
+    md = f"""# Planner benchmark
+
+Command: `{COMMAND}` (from the repository root, with the dev extras installed).
+Machine: {platform.processor() or platform.machine()}, Python {sys.version.split()[0]},
+one core (numba kernels are single-threaded). Total benchmark time {total:.0f} s.
+
+Worlds: the `thesis-room` scenario rasterised on n × n cells (5 m × 5 m, so 2 cm cells at
+250² and 5 mm at 1000²) with every obstacle grown by 22.5 cm, the robot's start and the ball
+as start and goal; a maze-like map, MovingAI `lak103d.map` scaled by the largest integer factor
+that fits. "Warm" is the re-solve after one new disc obstacle (radius n/50 cells) is stamped
+where the field has its median value, starting from the previous field.
+
+Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
+
+- **optimized SOR**: red-black SOR, ω from the box optimum with adaptation, relative
+  convergence test 1e-6 (every free cell changes by less than 1e-6 of its value);
+- **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
+  integers (+32767 obstacles, -32768 target, 25000 initial), {THESIS_FIRST} iterations cold and
+  {THESIS_UPDATE} warm (the thesis measured its counts but does not print them; these are ours);
+- **thesis, until no integer changes**: the same, run until a sweep changes no value (the
+  thesis's own stopping measurement), capped as noted;
+- **pyamg SA**: `pyamg.smoothed_aggregation_solver` setup plus `solve(tol=1e-8)`; the matrix
+  assembly (Python/scipy) is not counted. Warm = new setup + solve from the previous field.
+
+## Solve time
+
+{table(speed, [("map", "map", "s"), ("n", "n", "d"), ("solver", "solver", "s"),
+               ("cold_ms", "cold ms", ".1f"), ("cold_it", "cold it", "d"),
+               ("warm_ms", "warm ms", ".1f"), ("warm_it", "warm it", "d"),
+               ("note", "note", "s")])}
+
+Speed ratios (cold: thesis-until-still / optimized, pyamg / optimized; warm: pyamg / optimized):
+
+{table(ratio_rows, [("map", "map", "s"), ("n", "n", "d"), ("vs_thesis", "thesis/opt", ".1f"),
+                    ("vs_amg", "pyamg/opt cold", ".2f"),
+                    ("warm_vs_amg", "pyamg/opt warm", ".2f")])}
+
+Goals from the issue, against these figures: 250² cold ≤ 20 ms, warm ≤ 3 ms, 1000² cold
+≤ 500 ms, ≥ 100× faster than the thesis mode and faster than pyamg at 250². See "Findings".
+
+## Navigation-function share and path quality (maps fitted to 250 cells)
+
+Share = reachable free cells with a strictly better 4-neighbour (1.0 = a navigation function:
+steepest ascent from every reachable cell reaches the goal). Thesis mode after its fixed
+{THESIS_FIRST} iterations and after running until no integer changes (capped at
+{THESIS_STILL_CAP[250]}). Path ratio = steepest-ascent (8-connected) path of the optimized field
+from the start (thesis room: the robot's start; maps: the reachable cell with the smallest
+potential) / shortest 8-connected path (A*).
+
+{table(qual, [("map", "map", "s"), ("shape", "grid", "s"), ("cells", "reachable", "d"),
+              ("share", "optimized", ".4f"), ("th_share", "thesis fixed", ".4f"),
+              ("ths_share", "thesis still", ".4f"), ("still_it", "still it", "d"),
+              ("min_phi", "smallest value", ".1e"), ("ratio", "path / A*", ".3f")])}
+
+![field](planner-field.png)
+
+`docs/planner-field.png`: the thesis room at 250²: left the optimized field (log scale) and its
+steepest-ascent path through the 5 cm channel the grown doorway leaves; right the thesis-mode
+field after {THESIS_FIRST} iterations.
+"""
+    (DOCS / "planner.md").write_text(md)
+    print(f"wrote {DOCS / 'planner.md'} and {png} in {total:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
