@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-
 from pneurob.agents.planner.grid import dilate
 from pneurob.agents.planner.maps import load_map, rasterise_scenario, scale_map
 from pneurob.agents.planner.paths import (
@@ -304,6 +303,25 @@ def main() -> int:
             ratio_rows.append(dict(map=name, n=n, vs_thesis=t["cold_ms"] / o["cold_ms"],
                                    vs_amg=a["cold_ms"] / o["cold_ms"],
                                    warm_vs_amg=a["warm_ms"] / o["warm_ms"]))
+    goals = []
+    for name in ("thesis room", "maze (lak103d)"):
+        o250, o1000 = by[(name, 250, "optimized SOR")], by[(name, 1000, "optimized SOR")]
+        rr = next(r for r in ratio_rows if r["map"] == name and r["n"] == 250)
+        checks = (
+            ("250² cold ≤ 20 ms", o250["cold_ms"], o250["cold_ms"] <= 20, "ms"),
+            ("250² warm ≤ 3 ms", o250["warm_ms"], o250["warm_ms"] <= 3, "ms"),
+            ("1000² cold ≤ 500 ms", o1000["cold_ms"], o1000["cold_ms"] <= 500, "ms"),
+            ("≥ 100× thesis mode (250², cold, until still/capped)", rr["vs_thesis"],
+             rr["vs_thesis"] >= 100, "×"),
+            ("faster than pyamg (250², cold)", rr["vs_amg"], rr["vs_amg"] > 1, "× pyamg/opt"),
+        )
+        for goal, value, met, unit in checks:
+            goals.append(dict(goal=f"{name}: {goal}", measured=f"{value:.1f} {unit}",
+                              met="yes" if met else "no"))
+    for q in qual:
+        goals.append(dict(goal=f"{q['map']}: navigation share 100 %",
+                          measured=f"{100 * q['share']:.2f} %",
+                          met="yes" if q["share"] == 1.0 else "no"))
     for r in speed:
         print(f"{r['map']:16s} {r['n']:5d} {r['solver']:34s} cold {r['cold_ms']:9.1f} ms "
               f"({r['cold_it']:6d} it)  warm {r['warm_ms']:9.1f} ms ({r['warm_it']:6d} it)  "
@@ -348,8 +366,9 @@ Speed ratios (cold: thesis-until-still / optimized, pyamg / optimized; warm: pya
                     ("vs_amg", "pyamg/opt cold", ".2f"),
                     ("warm_vs_amg", "pyamg/opt warm", ".2f")])}
 
-Goals from the issue, against these figures: 250² cold ≤ 20 ms, warm ≤ 3 ms, 1000² cold
-≤ 500 ms, ≥ 100× faster than the thesis mode and faster than pyamg at 250². See "Findings".
+Goals from the issue, checked against this run:
+
+{table(goals, [("goal", "goal", "s"), ("measured", "measured", "s"), ("met", "met", "s")])}
 
 ## Navigation-function share and path quality (maps fitted to 250 cells)
 

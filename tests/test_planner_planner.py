@@ -193,7 +193,6 @@ def _buffers(rows=150, cols=150):
 
 def test_restart_continues_from_an_existing_grid():
     bufs = _buffers()
-    bufs[3][6] = -1.0
     res, origin = 0.02, (-1.5, -1.5)
     a = Planner(CFG, grid=Grid.from_buffers(*bufs, res, origin))
     a.on_estimate(estimate(reading(1.2, 0.3), obstacle=reading(0.5, -0.3)))
@@ -269,3 +268,33 @@ def test_snapshot_is_a_downsampled_uint8_map():
     assert m.resolution == pytest.approx(0.04)
     occ = np.frombuffer(m.occupancy, np.uint8)
     assert occ.max() == 255
+
+
+def test_every_write_to_the_buffers_is_inside_the_write_guard():
+    """Between two guarded windows the buffers must not change (a seqlock reader relies on
+    it), and the counter is even whenever no write is in progress."""
+    bufs = _buffers()
+    seq = [0]
+    outside_writes = []
+    last_exit: list[np.ndarray] = []
+
+    class Seqlock:
+        def __enter__(self):
+            if last_exit and not all(np.array_equal(a, b) for a, b in zip(last_exit, bufs,
+                                                                           strict=True)):
+                outside_writes.append(seq[0])
+            seq[0] += 1
+
+        def __exit__(self, *exc):
+            seq[0] += 1
+            last_exit[:] = [b.copy() for b in bufs]
+
+    p = Planner(CFG, grid=Grid.from_buffers(*bufs, 0.02, (-1.5, -1.5)), write_guard=Seqlock)
+    for _ in range(3):
+        p.on_estimate(target_estimate(p, 1.2, 0.3, obstacle=reading(0.6, -0.2)))
+        cmd, _ = p.plan()
+        p.snapshot_map()
+        done(p, cmd)
+    Seqlock().__enter__()  # final check of the last interval
+    assert outside_writes == []
+    assert seq[0] % 2 == 1 and seq[0] >= 3 * 4 * 2  # target, obstacle, solve, result

@@ -32,7 +32,7 @@ STATE_FIELDS: tuple[str, ...] = (
     "target_x",
     "target_y",
     "target_valid",  # 1.0 when a target has been stamped
-    "last_planner_seq",  # highest planner move seq whose result was applied (-1: none)
+    "next_planner_seq",  # planner move results with a smaller seq were applied already
     "field_valid",  # 1.0 once potential holds a solved field (warm start allowed)
 )
 STATE_LEN = len(STATE_FIELDS)
@@ -131,8 +131,7 @@ class Grid:
         """Stand-alone grid in private memory; origin None puts (0, 0) at the centre."""
         if origin is None:
             origin = (-cols * resolution / 2.0, -rows * resolution / 2.0)
-        state = np.zeros(STATE_LEN)
-        state[_S["last_planner_seq"]] = -1.0
+        state = np.zeros(STATE_LEN)  # all-zero is a valid fresh state
         return cls(
             np.zeros((rows, cols)),
             np.zeros((rows, cols), np.uint8),

@@ -8,9 +8,11 @@ planner/move and planner/state, and ``snapshot_map()`` on planner/map. Bad input
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 
 import numpy as np
 from pneurob.blackboard.robot import RobotGeometry
@@ -70,8 +72,13 @@ class Planner:
         geometry: RobotGeometry | None = None,
         grid: Grid | None = None,
         clock: Callable[[], float] = time.monotonic,
+        write_guard: Callable[[], AbstractContextManager] | None = None,
     ) -> None:
+        """``write_guard()`` is entered around every write to the grid's arrays (e.g. the
+        segment's seqlock: odd on enter, even on exit). The solver iterates on a private
+        copy, so the guarded window of a solve is one array copy, not the whole solve."""
         self.config = config or PlannerConfig()
+        self.guard = write_guard or contextlib.nullcontext
         self.geometry = geometry or RobotGeometry()
         self.clock = clock
         cfg = self.config
@@ -87,7 +94,7 @@ class Planner:
         self.goal_clamped = False
         self.target_out_of_map = False
         self.rejected = 0
-        self._seq = int(grid.get("last_planner_seq")) + 1
+        self._seq = int(grid.get("next_planner_seq"))
         self._iterations_done = grid.get("field_valid") > 0
         # restart: rebuild the derived masks from what the segment holds
         grid.rebuild(self.growth_cells, cfg.occupancy_threshold)
@@ -107,9 +114,10 @@ class Planner:
         target_xy = None
         if t.valid:
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
-            self.grid.put("target_x", target_xy[0])
-            self.grid.put("target_y", target_xy[1])
-            self.grid.put("target_valid", 1.0)
+            with self.guard():
+                self.grid.put("target_x", target_xy[0])
+                self.grid.put("target_y", target_xy[1])
+                self.grid.put("target_valid", 1.0)
             self._place_goal(*target_xy)
         elif self.grid.get("target_valid") > 0:
             target_xy = (self.grid.get("target_x"), self.grid.get("target_y"))
@@ -121,19 +129,22 @@ class Planner:
         oxy = polar_to_world(pose, o.distance, o.angle)  # type: ignore[arg-type]
         if target_xy is not None and math.dist(oxy, target_xy) < cfg.target_is_obstacle_m:
             return  # the sonar sees the ball itself
-        stamp_obstacle(
-            self.grid, o.distance, o.sigma_distance, o.angle, o.sigma_angle,  # type: ignore[arg-type]
-            growth_cells=self.growth_cells, core_sigmas=cfg.core_sigmas,
-            threshold=cfg.occupancy_threshold,
-        )
+        with self.guard():
+            stamp_obstacle(
+                self.grid, o.distance, o.sigma_distance, o.angle,  # type: ignore[arg-type]
+                o.sigma_angle,  # type: ignore[arg-type]
+                growth_cells=self.growth_cells, core_sigmas=cfg.core_sigmas,
+                threshold=cfg.occupancy_threshold,
+            )
 
     def set_target_xy(self, x: float, y: float) -> None:
         """Place the target at a point of the odometry frame (stand-alone planning, tests)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             raise PlannerInputError(f"target must be finite, got ({x!r}, {y!r})")
-        self.grid.put("target_x", x)
-        self.grid.put("target_y", y)
-        self.grid.put("target_valid", 1.0)
+        with self.guard():
+            self.grid.put("target_x", x)
+            self.grid.put("target_y", y)
+            self.grid.put("target_valid", 1.0)
         self._place_goal(x, y)
 
     def on_move_result(self, result: MoveResult) -> None:
@@ -141,11 +152,15 @@ class Planner:
         delta (RobotGeometry.move_delta); reversed, aborted and refused ones do not."""
         if result.move not in ("forward", "backward", "left", "right"):
             raise PlannerInputError(f"move result for unknown move {result.move!r}")
+        with self.guard():
+            self._apply_result(result)
+
+    def _apply_result(self, result: MoveResult) -> None:
         grid = self.grid
         if result.source == "planner":
-            if result.seq <= grid.get("last_planner_seq"):
+            if result.seq < grid.get("next_planner_seq"):
                 return  # already applied (duplicate, or replay after a restart)
-            grid.put("last_planner_seq", float(result.seq))
+            grid.put("next_planner_seq", float(result.seq + 1))
             self._seq = max(self._seq, result.seq + 1)
         if result.outcome not in ("completed", "recovered"):
             return
@@ -167,7 +182,7 @@ class Planner:
                 return
             tx, ty = self._clamp(tx, ty, margin)
             self.goal_clamped = True
-        stamp_goal(grid, tx, ty, self.config.target_radius_m / grid.resolution)
+        stamp_goal(grid, tx, ty, self.config.target_radius_m / grid.resolution)  # private mask
 
     def _clamp(self, tx: float, ty: float, margin: int) -> tuple[float, float]:
         """Where the ray robot → target leaves the map (shrunk by a margin)."""
@@ -269,17 +284,20 @@ class Planner:
     def _solve(self, blocked: np.ndarray):
         cfg, grid = self.config, self.grid
         warm = grid.get("field_valid") > 0
+        work = grid.potential.copy()
         if cfg.mode == "thesis":
             n = cfg.thesis_update_iterations if warm else cfg.thesis_first_iterations
-            r = solve_thesis(grid.potential, blocked, grid.goal, iterations=n,
+            r = solve_thesis(work, blocked, grid.goal, iterations=n,
                              omega=cfg.thesis_omega, warm=warm)
         else:
             adapt = cfg.omega == "optimal"
             omega = None if adapt else float(cfg.omega)  # adapt afresh: the map changed
-            r = solve(grid.potential, blocked, grid.goal, omega=omega, tol=cfg.tolerance,
+            r = solve(work, blocked, grid.goal, omega=omega, tol=cfg.tolerance,
                       max_iter=cfg.max_iterations, check_every=cfg.check_every, warm=warm,
                       adapt=adapt)
-        grid.put("field_valid", 1.0)
+        with self.guard():
+            grid.potential[...] = work
+            grid.put("field_valid", 1.0)
         return r
 
     def _command(self, move: str) -> MoveCommand:
