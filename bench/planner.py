@@ -389,6 +389,42 @@ potential) / shortest 8-connected path (A*).
 `docs/planner-field.png`: the thesis room at 250²: left the optimized field (log scale) and its
 steepest-ascent path through the 5 cm channel the grown doorway leaves; right the thesis-mode
 field after {THESIS_FIRST} iterations.
+
+
+## Findings
+
+- **Never flat.** The optimized field (goal 1, obstacles 0, relative convergence test) is a
+  navigation function on every map above, down to values of 1e-31 (lak103d, deep dead ends),
+  where the thesis convention (obstacles high) cannot even represent the differences; the
+  thesis-faithful solver leaves 30-70 % of the cells without a better neighbour on the maze
+  maps. Running it longer makes it worse (integer rounding freezes plateaus).
+- **Speed goals not met.** Red-black SOR is limited by its convergence rate: ~900-1900 sweeps
+  at 250² (about 0.1 ms each) and ~2500 at 1000². The relative test (needed to resolve the
+  tiny values behind a door) makes warm starts help little: a new obstacle changes the far
+  field by O(1) in relative terms. Meeting 20 ms / 3 ms / 500 ms needs a multigrid cycle
+  (with SOR as smoother) — not built; pyamg's figures show the order of what it would give.
+- **ω near 2 amplifies round-off.** With the box optimum ω ≈ 1.975 (250²) the iteration
+  reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
+  and the relative test never passes; the solver therefore halves the distance of ω to 2 when
+  the test stalls (1.975 → 1.95 → 1.9 ...). The ω actually used is in the table.
+- **The 22.5 cm growth closes the thesis room's door for a discrete robot.** Grown by
+  (d_robot + d_security)/2, the 50 cm doorway leaves a 5 cm channel (2 cells, as the thesis's
+  2·s term says). The field passes it (the path above), but the robot's moves (23 cm, 16°)
+  cannot thread it: `tests/test_planner_planner.py::test_thesis_room_run_with_fused_target`
+  shows `boxed_in` at the door with the default and `reached` in 17 moves with
+  `growth_m = 0.15`.
+
+## Design choices
+
+- Odometry-frame map, robot start at the grid centre; pose from dead reckoning of the move
+  results (`RobotGeometry.move_delta`), so turns never resample the grid.
+- Obstacles: Gaussian belief of (d, σd, α, σα) in range and bearing, solid inside 1σ, grown
+  by (diameter + security)/2 = 22.5 cm (config `growth_m` overrides); kept for the run
+  (`obstacle_decay` = 1.0). The robot's trail is repulsive (Dirichlet 0) except near
+  obstacles (a mark in a doorway would close it) and near the present pose.
+- Cells not connected to the goal are found by a flood fill and held at exactly 0, so
+  "enclosed" is exact; "flat" is reported when the differences around the robot are no larger
+  than the field's error, never followed.
 """
     (DOCS / "planner.md").write_text(md)
     print(f"wrote {DOCS / 'planner.md'} and {png} in {total:.0f} s")

@@ -298,3 +298,34 @@ def test_every_write_to_the_buffers_is_inside_the_write_guard():
     Seqlock().__enter__()  # final check of the last interval
     assert outside_writes == []
     assert seq[0] % 2 == 1 and seq[0] >= 3 * 4 * 2  # target, obstacle, solve, result
+
+
+def _thesis_room_planner(growth):
+    from pneurob.agents.planner.maps import rasterise_scenario
+    from pneurob.sim.scenario import load_scenario
+
+    scn = load_scenario("thesis-room")
+    blocked = rasterise_scenario(scn, 0.02)
+    grid = Grid.allocate(*blocked.shape, 0.02, (0.0, 0.0))
+    grid.occupancy[blocked] = 255
+    grid.pose = (scn.start.x, scn.start.y, scn.start.theta)
+    return Planner(PlannerConfig(growth_m=growth), grid=grid), scn
+
+
+@pytest.mark.parametrize("growth, expected", [(0.15, "reached"), (None, "boxed_in")])
+def test_thesis_room_run_with_fused_target(growth, expected):
+    """The thesis room's 50 cm door: passable with 15 cm growth; with the thesis's 22.5 cm it
+    leaves a 5 cm channel the 23 cm / 16° move lattice cannot thread: a clear boxed_in."""
+    p, scn = _thesis_room_planner(growth)
+    blocked = p.grid.blocked()
+    st = None
+    for _ in range(40):
+        p.on_estimate(target_estimate(p, scn.ball.x, scn.ball.y))
+        cmd, st = p.plan()
+        if cmd is None:
+            break
+        done(p, cmd)
+        assert not blocked[p.grid.cell_of(*p.grid.pose[:2])]
+    assert st.state == expected, st
+    if expected == "boxed_in":
+        assert 2.2 < p.grid.pose[0] < 2.7  # at the doorway
