@@ -329,3 +329,15 @@ def test_thesis_room_run_with_fused_target(growth, expected):
     assert st.state == expected, st
     if expected == "boxed_in":
         assert 2.2 < p.grid.pose[0] < 2.7  # at the doorway
+
+
+def test_obstacle_decay_forgets_moving_obstacles():
+    p = Planner(PlannerConfig(rows=150, cols=150, obstacle_decay=0.5))
+    p.on_estimate(estimate(reading(1.2, 0.0), obstacle=reading(0.6, 0.4)))
+    cell = p.grid.cell_of(*p.grid.pose[:2])
+    i, j = p.grid.cell_of(0.6 * math.cos(0.4), 0.6 * math.sin(0.4))
+    assert p.grid.obstacle[i, j] and cell is not None
+    p.on_move_result(MoveResult(seq=0, move="left", outcome="completed"))
+    assert p.grid.occupancy[i, j] == 127 and not p.grid.obstacle[i, j]
+    p.on_move_result(MoveResult(seq=1, move="left", outcome="reversed"))  # no displacement
+    assert p.grid.pose[2] == pytest.approx(RobotGeometry().turn_rad)

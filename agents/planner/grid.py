@@ -16,6 +16,12 @@ What lives in the buffers, and so survives a planner crash:
 
 The grown obstacle mask, the goal cells and the trail are derived from these, so a restarted
 planner rebuilds them exactly (``Grid.rebuild``).
+
+The segment header (owned by the supervisor) must carry: layout version, rows, cols,
+resolution (m), origin_x, origin_y (m, odometry-frame corner of cell (0, 0)), the planner
+mode ("optimized"/"thesis": the potential's convention differs) and the seqlock counter. A
+zero-filled segment is a valid fresh map. ``Grid.buffer_spec(rows, cols)`` lists the arrays;
+each should start 8-byte aligned. Writers go through ``Planner(write_guard=...)``.
 """
 
 from __future__ import annotations
