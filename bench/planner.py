@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+
 from pneurob.agents.planner.grid import dilate
 from pneurob.agents.planner.maps import load_map, rasterise_scenario, scale_map
 from pneurob.agents.planner.paths import (

@@ -50,9 +50,7 @@ class AgentSpec(_Table):
 
 
 def _default_agents() -> dict[str, AgentSpec]:
-    wired = ("world", "motion", "sonar", "camera", "fusion")
-    return {name: AgentSpec(enabled=name in wired)
-            for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
+    return {name: AgentSpec() for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
 
 
 class SupervisorConfig(_Table):

@@ -44,3 +44,18 @@ class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             return table[move]
         except KeyError:
             raise ValueError(f"unknown move {move!r}; expected one of {sorted(table)}") from None
+
+
+def equivalent_moves(move: str, outcome: str, forward_m: float, step_m: float) -> list[str]:
+    """The complete moves a motion result amounts to, for dead reckoning.
+
+    A completed or recovered move is itself; a reversed one (real collision, thesis ch. 3)
+    undid the move and then stepped back, as many steps as its net displacement says;
+    aborted and refused moves (and an aborted recovery's partial steps) are reported in
+    the result's displacement, which counts whole steps only.
+    """
+    if outcome in ("completed", "recovered"):
+        return [move]
+    if forward_m < 0 and step_m > 0:
+        return ["backward"] * int(round(-forward_m / step_m))
+    return []

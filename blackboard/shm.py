@@ -46,11 +46,13 @@ class ArraySpec:
     count: int = 0
 
 
+# The planner's map (agents/planner/grid.py documents each array).
 GRID_ARRAYS = (
-    ArraySpec("potential", "<f8", True),
-    ArraySpec("occupancy", "<f4", True),  # obstacle evidence 0..1 (grown obstacles = 1)
-    ArraySpec("visits", "<u2", True),  # the robot's own trail (thesis: robot is an obstacle)
-    ArraySpec("aux", "<f8", False, 64),  # planner scalars: target, last estimate, flags
+    ArraySpec("potential", "<f8", True),  # the harmonic field, warm start of the next solve
+    ArraySpec("occupancy", "<u1", True),  # obstacle belief 0..255, not grown
+    ArraySpec("visits", "<u1", True),  # the robot's own trail (thesis: robot is an obstacle)
+    ArraySpec("state", "<f8", False, 8),  # pose, target, bookkeeping (grid.STATE_FIELDS)
+    ArraySpec("meta", "<f8", False, 8),  # [0]: planner mode the field was solved in (1, 2)
 )
 
 DAQ_ARRAYS = (
@@ -92,6 +94,7 @@ class Segment:
             self.arrays[spec.name] = view.reshape(self.height, self.width) if spec.per_cell else view
         self._seq = np.ndarray((1,), dtype="<u8", buffer=mm, offset=_SEQ_OFFSET)
         self._pose = np.ndarray((3,), dtype="<f8", buffer=mm, offset=_POSE_OFFSET)
+        self._origin_view = np.ndarray((2,), dtype="<f8", buffer=mm, offset=_POSE_OFFSET - 16)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
@@ -111,6 +114,13 @@ class Segment:
 
     def write_end(self) -> None:
         self._seq[0] += 1
+
+    def set_origin(self, x: float, y: float) -> None:
+        """Move the grid's origin (the planner re-centres its map) inside the seqlock."""
+        self.write_begin()
+        self._origin_view[:] = (x, y)
+        self.origin = (float(x), float(y))
+        self.write_end()
 
     def set_pose(self, x: float, y: float, theta: float) -> None:
         """Write the robot pose inside a seqlock section of its own."""

@@ -81,11 +81,11 @@ class Supervisor:
 
     def _create_segments(self) -> None:
         planner = self.config.planner
-        height = getattr(planner, "grid_cells", 250)
-        width = getattr(planner, "grid_cells", 250)
-        resolution = getattr(planner, "resolution_m", 0.02)
-        origin = (-height * resolution / 2, -width * resolution / 2)
-        shm.create_grid(self.robot_id, height, width, resolution, origin)
+        res = planner.resolution_m
+        # odometry frame: the robot starts at (0, 0), placed at the configured grid fraction
+        origin = (-planner.cols * res * planner.start_fraction_x,
+                  -planner.rows * res * planner.start_fraction_y)
+        shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
         if self.config.daq.backend == "sim":
             shm.create_daq(self.robot_id)

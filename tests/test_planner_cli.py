@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from pneurob.agents.planner import cli
 from pneurob.agents.planner.maps import MapError, load_map, parse_movingai, rasterise_scenario
 from pneurob.agents.planner.paths import astar_length

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pneurob.agents.planner.grid import Grid
 from pneurob.agents.planner.moves import MoveEvaluator, apply_move, candidate_sequences
 from pneurob.blackboard.robot import RobotGeometry

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+
 from pneurob.agents.planner.maps import load_map, scale_map
 from pneurob.agents.planner.paths import descent_path, navigation_share
 from pneurob.agents.planner.solver import (

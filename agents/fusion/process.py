@@ -16,6 +16,7 @@ import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
 from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.robot import equivalent_moves
 from pneurob.blackboard.schemas import AbstractReading, MoveResult, SonarReading
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
@@ -57,7 +58,10 @@ class FusionAgent:
         self._guard("camera/reading", lambda: self.fusion.on_reading(reading, "camera"))
 
     def on_result(self, result: MoveResult) -> None:
-        self._guard("motion/result", lambda: self.fusion.on_move_result(result))
+        step = self.rt.config.robot.step_m
+        for move in equivalent_moves(result.move, result.outcome, result.dx, step):
+            done = msgspec.structs.replace(result, move=move, outcome="completed")
+            self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
 
     def publish(self) -> None:
         try:

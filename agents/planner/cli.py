@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import MoveResult
 

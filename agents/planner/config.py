@@ -45,7 +45,7 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     thesis_update_iterations: int = 200
 
     # --- obstacles (thesis ch. 6 "Interpretation", "Grid parameters") ----------------------
-    growth_m: float | None = None  # None: (diameter_m + security_m) / 2 = 22.5 cm, see above
+    growth_m: float = -1.0  # < 0: (diameter_m + security_m) / 2 = 22.5 cm, see above
     core_sigmas: float = 1.0  # the Gaussian blob is "solid" inside this many sigmas
     occupancy_threshold: int = 128  # belief (0..255) at which a cell counts as an obstacle
     max_sigma_distance_m: float = 0.5  # a vaguer obstacle estimate is not stamped

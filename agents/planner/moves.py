@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 
 _INVERSE = {"forward": "backward", "backward": "forward", "left": "right", "right": "left"}

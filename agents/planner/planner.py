@@ -15,6 +15,7 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager
 
 import numpy as np
+
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import (
     AbstractReading,
@@ -45,7 +46,7 @@ class PlannerInputError(ValueError):
 
 def growth_m(config: PlannerConfig, geometry: RobotGeometry) -> float:
     """Obstacle growth: (d_robot + d_security) / 2 unless configured (see config.py)."""
-    if config.growth_m is not None:
+    if config.growth_m >= 0:
         return config.growth_m
     return 0.5 * (geometry.diameter_m + geometry.security_m)
 

@@ -1,0 +1,179 @@
+"""The planner agent process: fused estimates in, one discrete move out.
+
+The map lives in the supervisor's shared-memory segment, so a restarted planner attaches
+and carries on with the map built so far. A move is planned only from an estimate sensed
+after the previous planner move finished (thesis ch. 3: execute the first move, then
+measure again), and the solve runs on a worker thread so that the main loop keeps
+answering the heartbeat through a long solve, and stops answering if a solve never ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import msgspec
+
+from pneurob.agents.planner.grid import Grid, GridError
+from pneurob.agents.planner.planner import Planner, PlannerInputError
+from pneurob.blackboard import shm
+from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.robot import equivalent_moves
+from pneurob.blackboard.schemas import FusionEstimate, MoveResult
+
+MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
+MAP_PERIOD_S = 1.0  # wall-clock seconds between planner/map snapshots
+MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the heartbeat
+
+
+def attach(rt: AgentRuntime) -> tuple[shm.Segment, Grid]:
+    cfg = rt.config.planner
+    segment = shm.attach_grid(rt.config.bus.robot_id)
+    if (segment.height, segment.width) != (cfg.rows, cfg.cols) or \
+            abs(segment.resolution - cfg.resolution_m) > 1e-12:
+        raise shm.ShmLayoutError(
+            f"grid segment is {segment.height}x{segment.width} at {segment.resolution} m, "
+            f"configuration wants {cfg.rows}x{cfg.cols} at {cfg.resolution_m} m")
+    meta = segment["meta"]
+    mode = MODE_CODES[cfg.mode]
+    if meta[0] != mode:  # a field solved in the other convention is no warm start
+        segment.write_begin()
+        segment["potential"][:] = 0.0
+        segment["state"][7] = 0.0  # field_valid
+        meta[0] = mode
+        segment.write_end()
+    grid = Grid.from_buffers(segment["potential"], segment["occupancy"], segment["visits"],
+                             segment["state"], segment.resolution, segment.origin)
+    return segment, grid
+
+
+class PlannerAgent:
+    def __init__(self, rt: AgentRuntime) -> None:
+        self.rt = rt
+        self.segment, grid = attach(rt)
+        self.planner = Planner(rt.config.planner, rt.config.robot, grid=grid,
+                               write_guard=self.guard)
+        self.lock = threading.Lock()
+        self.pending: FusionEstimate | None = None
+        self.outstanding: int | None = None  # seq of our move not yet reported by motion
+        self.outstanding_since = 0.0
+        self.last_result_at = 0.0
+        self.wake = threading.Event()
+        self.busy_since: float | None = None
+        self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
+
+    @contextlib.contextmanager
+    def guard(self) -> Iterator[None]:
+        self.segment.write_begin()
+        try:
+            yield
+        finally:
+            self.segment.write_end()
+
+    # --- inputs --------------------------------------------------------------------------
+
+    def on_estimate(self, estimate: FusionEstimate) -> None:
+        with self.lock:
+            self.pending = estimate
+        self.wake.set()
+
+    def on_result(self, result: MoveResult) -> None:
+        geometry = self.rt.config.robot
+        moves = equivalent_moves(result.move, result.outcome, result.dx, geometry.step_m)
+        with self.lock:
+            try:
+                if not moves:
+                    self.planner.on_move_result(result)  # bookkeeping (seq) only
+                for i, move in enumerate(moves):
+                    self.planner.on_move_result(msgspec.structs.replace(
+                        result, move=move, outcome="completed",
+                        seq=result.seq if i == 0 else -1,
+                        source=result.source if i == 0 else "recovery"))
+            except PlannerInputError as exc:
+                self.rt.log.warning("move result rejected", reason=str(exc))
+            if result.source == "planner" and result.seq == self.outstanding:
+                self.outstanding = None
+                self.last_result_at = result.stamp
+        self.wake.set()
+
+    # --- planning ------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """Plan once if there is a fresh estimate and no move of ours in flight."""
+        with self.lock:
+            if self.outstanding is not None:
+                if time.monotonic() - self.outstanding_since < self.move_timeout:
+                    return
+                self.rt.log.warning("no result for planner move", seq=self.outstanding)
+                self.outstanding = None
+            estimate = self.pending
+            if estimate is None or estimate.sensed_at <= self.last_result_at:
+                return
+            self.pending = None
+            try:
+                self.planner.on_estimate(estimate)
+            except PlannerInputError as exc:
+                self.rt.log.warning("estimate rejected", reason=str(exc))
+                return
+            command, state = self.planner.plan()
+            if command is not None:
+                self.outstanding = command.seq
+                self.outstanding_since = time.monotonic()
+        stamp = time.time()
+        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
+        if command is not None:
+            self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+
+    def worker(self) -> None:
+        last_map = 0.0
+        while not self.rt.stopping:
+            self.wake.wait(0.1)
+            self.wake.clear()
+            self.busy_since = time.monotonic()
+            try:
+                self.step()
+                if time.monotonic() - last_map > MAP_PERIOD_S:
+                    last_map = time.monotonic()
+                    with self.lock:
+                        snapshot = self.planner.snapshot_map()
+                    self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
+                                                                           stamp=time.time()))
+            except Exception as exc:  # a planning failure is logged, the agent carries on
+                self.rt.log.error("planning step failed", error=repr(exc))
+            finally:
+                self.busy_since = None
+
+    def run(self) -> None:
+        rt = self.rt
+        rt.subscribe("fusion/estimate", self.on_estimate)
+        rt.subscribe("motion/result", self.on_result)
+        thread = threading.Thread(target=self.worker, name="planner", daemon=True)
+        thread.start()
+        rt.ready()
+        while not rt.wait(0.02):
+            busy = self.busy_since
+            if busy is None or time.monotonic() - busy < MAX_SOLVE_S:
+                rt.beat()
+        thread.join(timeout=5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    rt = AgentRuntime("planner", argv)
+
+    def body(rt: AgentRuntime) -> None:
+        try:
+            agent = PlannerAgent(rt)
+        except (shm.ShmLayoutError, GridError) as exc:
+            rt.log.error("planner unavailable", error=str(exc))
+            print(f"planner: {exc}", file=sys.stderr)
+            raise SystemExit(4) from None
+        agent.run()
+
+    return run_agent(rt, body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
