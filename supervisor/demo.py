@@ -19,6 +19,8 @@ from pneurob.blackboard.agent import config_from_args
 from pneurob.blackboard.schemas import MoveCommand, MoveResult, PlannerState, Truth
 from pneurob.cli.client import connect
 
+DEFAULT_TIME_SCALE = 5.0  # make run: five times real time, a walk takes a minute or two
+TERMINAL = ("reached", "unreachable", "boxed_in")
 FIXED_SEQUENCE = ("forward", "forward", "left", "forward", "right", "forward", "backward")
 
 
@@ -32,6 +34,8 @@ def _args_for(args: argparse.Namespace) -> list[str]:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    if args.time_scale is None:
+        args.time_scale = DEFAULT_TIME_SCALE
     config = config_from_args(args)
     print(f"pneurob: starting the simulated robot (scenario {config.world.scenario}, "
           f"time scale {config.clock.time_scale:g})", flush=True)
@@ -79,13 +83,18 @@ def _drive(args: argparse.Namespace, config, sup: subprocess.Popen) -> int:
             print("pneurob: the planner is running: the robot seeks the ball on its own", flush=True)
             end = time.monotonic() + args.max_moves * config.robot.move_time_s / \
                 config.clock.time_scale * 1.5 + 30
+            if truths:
+                path.append(_pose(truths[-1]))
+            recorded = 0
             while time.monotonic() < end:
-                if states and states[-1].state in ("reached", "unreachable", "boxed_in"):
+                if states and states[-1].state in TERMINAL:
                     break
                 if len(results) >= args.max_moves:
                     break
-                time.sleep(0.2)
-                if truths and (not path or path[-1] != _pose(truths[-1])):
+                time.sleep(0.05)
+                if len(results) > recorded and truths:
+                    recorded = len(results)
+                    time.sleep(0.1)  # let the world publish the pose after the move
                     path.append(_pose(truths[-1]))
         else:
             print("pneurob: no planner configured: walking a fixed operator sequence", flush=True)
