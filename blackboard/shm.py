@@ -115,8 +115,19 @@ class Segment:
     def write_end(self) -> None:
         self._seq[0] += 1
 
-    def set_origin(self, x: float, y: float) -> None:
-        """Move the grid's origin (the planner re-centres its map) inside the seqlock."""
+    def set_origin(self, x: float, y: float, *, held: bool = False) -> None:
+        """Move the grid's origin (the planner re-centres its map) inside the seqlock.
+
+        ``held=True``: the caller is already between ``write_begin`` and ``write_end`` (the
+        planner shifts the arrays and moves the origin in one window, so no reader sees the
+        shifted arrays with the old origin); the seqlock must not be taken twice.
+        """
+        if held:
+            if self._seq[0] % 2 == 0:
+                raise ShmLayoutError(f"{self.path.name}: set_origin(held=True) outside a write")
+            self._origin_view[:] = (x, y)
+            self.origin = (float(x), float(y))
+            return
         self.write_begin()
         self._origin_view[:] = (x, y)
         self.origin = (float(x), float(y))
@@ -137,6 +148,7 @@ class Segment:
             if before % 2 == 0:
                 copy = {name: self.arrays[name].copy() for name in names}
                 copy["pose"] = tuple(float(v) for v in self._pose)
+                copy["origin"] = tuple(float(v) for v in self._origin_view)
                 if int(self._seq[0]) == before:
                     copy["seq"] = before
                     return copy

@@ -71,13 +71,14 @@ def test_walks_round_an_obstacle_to_the_target_without_collision():
     block(p, 0.35, -0.3, 0.45, 0.3)  # a 60 cm wall between robot and target
     p.on_estimate(target_estimate(p, 1.1, 0.0))
     blocked = p.grid.blocked()
+    at_start = Grid.allocate(*p.grid.shape, p.grid.resolution, p.grid.origin)  # frame only
     for _ in range(60):
         p.on_estimate(target_estimate(p, 1.1, 0.0))
         cmd, st = p.plan()
         if cmd is None:
             break
         done(p, cmd)
-        assert not blocked[p.grid.cell_of(*p.grid.pose[:2])]
+        assert not blocked[at_start.cell_of(*p.grid.pose[:2])]  # the map may re-centre
     assert st.state == "reached", st
 
 
@@ -310,7 +311,8 @@ def _thesis_room_planner(growth):
     grid = Grid.allocate(*blocked.shape, 0.02, (0.0, 0.0))
     grid.occupancy[blocked] = 255
     grid.pose = (scn.start.x, scn.start.y, scn.start.theta)
-    return Planner(PlannerConfig(growth_m=growth), grid=grid), scn
+    # the grid is the whole room here (room frame): no re-centring
+    return Planner(PlannerConfig(growth_m=growth, recentre_margin_m=0.0), grid=grid), scn
 
 
 @pytest.mark.parametrize("growth, expected", [(0.15, "reached"), (-1.0, "reached")])

@@ -107,6 +107,7 @@ def plan_on_map(args: argparse.Namespace) -> dict:
         rows=blocked_raw.shape[0], cols=blocked_raw.shape[1], resolution_m=args.resolution,
         mode=args.mode, growth_m=max(0.0, args.grow_m), goal_reached_m=RobotGeometry().step_m,
         target_radius_m=0.5 * args.resolution, clamp_target_to_map=False,
+        recentre_margin_m=0.0,  # the map file is the whole world: never shift it
     )
     grid = Grid.allocate(*blocked_raw.shape, args.resolution, (0.0, 0.0))
     grid.occupancy[blocked_raw] = 255

@@ -30,6 +30,12 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # estimation"), which needs a resampling at every 16° turn (DESIGN.md §6).
     start_fraction_x: float = 0.5
     start_fraction_y: float = 0.5
+    # Re-centring (our addition): the 5 m map reaches only 2.5 m ahead of the start, less
+    # than the 3.4 m to the ball in the thesis room (Fig. 57). When the robot comes this close
+    # to the map edge the map is shifted by whole cells to put it back at the centre (exact,
+    # no resampling; newly exposed cells start unknown). 0 turns re-centring off (fixed maps);
+    # the margin is capped at a quarter of the map's shorter side.
+    recentre_margin_m: float = 1.0
 
     # --- solver (DESIGN.md §6; thesis ch. 6 "The Gauss-Seidel method") ---------------------
     mode: Literal["optimized", "thesis"] = "optimized"

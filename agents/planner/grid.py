@@ -17,6 +17,11 @@ What lives in the buffers, and so survives a planner crash:
 The grown obstacle mask, the goal cells and the trail are derived from these, so a restarted
 planner rebuilds them exactly (``Grid.rebuild``).
 
+Re-centring (``Grid.shift``): a 5 m map reaches only 2.5 m ahead of the start, so when the
+robot nears the edge the planner moves the whole map by an integer number of cells and moves
+the origin with it. Pose and target stay in odometry coordinates; every cell's content keeps
+its odometry position exactly (no resampling), and the newly exposed cells start unknown.
+
 The segment header (owned by the supervisor) must carry: layout version, rows, cols,
 resolution (m), origin_x, origin_y (m, odometry-frame corner of cell (0, 0)), the planner
 mode ("optimized"/"thesis": the potential's convention differs) and the seqlock counter. A
@@ -62,6 +67,25 @@ def dilate(mask: np.ndarray, radius_cells: float) -> np.ndarray:
     if radius_cells < 1.0:
         return m.astype(bool)
     return cv2.dilate(m, disk(radius_cells)).astype(bool)
+
+
+def _shift_in_place(arr: np.ndarray, di: int, dj: int, fill) -> None:
+    """arr[i, j] = arr[i + di, j + dj] where that exists, ``fill`` elsewhere."""
+    H, W = arr.shape
+    if abs(di) >= H or abs(dj) >= W:
+        arr[...] = fill
+        return
+    src = (slice(max(0, di), H + min(0, di)), slice(max(0, dj), W + min(0, dj)))
+    dst = (slice(max(0, -di), H - max(0, di)), slice(max(0, -dj), W - max(0, dj)))
+    arr[dst] = arr[src].copy()  # overlapping windows: copy first
+    if di > 0:
+        arr[H - di :, :] = fill
+    elif di < 0:
+        arr[: -di, :] = fill
+    if dj > 0:
+        arr[:, W - dj :] = fill
+    elif dj < 0:
+        arr[:, : -dj] = fill
 
 
 class Grid:
@@ -209,6 +233,23 @@ class Grid:
         i, j = cell
         H, W = self.shape
         return margin_cells <= i < H - margin_cells and margin_cells <= j < W - margin_cells
+
+    def shift(self, di: int, dj: int, fill_potential: float = 0.0) -> None:
+        """Move the map window by (di, dj) cells: new cell (i, j) holds old cell (i+di, j+dj).
+
+        The origin moves by (dj, di) cells, so the content stays at the same odometry
+        coordinates. Cells that enter the window get occupancy 0, visits 0, no obstacle, no
+        goal and ``fill_potential`` (the solver's warm-start value for an unknown cell).
+        In place: the arrays may be views into the shared-memory segment.
+        """
+        di, dj = int(di), int(dj)
+        if di == 0 and dj == 0:
+            return
+        for arr, fill in ((self.potential, fill_potential), (self.occupancy, 0),
+                          (self.visits, 0), (self.obstacle, False), (self.goal, False)):
+            _shift_in_place(arr, di, dj, fill)
+        self.origin = (self.origin[0] + dj * self.resolution,
+                       self.origin[1] + di * self.resolution)
 
     # --- derived masks -------------------------------------------------------------------------
 

@@ -4,6 +4,16 @@ A thin process wrapper feeds ``on_estimate`` (fusion/estimate) and ``on_move_res
 (motion/result), calls ``plan()`` once per control cycle and publishes what it returns on
 planner/move and planner/state, and ``snapshot_map()`` on planner/map. Bad input raises
 ``PlannerInputError`` before anything is changed; the wrapper counts it and carries on.
+
+The map is re-centred (``recentre_if_needed``) whenever the robot comes within
+``recentre_margin_m`` of its edge, before an estimate is stamped and before a plan; the
+``on_recentre(origin)`` hook runs inside the same write-guard window as the shift, so a
+process can write the new origin into the shared-memory header atomically with the arrays.
+
+States on planner/state: ``no_target``, ``planning`` (with or without a move: the detail says
+why there is none), ``straight_ahead``, ``reached``, ``unreachable`` (the target is inside an
+obstacle, enclosed, or outside the map with clamping off), ``boxed_in`` (the field leads on
+but no discrete move follows it), ``flat`` (the field carries no trustworthy direction here).
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ from pneurob.blackboard.schemas import (
 from .config import PlannerConfig
 from .grid import Grid, GridError
 from .moves import MoveEvaluator, apply_move, candidate_sequences
-from .solver import SolverError, solve, solve_thesis
+from .solver import LOW_VALUE, THESIS_FREE_INIT, SolverError, solve, solve_thesis
 from .stamp import (
     decay_obstacles,
     mark_visit,
@@ -74,10 +84,12 @@ class Planner:
         grid: Grid | None = None,
         clock: Callable[[], float] = time.monotonic,
         write_guard: Callable[[], AbstractContextManager] | None = None,
+        on_recentre: Callable[[tuple[float, float]], None] | None = None,
     ) -> None:
         """``write_guard()`` is entered around every write to the grid's arrays (e.g. the
         segment's seqlock: odd on enter, even on exit). The solver iterates on a private
-        copy, so the guarded window of a solve is one array copy, not the whole solve."""
+        copy, so the guarded window of a solve is one array copy, not the whole solve.
+        ``on_recentre(new_origin)`` is called inside the guard after the map moved."""
         self.config = config or PlannerConfig()
         self.guard = write_guard or contextlib.nullcontext
         self.geometry = geometry or RobotGeometry()
@@ -89,6 +101,12 @@ class Planner:
                       -cfg.rows * res * cfg.start_fraction_y)
             grid = Grid.allocate(cfg.rows, cfg.cols, res, origin)
         self.grid = grid
+        self.on_recentre = on_recentre
+        # capped at a quarter of the shorter side, so a re-centred robot is never in the margin
+        margin = min(max(0.0, cfg.recentre_margin_m) / grid.resolution, min(grid.shape) / 4.0)
+        self.recentre_cells = int(round(margin))
+        self.recentred = 0  # shifts since construction
+        self._recentred_since_plan = False
         self.growth_cells = growth_m(cfg, self.geometry) / grid.resolution
         self.sequences = candidate_sequences(cfg.sequence_depth, cfg.max_turns)
         self.behaviour = "plan"
@@ -108,6 +126,7 @@ class Planner:
         """Stamp the fused target and obstacle (relative to the present pose)."""
         _check_reading("target", estimate.target)
         _check_reading("obstacle", estimate.obstacle)
+        self.recentre_if_needed()  # before stamping: what lies ahead should land on the map
         cfg = self.config
         pose = self.grid.pose
         self.behaviour = estimate.behaviour
@@ -170,6 +189,41 @@ class Planner:
         decay_obstacles(grid, self.config.obstacle_decay, self.growth_cells,
                         self.config.occupancy_threshold)
 
+    # --- re-centring ----------------------------------------------------------------------------
+
+    def recentre_if_needed(self) -> bool:
+        """Shift the map so the robot is back at the centre when it is within
+        ``recentre_margin_m`` of an edge (only along the axis that is too close).
+
+        Exact: whole cells move, the origin moves with them, pose and target keep their
+        odometry coordinates. Exposed cells are unknown: no obstacle, no trail, and the
+        solver's start value of a free cell as potential (warm start stays valid).
+        Returns True when the map moved.
+        """
+        m = self.recentre_cells
+        if m <= 0:
+            return False
+        grid = self.grid
+        H, W = grid.shape
+        r, c = grid.to_cell(*grid.pose[:2])
+        i, j = math.floor(r), math.floor(c)
+        di = i - H // 2 if (i < m or i >= H - m) else 0
+        dj = j - W // 2 if (j < m or j >= W - m) else 0
+        if di == 0 and dj == 0:
+            return False
+        fill = LOW_VALUE if self.config.mode == "optimized" else THESIS_FREE_INIT
+        with self.guard():
+            grid.shift(di, dj, fill)
+            if self.on_recentre is not None:
+                self.on_recentre(grid.origin)
+        # derived masks exactly as a restarted planner would rebuild them
+        grid.rebuild(self.growth_cells, self.config.occupancy_threshold)
+        if grid.get("target_valid") > 0:
+            self._place_goal(grid.get("target_x"), grid.get("target_y"))
+        self.recentred += 1
+        self._recentred_since_plan = True
+        return True
+
     # --- planning ------------------------------------------------------------------------------
 
     def _place_goal(self, tx: float, ty: float) -> None:
@@ -210,6 +264,8 @@ class Planner:
     def plan(self) -> tuple[MoveCommand | None, PlannerState]:
         """One planning step: a move to execute (or None) and the state to publish."""
         cfg, grid = self.config, self.grid
+        self.recentre_if_needed()
+        recentred, self._recentred_since_plan = self._recentred_since_plan, False
         if grid.get("target_valid") <= 0:
             return None, self._state("no_target", "no target estimate yet")
         x, y, th = grid.pose
@@ -218,7 +274,9 @@ class Planner:
         if dist <= cfg.goal_reached_m:
             return None, self._state("reached", f"target {dist:.2f} m away")
         if self.target_out_of_map and not cfg.clamp_target_to_map:
-            return None, self._state("unreachable", "target outside the map")
+            return None, self._state(
+                "unreachable", f"target {dist:.2f} m away is outside the map "
+                "(clamp_target_to_map is off)")
         blocked = grid.blocked()
         evaluator_blocked = blocked
         if self.behaviour == "straight_ahead":
@@ -230,7 +288,12 @@ class Planner:
                 return self._command("forward"), self._state(
                     "straight_ahead", "target straight ahead, way clear", best_sequence=["forward"])
         if not (grid.goal & ~blocked).any():
-            return None, self._state("unreachable", "target inside an obstacle")
+            if self.goal_clamped:
+                detail = (f"target {dist:.2f} m away lies beyond the map edge, and the map edge "
+                          "toward it is inside a grown obstacle")
+            else:
+                detail = "target inside a grown obstacle"
+            return None, self._state("unreachable", detail)
         if cfg.trail_repulsion:
             trail = trail_mask(grid, cfg.trail_radius_m / grid.resolution,
                                cfg.trail_clearance_m / grid.resolution)
@@ -246,22 +309,49 @@ class Planner:
         ev = MoveEvaluator(evaluator_blocked, grid.to_cell, value, grid.resolution, self.geometry)
         best, n_free = ev.best(grid.pose, self.sequences)
         if best is None:
-            return None, self._state("boxed_in", "no collision-free move sequence", **stats)
+            return None, self._state(
+                "boxed_in", "boxed in: every candidate move sequence collides with an obstacle",
+                **stats)
         here = ev.score(grid.pose)
         here_free = ev.point_free(x, y)
         seq = list(best.sequence)
         if cfg.mode == "optimized" and best.score <= 0.0:
-            detail = "robot enclosed: no free cell around it connects to the target"
+            toward = "the map-edge point toward the target" if self.goal_clamped else "the target"
+            detail = f"robot enclosed: no free cell around it connects to {toward}"
             return None, self._state("unreachable", detail, best_sequence=seq, **stats)
+        stuck = here_free and (self._flat_at_robot(value, result.residual) or best.score <= here)
+        if stuck and self.goal_clamped and self._at_map_edge():
+            # not boxed in: the target is off the map and the robot already stands at its edge
+            detail = (f"target {dist:.2f} m away lies beyond the map edge and the robot is at "
+                      "the edge: no move gets closer inside the map")
+            if self.recentre_cells == 0:
+                detail += " (map re-centring is off: recentre_margin_m = 0)"
+            return None, self._state("planning", detail, best_sequence=seq, **stats)
         if here_free and self._flat_at_robot(value, result.residual):
-            return None, self._state("flat", "gradient at the robot below the field's precision",
-                                     best_sequence=seq, **stats)
-        if here_free and best.score <= here:
             return None, self._state(
-                "boxed_in", f"none of the {n_free} collision-free sequences improves the potential",
+                "flat", "flat field: around the robot the potential differs by less than the "
+                "solver's error, so no direction can be trusted", best_sequence=seq, **stats)
+        if here_free and best.score <= here:
+            g = self.geometry
+            return None, self._state(
+                "boxed_in", f"boxed in: the field leads on, but none of the {n_free} "
+                f"collision-free move sequences ({g.step_m * 100:.0f} cm steps, "
+                f"{math.degrees(g.turn_rad):.0f}° turns) improves the potential here",
                 best_sequence=seq, **stats)
-        detail = "goal clamped to the map edge" if self.goal_clamped else ""
-        return self._command(seq[0]), self._state("planning", detail, best_sequence=seq, **stats)
+        notes = []
+        if self.goal_clamped:
+            notes.append(f"goal clamped to the map edge: target {dist:.2f} m away, beyond the map")
+        if recentred:
+            notes.append(f"map re-centred, origin now ({grid.origin[0]:.2f}, "
+                         f"{grid.origin[1]:.2f}) m")
+        return self._command(seq[0]), self._state("planning", "; ".join(notes),
+                                                  best_sequence=seq, **stats)
+
+    def _at_map_edge(self) -> bool:
+        """The robot is within one step (plus a cell) of the blocked border ring."""
+        g = self.grid
+        edge = int(math.ceil(self.geometry.step_m / g.resolution)) + 2
+        return not g.inside_margin(g.pose[0], g.pose[1], edge)
 
     def _flat_at_robot(self, value: np.ndarray, residual: float) -> bool:
         """The field's differences around the robot are no larger than its error."""

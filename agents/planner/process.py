@@ -13,15 +13,16 @@ import contextlib
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import msgspec
 
+from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.grid import Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
-from pneurob.blackboard.robot import equivalent_moves
+from pneurob.blackboard.robot import RobotGeometry, equivalent_moves
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
@@ -30,8 +31,12 @@ MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the
 
 
 def attach(rt: AgentRuntime) -> tuple[shm.Segment, Grid]:
-    cfg = rt.config.planner
     segment = shm.attach_grid(rt.config.bus.robot_id)
+    return segment, grid_on_segment(segment, rt.config.planner)
+
+
+def grid_on_segment(segment: shm.Segment, cfg: PlannerConfig) -> Grid:
+    """The planner's Grid over the segment's arrays, at the origin the header holds."""
     if (segment.height, segment.width) != (cfg.rows, cfg.cols) or \
             abs(segment.resolution - cfg.resolution_m) > 1e-12:
         raise shm.ShmLayoutError(
@@ -45,17 +50,38 @@ def attach(rt: AgentRuntime) -> tuple[shm.Segment, Grid]:
         segment["state"][7] = 0.0  # field_valid
         meta[0] = mode
         segment.write_end()
-    grid = Grid.from_buffers(segment["potential"], segment["occupancy"], segment["visits"],
+    return Grid.from_buffers(segment["potential"], segment["occupancy"], segment["visits"],
                              segment["state"], segment.resolution, segment.origin)
-    return segment, grid
+
+
+def segment_guard(segment: shm.Segment) -> Callable[[], contextlib.AbstractContextManager]:
+    """The planner's write guard: the segment's seqlock (odd while writing)."""
+
+    @contextlib.contextmanager
+    def guard() -> Iterator[None]:
+        segment.write_begin()
+        try:
+            yield
+        finally:
+            segment.write_end()
+
+    return guard
+
+
+def planner_on_segment(segment: shm.Segment, grid: Grid, cfg: PlannerConfig,
+                       geometry: RobotGeometry) -> Planner:
+    """A Planner writing under the segment's seqlock; a re-centred map's origin goes into
+    the header in the same write window, so a restarted planner attaches at it."""
+    return Planner(cfg, geometry, grid=grid, write_guard=segment_guard(segment),
+                   on_recentre=lambda origin: segment.set_origin(*origin, held=True))
 
 
 class PlannerAgent:
     def __init__(self, rt: AgentRuntime) -> None:
         self.rt = rt
         self.segment, grid = attach(rt)
-        self.planner = Planner(rt.config.planner, rt.config.robot, grid=grid,
-                               write_guard=self.guard)
+        self.planner = planner_on_segment(self.segment, grid, rt.config.planner,
+                                          rt.config.robot)
         self.lock = threading.Lock()
         self.pending: FusionEstimate | None = None
         self.outstanding: int | None = None  # seq of our move not yet reported by motion
@@ -64,14 +90,6 @@ class PlannerAgent:
         self.wake = threading.Event()
         self.busy_since: float | None = None
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
-
-    @contextlib.contextmanager
-    def guard(self) -> Iterator[None]:
-        self.segment.write_begin()
-        try:
-            yield
-        finally:
-            self.segment.write_end()
 
     # --- inputs --------------------------------------------------------------------------
 
