@@ -418,7 +418,10 @@ field after {THESIS_FIRST} iterations.
 ## Design choices
 
 - Odometry-frame map, robot start at the grid centre; pose from dead reckoning of the move
-  results (`RobotGeometry.move_delta`), so turns never resample the grid.
+  results (`RobotGeometry.move_delta`), so turns never resample the grid. Within
+  `recentre_margin_m` (1 m) of the map edge the map is shifted by whole cells to put the
+  robot back at the centre (origin in the segment header; exposed cells start unknown), so
+  the 5 m map reaches the thesis room's ball 3.4 m ahead.
 - Obstacles: Gaussian belief of (d, σd, α, σα) in range and bearing, solid inside 1σ, grown
   by (diameter + security)/2 = 22.5 cm (config `growth_m` overrides); kept for the run
   (`obstacle_decay` = 1.0). The robot's trail is repulsive (Dirichlet 0) except near
