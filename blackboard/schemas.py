@@ -104,6 +104,8 @@ class AbstractReading(Message, kw_only=True):
     def __post_init__(self) -> None:
         _check_finite(self)
         values = (self.distance, self.sigma_distance, self.angle, self.sigma_angle)
+        if not self.valid and any(v is not None for v in values):
+            raise ValueError("an invalid reading carries no distance, angle or sigma")
         if self.valid:
             if any(v is None for v in values):
                 raise ValueError("a valid reading needs distance, sigma_distance, angle, sigma_angle")

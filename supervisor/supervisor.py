@@ -22,6 +22,7 @@ from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.config import Config
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
+from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 
@@ -78,6 +79,13 @@ class Supervisor:
         for name in self.children:
             if importlib.util.find_spec(AGENT_MODULES[name]) is None:
                 raise RuntimeError(f"agent {name!r} has no process module {AGENT_MODULES[name]}")
+        if "world" in self.children:
+            # A bad scenario would only show as "world exited with code 5" and a log line:
+            # check it here so that `up` fails with one line naming the problem.
+            try:
+                load_scenario(self.config.world.scenario)
+            except ScenarioError as exc:
+                raise RuntimeError(f"world.scenario: {exc}") from None
 
     def _create_segments(self) -> None:
         planner = self.config.planner
@@ -217,7 +225,18 @@ class Supervisor:
 
     def watch(self) -> None:
         """Supervise until ``down`` or escalation. Raises EscalationError on escalation."""
+        last = time.monotonic()
         while not self.stop_event.wait(0.01):
+            now = time.monotonic()
+            if now - last > self.config.supervisor.hang_timeout_s / 2:
+                # The supervisor itself stalled (SIGSTOP, swap, a loaded machine): the agents'
+                # silence was not theirs. Restart the hang clocks instead of killing them all.
+                self.log.warning("supervisor stalled", stall_s=round(now - last, 3))
+                with self.lock:
+                    for child in self.children.values():
+                        if child.last_health_at:
+                            child.last_health_at = now
+            last = now
             self.check_children()
         if self.escalated:
             raise EscalationError(self.escalated)

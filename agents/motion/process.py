@@ -62,6 +62,9 @@ class MotionAgent:
         return None
 
     def stop_reason(self) -> str | None:
+        # Polled every poll period from the main loop during a move: answer the heartbeat
+        # here too, or a move longer than the hang timeout looks like a hung agent.
+        self.rt.beat()
         if self.rt.stopping:
             return "shutdown"
         if self.estop or self.rt.estop:
