@@ -266,3 +266,39 @@ def test_down_leaves_no_process_and_no_shared_memory(robot_factory) -> None:
     for pid in agent_pids:
         assert not pid_alive(pid)
     assert shm_segments(r.robot_id) == []
+
+
+SLOW_FORWARD = {"motion": {"moves": {"forward": [
+    {"name": "lift", "valves": [1], "duration_s": 0.3},
+    {"name": "drive", "valves": [1, 2], "duration_s": 40.0, "collision_possible": True,
+     "drive": True},
+    {"name": "lower", "valves": [], "duration_s": 0.3},
+]}}, "world": {"scenario": "empty"}}
+
+
+def test_long_move_and_deadman(robot_factory) -> None:
+    """A move longer than the hang timeout is no hang; a silent supervisor stops the move."""
+    r = robot_factory(SLOW_FORWARD)  # drive phase 40 s nominal = 2 s real at scale 20
+    result = r.move("forward", timeout=20)
+    assert result.outcome == "completed", result
+    status = r.wait_running()
+    assert status["agents"]["motion"]["restarts"] == 0, status  # not killed as hung mid-move
+    lines = r.daq()["lines"]
+    seq = r.publish_move("forward")
+    wait_valves_open(r)
+    sup = r.proc.pid
+    os.kill(sup, signal.SIGSTOP)
+    try:
+        stopped = time.monotonic()
+        while lines[0:4].any():
+            assert time.monotonic() - stopped < 1.5, "dead-man did not close the valves"
+            time.sleep(0.002)
+        closed_after = time.monotonic() - stopped
+    finally:
+        os.kill(sup, signal.SIGCONT)
+    assert closed_after >= 0.4  # it was the dead-man (0.5 s), not the end of the phase
+    result = r.result(seq, timeout=10)
+    assert result.outcome == "aborted" and "dead-man" in result.detail
+    r.wait_running()
+    time.sleep(0.2)
+    assert r.move("backward").outcome == "completed"
