@@ -8,6 +8,7 @@ needs the keys it changes. Unknown keys and wrong types fail with one line namin
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import tomllib
@@ -177,12 +178,46 @@ def default_config_text() -> str:
     return (resources.files("pneurob.blackboard") / "pneurob.toml").read_text()
 
 
+def _name_dict_keys(merged: dict, exc: msgspec.ValidationError) -> msgspec.ValidationError:
+    """msgspec writes a dict key in an error path as ``[...]``: find the key and put it in.
+
+    Each entry of the dict is converted alone; the one that fails names the key. Only runs
+    on the error path, so the cost does not matter.
+    """
+    text = str(exc)
+    match = re.search(r" - at `\$(?P<path>[^`]*)`$", text)
+    if not match or "[...]" not in match.group("path"):
+        return exc
+    path = match.group("path")
+    head = path.partition("[...]")[0]
+    parent: object = merged
+    for part in re.findall(r"\.(\w+)|\[(\d+)\]", head):
+        parent = parent[part[0]] if part[0] else parent[int(part[1])]  # type: ignore[index]
+    if not isinstance(parent, dict):
+        return exc
+    for key in list(parent):
+        trial = copy.deepcopy(merged)
+        target: object = trial
+        for part in re.findall(r"\.(\w+)|\[(\d+)\]", head):
+            target = target[part[0]] if part[0] else target[int(part[1])]  # type: ignore[index]
+        for other in list(target):  # type: ignore[union-attr]
+            if other != key:
+                del target[other]  # type: ignore[union-attr]
+        try:
+            msgspec.convert(trial, Config)
+        except msgspec.ValidationError as narrowed:
+            named = str(narrowed).replace(f"{head}[...]", f"{head}.{key}", 1)
+            return _name_dict_keys(trial, msgspec.ValidationError(named))
+    return exc
+
+
 def config_from_dict(data: dict, source: str = "pneurob.toml") -> Config:
     defaults = msgspec.to_builtins(Config())
+    merged = _merge(defaults, data)
     try:
-        config = msgspec.convert(_merge(defaults, data), Config)
+        config = msgspec.convert(merged, Config)
     except msgspec.ValidationError as exc:
-        raise ConfigError(_phrase(exc, source)) from None
+        raise ConfigError(_phrase(_name_dict_keys(merged, exc), source)) from None
     validate(config, source)
     return config
 

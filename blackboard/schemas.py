@@ -22,11 +22,35 @@ MOVES: tuple[str, ...] = ("forward", "backward", "left", "right")
 
 
 def _check_finite(struct: msgspec.Struct) -> None:
-    """Reject NaN/inf in any float field (msgspec alone only rejects JSON overflow)."""
+    """Reject NaN/inf in any float field (msgspec alone only rejects JSON overflow).
+
+    Nested plain structs, lists and dicts are searched too: msgspec encodes NaN as
+    ``null``, so a NaN inside ``Truth.robot`` would otherwise be published.
+    """
     for name in struct.__struct_fields__:
-        value = getattr(struct, name)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError(f"field {name!r} must be a finite number, got {value!r}")
+        bad = _non_finite(getattr(struct, name))
+        if bad is not None:
+            raise ValueError(f"field {name!r} must be a finite number, got {bad!r}")
+
+
+def _non_finite(value: object) -> float | None:
+    if isinstance(value, float):
+        return None if math.isfinite(value) else value
+    if isinstance(value, Message):
+        return None  # checked by its own __post_init__
+    if isinstance(value, msgspec.Struct):
+        values = [getattr(value, f) for f in value.__struct_fields__]
+    elif isinstance(value, list | tuple):
+        values = value
+    elif isinstance(value, dict):
+        values = list(value.values())
+    else:
+        return None
+    for item in values:
+        bad = _non_finite(item)
+        if bad is not None:
+            return bad
+    return None
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

@@ -14,8 +14,8 @@ import signal
 import time
 
 import pytest
-
 from conftest import Robot, all_running, pid_alive, shm_segments
+
 from pneurob.blackboard.schemas import SupervisorCommand
 
 SHARED = {"world": {"scenario": "empty"}}
