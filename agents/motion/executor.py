@@ -171,14 +171,14 @@ class MoveExecutor:
             return out
         if not phase.collision_possible:
             out.recovery = "redo"
-            kind, result, _ = self._attempt(move)
+            kind, result, redo_index = self._attempt(move)
             if kind == "ok":
                 out.outcome = "recovered"
                 out.displacement = self.geometry.move_delta(move)
                 return out
-            if kind == "bump":
+            if kind == "bump":  # undo the phase the redo was in, not the first one
                 out.bumper_events += 1
-                self._reflex(move, self.config.moves[move], index, result)
+                self._reflex(move, self.config.moves[move], redo_index, result)
             out.outcome = "aborted"
             out.detail = "the redone move failed too: full stop"
             self.safe()

@@ -1,0 +1,342 @@
+"""The valve executor against a fake DAQ, the motion agent's safety logic, and the mechanics."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pneurob.agents.daq import SAFE_VALVES
+from pneurob.agents.motion.executor import MotionError, MoveExecutor
+from pneurob.agents.motion.process import MotionAgent
+from pneurob.blackboard.clock import Clock
+from pneurob.blackboard.config import Config, MotionConfig
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import EStop, MoveCommand
+from pneurob.sim.mechanics import Mechanics
+from pneurob.sim.scenario import Ball, Scenario, StartPose, Wall
+
+SCALE = 50.0  # a move takes 40 ms
+GEOM = RobotGeometry()
+FWD_DRIVE = [True, True, False, False]  # V1 + V2
+FWD_UNDO = [True, False, True, False]  # V1 + V3: the reflex reverses the slider
+BACK_DRIVE = [True, False, True, False]
+
+
+class FakeDIO:
+    """Records every valve write; the bumper is a scripted function of the valve history."""
+
+    def __init__(self, bumper=None) -> None:
+        self.writes: list[list[bool]] = []
+        self.reads = 0
+        self.bumper = bumper or (lambda dio: False)
+
+    def write_valves(self, states) -> None:
+        self.writes.append([bool(s) for s in states])
+
+    def read_bumper(self) -> bool:
+        self.reads += 1
+        return self.bumper(self)
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def last(self) -> list[bool]:
+        return self.writes[-1]
+
+
+def bump_on_nth_drive(n_writes: set[int], drive=FWD_DRIVE, after_reads: int = 3):
+    """Press the bumper a few polls into the listed occurrences (1-based) of a drive write."""
+    state = {"reads": 0, "occurrence": 0, "last_len": 0}
+
+    def bumper(dio: FakeDIO) -> bool:
+        if len(dio.writes) != state["last_len"]:
+            state["last_len"] = len(dio.writes)
+            state["reads"] = 0
+            if dio.last == drive:
+                state["occurrence"] += 1
+        state["reads"] += 1
+        return (dio.last == drive and state["occurrence"] in n_writes
+                and state["reads"] > after_reads)
+
+    return bumper
+
+
+def executor(dio, stop=lambda: None, config: MotionConfig | None = None) -> MoveExecutor:
+    return MoveExecutor(dio, config or MotionConfig(), GEOM, Clock(SCALE), stop)
+
+
+def test_phases_in_order_and_valves_safe_after() -> None:
+    dio = FakeDIO()
+    phases = []
+    ex = MoveExecutor(dio, MotionConfig(), GEOM, Clock(SCALE), lambda: None,
+                      on_phase=lambda move, phase, valves: phases.append((phase, valves)))
+    out = ex.execute("forward")
+    assert out.outcome == "completed" and out.bumper_events == 0
+    assert [p for p, _ in phases] == ["lift", "drive", "lower", "settle"]
+    assert [v for _, v in phases] == [[True, False, False, False], FWD_DRIVE,
+                                      [False] * 4, [False] * 4]
+    assert dio.last == list(SAFE_VALVES)
+    assert out.displacement == (0.23, 0.0, 0.0)
+    assert out.duration_s == pytest.approx(2.0, abs=0.5)  # robot seconds, not real ones
+    left = ex.execute("left")
+    assert left.displacement == (0.0, 0.0, pytest.approx(math.radians(16)))
+    assert [True, True, False, True] in dio.writes  # V1 + V2 + V4 turns left
+
+
+def test_unknown_move_is_a_motion_error() -> None:
+    with pytest.raises(MotionError, match="unknown move 'jump'"):
+        executor(FakeDIO()).execute("jump")
+
+
+def test_real_collision_reverses_at_once_then_three_steps_back() -> None:
+    dio = FakeDIO(bump_on_nth_drive({1}))
+    out = executor(dio).execute("forward")
+    first_drive = dio.writes.index(FWD_DRIVE)
+    assert dio.writes[first_drive + 1] == FWD_UNDO  # the very next write undoes the drive
+    assert out.outcome == "reversed" and out.recovery == "3 steps back"
+    assert out.bumper_events == 1
+    assert dio.writes.count(BACK_DRIVE) == 1 + 3  # the undo plus three backward drives
+    assert out.displacement == (pytest.approx(-0.69), 0.0, 0.0)
+    assert dio.last == list(SAFE_VALVES)
+    assert out.reflex_latency_s and out.reflex_latency_s[0] < 0.05
+
+
+def test_bump_where_collision_is_impossible_redoes_the_move() -> None:
+    dio = FakeDIO(bump_on_nth_drive({1}, drive=BACK_DRIVE))
+    out = executor(dio).execute("backward")
+    assert out.outcome == "recovered" and out.recovery == "redo"
+    first = dio.writes.index(BACK_DRIVE)
+    assert dio.writes[first + 1] == FWD_DRIVE  # undo of a backward drive
+    assert dio.writes.count(BACK_DRIVE) == 2  # tried, redone
+    assert out.displacement == (-0.23, 0.0, 0.0)
+
+
+def test_second_problem_during_recovery_is_a_full_stop() -> None:
+    # bump on the forward drive, then again on the second backward drive of the recovery
+    # (occurrences count drive writes seen by a bumper poll; the reflex undo is not polled)
+    state = {"fwd": bump_on_nth_drive({1}), "back": bump_on_nth_drive({2}, drive=BACK_DRIVE)}
+    dio = FakeDIO(lambda d: state["fwd"](d) or state["back"](d))
+    out = executor(dio).execute("forward")
+    assert out.outcome == "aborted"
+    assert "recovery step 2" in out.detail and "full stop" in out.detail
+    assert out.bumper_events == 2
+    assert dio.last == list(SAFE_VALVES)
+
+
+def test_failed_redo_is_a_full_stop() -> None:
+    dio = FakeDIO(bump_on_nth_drive({1, 2}, drive=BACK_DRIVE))
+    out = executor(dio).execute("backward")
+    assert out.outcome == "aborted" and "redone move failed" in out.detail
+    assert dio.last == list(SAFE_VALVES)
+
+
+def test_estop_mid_phase_makes_the_valves_safe_within_one_poll() -> None:
+    flag = {"stop": None, "reads_at_stop": None}
+
+    def bumper(dio: FakeDIO) -> bool:
+        if dio.last == FWD_DRIVE and dio.reads > 5 and flag["stop"] is None:
+            flag["stop"] = "e-stop"
+            flag["reads_at_stop"] = dio.reads
+            flag["writes_at_stop"] = len(dio.writes)
+        return False
+
+    dio = FakeDIO(bumper)
+    out = executor(dio, stop=lambda: flag["stop"]).execute("forward")
+    assert out.outcome == "aborted" and out.detail == "e-stop"
+    assert dio.writes[flag["writes_at_stop"]] == list(SAFE_VALVES)  # next write is safe
+    assert dio.reads == flag["reads_at_stop"]  # no further poll before it
+    assert len(dio.writes) == flag["writes_at_stop"] + 1  # and nothing after it
+
+
+def test_stop_before_start_writes_nothing_but_safe() -> None:
+    dio = FakeDIO()
+    out = executor(dio, stop=lambda: "e-stop").execute("forward")
+    assert out.outcome == "aborted"
+    assert dio.writes == [list(SAFE_VALVES)]
+
+
+# --- the motion agent's safety logic, without a bus ----------------------------------------
+
+
+class FakeRuntime:
+    def __init__(self) -> None:
+        self.config = Config()
+        self.clock = Clock(SCALE)
+        self.estop = False
+        self.stopping = False
+        self.heartbeat_at = time.monotonic()
+        self.published: list[tuple[str, object]] = []
+        self.beats = 0
+        self.log = SimpleNamespace(info=lambda *a, **k: None, error=lambda *a, **k: None)
+
+    def heartbeat_age(self) -> float:
+        return time.monotonic() - self.heartbeat_at
+
+    def beat(self, force: bool = False) -> None:
+        self.beats += 1
+
+    def publish(self, key: str, message: object) -> None:
+        self.published.append((key, message))
+
+
+def agent_with(dio: FakeDIO, rt: FakeRuntime) -> MotionAgent:
+    agent = MotionAgent.__new__(MotionAgent)
+    agent.rt, agent.config = rt, rt.config.motion
+    agent.estop, agent.estop_reason = False, ""
+    import queue
+
+    agent.commands = queue.Queue(maxsize=agent.config.max_queue)
+    agent.dio = dio
+    agent.executor = MoveExecutor(dio, agent.config, rt.config.robot, rt.clock,
+                                  agent.stop_reason, on_phase=agent._on_phase)
+    agent.state, agent.current, agent._state_at = "idle", None, 0.0
+    return agent
+
+
+def results(rt: FakeRuntime) -> list:
+    return [m for k, m in rt.published if k == "motion/result"]
+
+
+def test_deadman_stops_a_move_when_heartbeats_stop() -> None:
+    rt = FakeRuntime()
+    rt.config.motion.moves["forward"][1].duration_s = 100.0  # 2 s real drive phase
+    dio = FakeDIO()
+    agent = agent_with(dio, rt)
+    t0 = time.monotonic()
+    agent.execute(MoveCommand(seq=1, move="forward"))  # no heartbeat arrives meanwhile
+    took = time.monotonic() - t0
+    result = results(rt)[-1]
+    assert result.outcome == "aborted" and "dead-man" in result.detail
+    assert rt.config.motion.deadman_s <= took < 1.5
+    assert dio.last == list(SAFE_VALVES)
+    assert rt.beats > 10  # health is answered during the move (a long move is no hang)
+    agent.on_move(MoveCommand(seq=2, move="forward"))
+    assert results(rt)[-1].outcome == "refused" and "dead-man" in results(rt)[-1].detail
+
+
+def test_estop_message_refuses_moves_and_closes_valves() -> None:
+    rt = FakeRuntime()
+    dio = FakeDIO()
+    agent = agent_with(dio, rt)
+    dio.writes.append([True, True, False, False])
+    agent.on_estop(EStop(engaged=True, reason="test"))
+    assert dio.last == list(SAFE_VALVES)
+    agent.on_move(MoveCommand(seq=3, move="left"))
+    assert results(rt)[-1].outcome == "refused" and "e-stop" in results(rt)[-1].detail
+    agent.on_estop(EStop(engaged=False))
+    rt.heartbeat_at = time.monotonic()
+    agent.on_move(MoveCommand(seq=4, move="left"))
+    agent.execute(agent.commands.get_nowait())
+    assert results(rt)[-1].outcome == "completed"
+
+
+def test_estop_from_another_thread_stops_a_running_move() -> None:
+    rt = FakeRuntime()
+    rt.config.motion.moves["forward"][1].duration_s = 50.0  # 1 s real
+    dio = FakeDIO()
+    agent = agent_with(dio, rt)
+    threading.Timer(0.2, agent.on_estop, args=(EStop(engaged=True, reason="x"),)).start()
+
+    def keep_alive() -> None:
+        while not agent.estop:
+            rt.heartbeat_at = time.monotonic()
+            time.sleep(0.01)
+
+    threading.Thread(target=keep_alive, daemon=True).start()
+    t0 = time.monotonic()
+    agent.execute(MoveCommand(seq=5, move="forward"))
+    assert time.monotonic() - t0 < 0.6
+    assert results(rt)[-1].outcome == "aborted" and results(rt)[-1].detail == "e-stop"
+    assert dio.last == list(SAFE_VALVES)
+
+
+# --- mechanics ------------------------------------------------------------------------------
+
+
+def room(start_x=1.0, wall_x=None) -> Scenario:
+    walls = [Wall(wall_x, 0.5, wall_x, 3.5)] if wall_x else []
+    return Scenario(name="t", width=6.0, height=4.0, start=StartPose(start_x, 2.0, 0.0),
+                    ball=Ball(5.5, 0.5), walls=walls)
+
+
+def run_sequence(mech: Mechanics, phases, dt=0.005) -> None:
+    for valves, duration in phases:
+        for _ in range(round(duration / dt)):
+            mech.step(tuple(valves), dt)
+
+
+FORWARD = [((True, False, False, False), 0.3), ((True, True, False, False), 1.2),
+           ((False, False, False, False), 0.3)]
+LEFT = [((True, False, False, False), 0.3), ((True, True, False, True), 1.2),
+        ((False, False, False, False), 0.3)]
+
+
+def mechanics(scenario, slip=0.0, seed=0) -> Mechanics:
+    return Mechanics(scenario, GEOM, 1.2, np.random.default_rng(seed), slip, 0.0)
+
+
+def test_complete_forward_sequence_is_one_step() -> None:
+    mech = mechanics(room())
+    run_sequence(mech, FORWARD)
+    assert mech.state.x == pytest.approx(1.23, abs=1e-9) and mech.state.y == 2.0
+    mech = mechanics(room())
+    run_sequence(mech, LEFT)
+    assert mech.state.theta == pytest.approx(math.radians(16.0))
+    assert (mech.state.x, mech.state.y) == (1.0, 2.0)
+
+
+def test_forward_step_with_slip_is_0_23_m_with_about_2_cm_sigma() -> None:
+    steps = []
+    for seed in range(60):
+        mech = mechanics(room(), slip=0.02, seed=seed)
+        run_sequence(mech, FORWARD, dt=0.02)
+        steps.append(mech.state.x - 1.0)
+    steps = np.array(steps)
+    assert abs(steps.mean() - 0.23) < 0.015
+    assert 0.01 < steps.std() < 0.03
+
+
+def test_longer_drive_never_exceeds_one_stroke() -> None:
+    mech = mechanics(room())
+    run_sequence(mech, [((True, False, False, False), 0.3), ((True, True, False, False), 3.0),
+                        ((False, False, False, False), 0.3)])
+    assert mech.state.x == pytest.approx(1.23)
+
+
+def test_interrupted_drive_moves_partially() -> None:
+    mech = mechanics(room())
+    run_sequence(mech, [((True, False, False, False), 0.3), ((True, True, False, False), 0.6),
+                        ((False, False, False, False), 0.3)])
+    assert mech.state.x == pytest.approx(1.115, abs=0.01)
+    # the reflex's undo: drive back for as long as it drove forward
+    mech = mechanics(room())
+    run_sequence(mech, [((True, False, False, False), 0.3), ((True, True, False, False), 0.6),
+                        ((True, False, True, False), 0.6), ((False, False, False, False), 0.3)])
+    assert mech.state.x == pytest.approx(1.0, abs=0.01)
+
+
+def test_wall_contact_sets_the_bumper_and_blocks() -> None:
+    # bumper 0.36 m ahead of the reference point; wall face at 1.5 - 0.05 = 1.45
+    mech = mechanics(room(start_x=1.0, wall_x=1.5))
+    assert not mech.state.bumper
+    run_sequence(mech, FORWARD[:2])
+    assert mech.state.bumper and mech.contacts == ["obstacle"]
+    assert mech.state.x + GEOM.bumper_offset_m <= 1.45 + 1e-6
+    assert mech.state.x > 1.0  # it moved until the contact
+    stuck_x = mech.state.x
+    run_sequence(mech, [((True, True, False, False), 0.3)])
+    assert mech.state.x == stuck_x  # cannot push through
+    run_sequence(mech, [((True, False, True, False), 0.6), ((False, False, False, False), 0.3)])
+    assert mech.state.x < stuck_x and not mech.state.bumper  # backing off releases it
+
+
+def test_valves_without_lifted_feet_do_not_move_the_robot() -> None:
+    mech = mechanics(room())
+    run_sequence(mech, [((False, True, False, False), 1.2), ((False, False, True, True), 1.2)])
+    assert (mech.state.x, mech.state.y, mech.state.theta) == (1.0, 2.0, 0.0)
