@@ -47,8 +47,18 @@ def setup_logging(agent: str, log_dir: str | None = None, level: str = "info") -
     root = logging.getLogger()
     root.handlers = handlers
     root.setLevel(numeric)
+    identity = {"agent": agent, "pid": os.getpid()}
+
+    def add_identity(_logger: object, _method: str, event_dict: dict) -> dict:
+        # Not contextvars alone: zenoh calls back on its own threads, whose context is empty,
+        # and a rejected payload logged there must still say which agent rejected it.
+        for key, value in identity.items():
+            event_dict.setdefault(key, value)
+        return event_dict
+
     structlog.configure(
-        processors=[*_shared_processors(), structlog.stdlib.ProcessorFormatter.wrap_for_formatter],
+        processors=[*_shared_processors(), add_identity,
+                    structlog.stdlib.ProcessorFormatter.wrap_for_formatter],
         logger_factory=structlog.stdlib.LoggerFactory(),
         wrapper_class=structlog.stdlib.BoundLogger,
         cache_logger_on_first_use=False,
