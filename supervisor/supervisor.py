@@ -190,8 +190,8 @@ class Supervisor:
                 return
             self.estop, self.estop_reason = engaged, reason
             self.estop_seq += 1
+        self._publish_estop()  # first: the e-stop must not wait for a log write
         self.log.warning("e-stop engaged" if engaged else "e-stop released", reason=reason)
-        self._publish_estop()
 
     def _publish_estop(self) -> None:
         if self.bus:
