@@ -309,7 +309,8 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
         "",
         f"Command: `{command}` (run from the repository root; took {elapsed:.0f} s).",
         f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python "
-        f"{platform.python_version()}.",
+        f"{platform.python_version()}; load average {results['load'][0]:.2f} at the start,"
+        f" {os.getloadavg()[0]:.2f} at the end (the machine is shared: tails depend on it).",
         "",
         "| measurement | n | p50 ms | p99 ms | max ms | goal | met |",
         "|---|---|---|---|---|---|---|",
@@ -354,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     started = time.monotonic()
     random.seed(1)
-    results: dict = {}
+    results: dict = {"load": os.getloadavg()}
     robot = Robot("a", {"world": {"scenario": "empty"},
                         "supervisor": {"restart_intensity": 1000}}, time_scale=5.0)
     try:

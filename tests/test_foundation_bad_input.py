@@ -8,7 +8,7 @@ import sys
 import time
 
 import pytest
-from conftest import Robot, robot_running, shm_segments, write_config
+from conftest import Robot, robot_running, shm_segments
 
 from pneurob.blackboard.bus import encode
 from pneurob.blackboard.schemas import Health, MoveCommand, SupervisorCommand
@@ -171,14 +171,18 @@ def test_up_with_a_bad_config_is_one_line(tmp_path, text, key) -> None:
     assert shm_segments(r.robot_id) == []
 
 
-def test_pneurob_and_agents_report_bad_config_in_one_line(tmp_path) -> None:
-    path = write_config(tmp_path, {"motion": {"poll_hz": 10.0}})
+def test_pneurob_and_agents_report_bad_config_in_one_line(workdir, config_writer, robot_id,
+                                                          port) -> None:
+    path = config_writer({"motion": {"poll_hz": 10.0}})
+    ids = ["--robot-id", robot_id, "--port", str(port)]
     move = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "move", "forward",
-                           "--config", str(path)], capture_output=True, text=True, timeout=30)
+                           "--config", str(path), *ids], capture_output=True, text=True,
+                          timeout=30)
     assert move.returncode == 2 and "motion.poll_hz: must be >= 100" in move.stderr
     assert "Traceback" not in move.stderr
     agent = subprocess.run([sys.executable, "-m", "pneurob.agents.motion.process",
-                            "--config", str(path)], capture_output=True, text=True, timeout=30)
+                            "--config", str(path), *ids], capture_output=True, text=True,
+                           timeout=30)
     assert agent.returncode == 2 and "motion.poll_hz" in agent.stderr
     assert len(agent.stderr.strip().splitlines()) == 1
 

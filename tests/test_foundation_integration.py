@@ -197,9 +197,15 @@ def test_sigstop_is_detected_and_replaced(robot: Robot, agent: str) -> None:
     assert robot.move("backward").outcome == "completed"
 
 
+def safe_by_supervisor(robot: Robot) -> int:
+    log = (robot.dir / "logs" / "supervisor.jsonl").read_text()
+    return log.count("valve lines driven safe by the supervisor")
+
+
 def test_kill_motion_mid_move_leaves_no_valve_open(robot: Robot) -> None:
     lines = robot.daq()["lines"]
     pid = robot.wait_running()["agents"]["motion"]["pid"]
+    safe_before = safe_by_supervisor(robot)
     robot.publish_move("forward")
     wait_valves_open(robot)
     os.kill(pid, signal.SIGKILL)
@@ -210,6 +216,7 @@ def test_kill_motion_mid_move_leaves_no_valve_open(robot: Robot) -> None:
     robot.wait_for(lambda s: s["agents"]["motion"]["pid"] not in (None, pid)
                    and all_running(s), 5, "motion back")
     assert not lines[0:4].any()
+    assert safe_by_supervisor(robot) == safe_before + 1  # the supervisor did it, not the new agent
     time.sleep(0.1)
     truth = robot.truth()
     assert truth.valves == [False] * 4
