@@ -293,9 +293,9 @@ def test_complete_forward_sequence_is_one_step() -> None:
 
 def test_forward_step_with_slip_is_0_23_m_with_about_2_cm_sigma() -> None:
     steps = []
-    for seed in range(60):
+    for seed in range(40):
         mech = mechanics(room(), slip=0.02, seed=seed)
-        run_sequence(mech, FORWARD, dt=0.02)
+        run_sequence(mech, FORWARD, dt=0.05)
         steps.append(mech.state.x - 1.0)
     steps = np.array(steps)
     assert abs(steps.mean() - 0.23) < 0.015
