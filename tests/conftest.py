@@ -44,14 +44,33 @@ def unique_robot_id() -> str:
     return f"t{os.getpid()}x{next(_ids)}"
 
 
-def write_config(directory: Path, overlay: dict, name: str = "pneurob.toml") -> Path:
-    """Write a TOML overlay; the log dir defaults to <directory>/logs."""
-    data = {"log": {"dir": str(directory / "logs")}}
-    for key, value in overlay.items():
-        if isinstance(value, dict) and isinstance(data.get(key), dict):
-            data[key] = {**data[key], **value}
+# The foundation's tests run the foundation's agents only; other agents have their own tests
+# (and ``FULL_STACK`` below runs whatever the default configuration enables).
+FOUNDATION_AGENTS = {"supervisor": {"agents": {
+    name: {"enabled": name in ("world", "motion")}
+    for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}}}
+FULL_STACK: dict = {}  # marker overlay: keep the default agent set
+
+
+def _deep_merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
         else:
-            data[key] = value
+            merged[key] = value
+    return merged
+
+
+def write_config(directory: Path, overlay: dict, name: str = "pneurob.toml",
+                 agents: dict | None = None) -> Path:
+    """Write a TOML overlay; the log dir defaults to <directory>/logs.
+
+    Unless ``agents`` says otherwise, only the foundation's agents (world, motion) run.
+    """
+    data = _deep_merge({"log": {"dir": str(directory / "logs")}},
+                       FOUNDATION_AGENTS if agents is None else agents)
+    data = _deep_merge(data, overlay)
     path = directory / name
     path.write_text(tomli_w.dumps(data))
     return path
@@ -80,12 +99,12 @@ class Robot:
     """One supervised simulated robot started with ``pneurob-supervisor up``."""
 
     def __init__(self, directory: Path, overlay: dict | None = None,
-                 time_scale: float = TIME_SCALE) -> None:
+                 time_scale: float = TIME_SCALE, agents: dict | None = None) -> None:
         self.dir = directory
         self.robot_id = unique_robot_id()
         self.port = free_port()
         self.time_scale = time_scale
-        self.config_path = write_config(directory, overlay or {})
+        self.config_path = write_config(directory, overlay or {}, agents=agents)
         self.config: Config = load_config(self.config_path, robot_id=self.robot_id,
                                           port=self.port, time_scale=time_scale)
         self.proc: subprocess.Popen | None = None
@@ -262,8 +281,9 @@ def all_running(status: dict) -> bool:
 
 
 @contextlib.contextmanager
-def robot_running(directory: Path, overlay: dict | None = None) -> Iterator[Robot]:
-    robot = Robot(directory, overlay)
+def robot_running(directory: Path, overlay: dict | None = None,
+                  agents: dict | None = None) -> Iterator[Robot]:
+    robot = Robot(directory, overlay, agents=agents)
     try:
         robot.start()
         robot.wait_running()

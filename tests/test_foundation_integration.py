@@ -14,7 +14,7 @@ import signal
 import time
 
 import pytest
-from conftest import Robot, all_running, pid_alive, shm_segments
+from conftest import FULL_STACK, Robot, all_running, pid_alive, robot_running, shm_segments
 
 from pneurob.blackboard.schemas import SupervisorCommand
 
@@ -23,8 +23,6 @@ SHARED = {"world": {"scenario": "empty"}}
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
-    from conftest import robot_running
-
     with robot_running(tmp_path_factory.mktemp("shared"), SHARED) as r:
         yield r
 
@@ -309,3 +307,20 @@ def test_long_move_and_deadman(robot_factory) -> None:
     r.wait_running()
     time.sleep(0.2)
     assert r.move("backward").outcome == "completed"
+
+
+def test_full_default_stack_recovers_each_running_agent(tmp_path) -> None:
+    """With the shipped agent set (whatever it enables), every agent survives a SIGKILL."""
+    overlay = {**SHARED, "supervisor": {"restart_intensity": 50}}  # six kills in a row
+    with robot_running(tmp_path, overlay, agents=FULL_STACK) as r:
+        status = r.wait_running()
+        enabled = {n for n, a in r.config.supervisor.agents.items() if a.enabled}
+        assert set(status["agents"]) == enabled
+        for agent in sorted(enabled):
+            old = r.wait_running()["agents"][agent]["pid"]
+            os.kill(old, signal.SIGKILL)
+            back = r.wait_for(lambda s, a=agent, o=old: s["agents"][a]["pid"] not in (None, o)
+                              and s["agents"][a]["state"] == "running", 10, f"{agent} back")
+            assert back["agents"][agent]["restarts"] >= 1
+        assert r.move("left").outcome == "completed"
+        assert r.move("right").outcome == "completed"
