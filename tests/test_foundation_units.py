@@ -185,6 +185,16 @@ def test_invalid_reading_carries_no_numbers() -> None:
 # --- shared memory --------------------------------------------------------------------------
 
 
+# Test-owned layout: these tests are about the segment machinery, not the planner's arrays.
+ARRAYS = (
+    shm.ArraySpec("potential", "<f8", True),
+    shm.ArraySpec("occupancy", "<f4", True),
+    shm.ArraySpec("aux", "<f8", False, 64),
+)
+ARRAYS_SRC = ("(shm.ArraySpec('potential', '<f8', True), shm.ArraySpec('occupancy', '<f4', True), "
+              "shm.ArraySpec('aux', '<f8', False, 64))")  # the same, for helper processes
+
+
 @pytest.fixture
 def seg_name():
     name = f"pneurob-unit{uuid.uuid4().hex[:8]}-grid"
@@ -194,8 +204,8 @@ def seg_name():
 
 
 def test_create_attach_share_data(seg_name) -> None:
-    seg = shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 40, 30, 0.02, (-1.0, -2.0))
-    other = shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+    seg = shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 40, 30, 0.02, (-1.0, -2.0))
+    other = shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     assert other["potential"].shape == (40, 30) and other["aux"].shape == (64,)
     assert (other.resolution, other.origin) == (0.02, (-1.0, -2.0))
     seg["occupancy"][3, 4] = 0.75
@@ -206,8 +216,8 @@ def test_create_attach_share_data(seg_name) -> None:
 
 
 def test_snapshot_is_consistent_under_a_concurrent_writer(seg_name) -> None:
-    writer = shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 120, 120)
-    reader = shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+    writer = shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 120, 120)
+    reader = shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     stop = threading.Event()
 
     def write() -> None:
@@ -240,10 +250,11 @@ def test_snapshot_is_consistent_under_a_concurrent_writer(seg_name) -> None:
 
 
 def test_snapshot_consistent_with_a_writer_in_another_process(seg_name) -> None:
-    shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 100, 100)
+    shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 100, 100)
     code = (
         "import sys, time; from pneurob.blackboard import shm\n"
-        f"s = shm.attach_segment({seg_name!r}, shm.KIND_GRID, shm.GRID_ARRAYS)\n"
+        f"A = {ARRAYS_SRC}\n"
+        f"s = shm.attach_segment({seg_name!r}, shm.KIND_GRID, A)\n"
         "print('ready', flush=True); end = time.monotonic() + 1.0; i = 0\n"
         "while time.monotonic() < end:\n"
         "    i += 1; s.write_begin(); s['potential'][:] = i; s['aux'][0] = i; s.write_end()\n"
@@ -251,7 +262,7 @@ def test_snapshot_consistent_with_a_writer_in_another_process(seg_name) -> None:
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
-        reader = shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        reader = shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
         seen = set()
         while proc.poll() is None:
             snap = reader.snapshot(("potential", "aux"))
@@ -265,10 +276,11 @@ def test_snapshot_consistent_with_a_writer_in_another_process(seg_name) -> None:
 
 
 def test_segment_survives_a_sigkilled_attacher(seg_name) -> None:
-    shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 10, 10)
+    shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 10, 10)
     code = (
         "import time; from pneurob.blackboard import shm\n"
-        f"s = shm.attach_segment({seg_name!r}, shm.KIND_GRID, shm.GRID_ARRAYS)\n"
+        f"A = {ARRAYS_SRC}\n"
+        f"s = shm.attach_segment({seg_name!r}, shm.KIND_GRID, A)\n"
         "s.write_begin(); s['aux'][5] = 42.0\n"  # killed holding the seqlock (odd seq)
         "print('ready', flush=True); time.sleep(60)\n"
     )
@@ -282,7 +294,7 @@ def test_segment_survives_a_sigkilled_attacher(seg_name) -> None:
             proc.kill()
             proc.wait()
     assert (shm.SHM_DIR / seg_name).exists()
-    seg = shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+    seg = shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     assert seg["aux"][5] == 42.0
     assert seg.seq % 2 == 1
     with pytest.raises(shm.ShmLayoutError, match="held the seqlock"):
@@ -295,44 +307,63 @@ def test_segment_survives_a_sigkilled_attacher(seg_name) -> None:
 def test_corrupt_or_foreign_segments_are_layout_errors(seg_name) -> None:
     path = shm.SHM_DIR / seg_name
     with pytest.raises(shm.ShmLayoutError, match="does not exist"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     path.write_bytes(b"x" * 10)
     with pytest.raises(shm.ShmLayoutError, match="smaller than the header"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
-    seg = shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 8, 8)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
+    seg = shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 8, 8)
     seg.close()
     with pytest.raises(shm.ShmLayoutError, match="kind"):
         shm.attach_segment(seg_name, shm.KIND_DAQ, shm.DAQ_ARRAYS)
     raw = bytearray(path.read_bytes())
     path.write_bytes(raw + b"\0" * 64)
     with pytest.raises(shm.ShmLayoutError, match="layout needs"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     bad_version = bytearray(raw)
     bad_version[8:12] = (99).to_bytes(4, "little")
     path.write_bytes(bad_version)
     with pytest.raises(shm.ShmLayoutError, match="layout version 99"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     bad_magic = bytearray(raw)
     bad_magic[0:8] = b"GARBAGE!"
     path.write_bytes(bad_magic)
     with pytest.raises(shm.ShmLayoutError, match="bad magic"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
     bad_shape = bytearray(raw)
     bad_shape[24:28] = (0).to_bytes(4, "little")  # height 0
     path.write_bytes(bad_shape)
     with pytest.raises(shm.ShmLayoutError, match="corrupt header"):
-        shm.attach_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS)
+        shm.attach_segment(seg_name, shm.KIND_GRID, ARRAYS)
+
+
+def test_the_shipped_grid_and_daq_layouts_round_trip() -> None:
+    robot_id = f"unit{uuid.uuid4().hex[:8]}"
+    try:
+        grid = shm.create_grid(robot_id, 20, 30, 0.05, (-0.5, -0.75))
+        daq = shm.create_daq(robot_id)
+        again = shm.attach_grid(robot_id)
+        for spec in shm.GRID_ARRAYS:
+            assert again[spec.name].shape == ((20, 30) if spec.per_cell else (spec.count,))
+        assert (again.resolution, again.origin) == (0.05, (-0.5, -0.75))
+        daq["lines"][4] = 1
+        assert shm.attach_daq(robot_id)["lines"][4] == 1
+        with pytest.raises(shm.ShmLayoutError, match="kind"):
+            shm.attach_segment(shm.segment_name(robot_id, "daq"), shm.KIND_GRID, shm.GRID_ARRAYS)
+        grid.close()
+    finally:
+        for what in ("grid", "daq"):
+            shm.unlink_segment(shm.segment_name(robot_id, what))
 
 
 def test_create_replaces_a_stale_segment_and_unlink(seg_name) -> None:
-    first = shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 4, 4)
+    first = shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 4, 4)
     first["aux"][0] = 7.0
-    second = shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 4, 4)
+    second = shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 4, 4)
     assert second["aux"][0] == 0.0
     assert shm.unlink_segment(seg_name) is True
     assert shm.unlink_segment(seg_name) is False
     with pytest.raises(ValueError):
-        shm.create_segment(seg_name, shm.KIND_GRID, shm.GRID_ARRAYS, 0, 4)
+        shm.create_segment(seg_name, shm.KIND_GRID, ARRAYS, 0, 4)
 
 
 # --- scenarios ------------------------------------------------------------------------------
