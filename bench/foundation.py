@@ -305,7 +305,8 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
         "# Foundation benchmarks",
         "",
         "Measured on the deployed system: `pneurob-supervisor up` (zenoh router), the world and",
-        "motion agents as their own processes, the simulated DAQ in shared memory.",
+        "motion agents (only these two enabled) as their own processes, the simulated DAQ in",
+        "shared memory.",
         "",
         f"Command: `{command}` (run from the repository root; took {elapsed:.0f} s).",
         f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python "
@@ -356,8 +357,11 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     random.seed(1)
     results: dict = {"load": os.getloadavg()}
+    only = {name: {"enabled": name in ("world", "motion")} for name in
+            ("world", "motion", "sonar", "camera", "fusion", "planner")}
     robot = Robot("a", {"world": {"scenario": "empty"},
-                        "supervisor": {"restart_intensity": 1000}}, time_scale=5.0)
+                        "supervisor": {"restart_intensity": 1000, "agents": only}},
+                  time_scale=5.0)
     try:
         results["backoff_s"] = robot.config.supervisor.backoff_s
         print("pub/sub latency ...", flush=True)
@@ -368,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         results["restart"] = bench_restart(robot, ("world", "motion"), 16)
     finally:
         robot.close()
-    robot = Robot("b", {"supervisor": {"agents": {"world": {"enabled": False}}},
+    robot = Robot("b", {"supervisor": {"agents": {**only, "world": {"enabled": False}}},
                         "motion": {"recovery_steps": 1}}, time_scale=20.0)
     try:
         print("bumper reflex latency ...", flush=True)
