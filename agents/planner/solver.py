@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .multigrid import pcg
+
 GOAL_VALUE = 1.0
 LOW_VALUE = 0.0
 THESIS_OBSTACLE = 32767.0
@@ -41,6 +43,10 @@ class SolveResult:
     solve_ms: float
     reachable: int  # free cells connected to the goal
     omega: float = 0.0  # the relaxation factor in use at the end
+    method: str = "sor"  # "mg": multigrid-CG layers + relative check; "sor": SOR only
+    cycles: int = 0  # multigrid-preconditioned CG iterations (all layers)
+    layers: int = 0  # magnitude layers solved by multigrid-CG
+    sweeps: int = 0  # fine-grid SOR/Gauss-Seidel sweeps (the relative check and polish)
 
 
 def optimal_omega(rows: int, cols: int) -> float:
@@ -189,6 +195,7 @@ def solve(
     check_every: int = 4,
     warm: bool = True,
     adapt: bool | None = None,
+    method: str = "mg",
 ) -> SolveResult:
     """Solve in place: goal 1, blocked and goal-disconnected cells 0, free cells harmonic.
 
@@ -197,6 +204,11 @@ def solve(
     of free cells as the start (re-solve after a map change); otherwise they start from 0.
     Cells that cannot reach the goal are set to exactly 0 and left out of the iteration,
     so "enclosed" is an exact test, not a slow decay.
+
+    ``method="mg"`` (default) gets the field from multigrid-preconditioned CG in magnitude
+    layers (``_mg_layers``) and then requires the same relative test as the SOR path: Gauss-
+    Seidel sweeps until no free cell changes by more than ``tol`` of its value, falling back
+    to adaptive SOR when a few sweeps do not pass. ``method="sor"`` is SOR alone.
     """
     _check(phi, blocked, goal)
     t0 = time.perf_counter()
@@ -214,11 +226,67 @@ def solve(
     w = optimal_omega(*phi.shape) if omega is None else float(omega)
     if not 0.0 < w < 2.0:
         raise SolverError(f"omega must be in (0, 2), got {w}")
+    if method not in ("mg", "sor"):
+        raise SolverError(f"method must be 'mg' or 'sor', got {method!r}")
+    adapt = (omega is None) if adapt is None else adapt
+    if method == "mg" and free.any():
+        return _solve_mg(phi, free, w, float(tol), int(max_iter), adapt, t0)
     it, res, ok, w = _adaptive_sor(phi, free.view(np.uint8), w, float(tol), int(max_iter),
-                                   max(1, int(check_every)),
-                                   adapt=(omega is None) if adapt is None else adapt)
+                                   max(1, int(check_every)), adapt=adapt)
     ms = (time.perf_counter() - t0) * 1e3
-    return SolveResult(int(it), float(res), bool(ok), ms, int(free.sum()), w)
+    return SolveResult(int(it), float(res), bool(ok), ms, int(free.sum()), w, "sor",
+                       sweeps=int(it))
+
+
+# Magnitude layers: multigrid-CG drives the absolute residual to MG_ATOL (relative to the
+# layer's scale), which leaves an absolute error of about 1e-14 of that scale; cells above
+# LAYER_STEP of the scale are then known to about 1e-8 relative and become Dirichlet data
+# for the next layer, which solves only the cells below, rescaled by an exact power of two.
+MG_ATOL = 1e-13
+LAYER_STEP = 1e-6
+MG_MAX_CYCLES = 60
+MAX_LAYERS = 60
+CHECK_SWEEPS = 6  # Gauss-Seidel sweeps allowed for the relative check before falling back
+
+
+def _mg_layers(phi: np.ndarray, free: np.ndarray) -> tuple[int, int]:
+    """Solve in place by multigrid-CG, layer by layer down the magnitudes (see above).
+
+    Why layers: CG's residual is absolute, so one solve resolves values above ~1e-8 only;
+    the values far behind doors (down to 1e-31 on the maze) are the Laplace solution of the
+    region below the threshold with the cells above it as boundary data, a problem of its
+    own that is well scaled once multiplied by the inverse threshold.
+    """
+    cycles = layers = 0
+    region = free
+    scale = 1.0
+    while region.any() and layers < MAX_LAYERS:
+        if scale == 1.0:
+            it, _ = pcg(phi, region, MG_ATOL, MG_MAX_CYCLES)
+        else:
+            work = phi * scale
+            it, _ = pcg(work, region, MG_ATOL, MG_MAX_CYCLES)
+            phi[region] = work[region] / scale
+        cycles += it
+        layers += 1
+        threshold = LAYER_STEP / scale
+        region = free & (phi < threshold)
+        scale = 2.0 ** round(-math.log2(threshold))  # exact: no rounding of the data
+    return cycles, layers
+
+
+def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0) -> SolveResult:
+    cycles, layers = _mg_layers(phi, free)
+    f8 = free.view(np.uint8)
+    it, res, ok = _sor_sweeps(phi, f8, 1.0, tol, CHECK_SWEEPS, 1)
+    sweeps = it
+    if not ok:  # robustness first: the SOR path finishes what the layers left
+        it, res, ok, omega = _adaptive_sor(phi, f8, omega, tol, max(1, max_iter - sweeps), 4,
+                                           adapt=adapt)
+        sweeps += it
+    ms = (time.perf_counter() - t0) * 1e3
+    return SolveResult(int(cycles + sweeps), float(res), bool(ok), ms, int(free.sum()), omega,
+                       "mg", int(cycles), int(layers), int(sweeps))
 
 
 _CHUNK = 128
