@@ -167,3 +167,61 @@ def test_navigation_function_on_the_shared_maps(name):
     assert navigation_share(phi, reach & ~g, g) == 1.0
     far = tuple(np.argwhere(reach)[0])
     assert descent_path(phi, b, g, far)[1]
+
+
+# --- the multigrid path (default) ------------------------------------------------------------
+
+
+def test_multigrid_agrees_with_sor_to_the_tolerance():
+    """Both paths on the same small grid: within 1e-6 relative on every reachable cell."""
+    b, g = _room(64)
+    b[20:50, 40] = True  # a second wall: a region behind two bends, values far below 1
+    mg_phi, sor_phi = np.zeros(b.shape), np.zeros(b.shape)
+    r = solve(mg_phi, b, g, warm=False, tol=1e-8)
+    s = solve(sor_phi, b, g, warm=False, tol=1e-10, method="sor")
+    assert r.method == "mg" and r.converged and r.cycles > 0 and r.layers >= 1
+    assert s.method == "sor" and s.converged
+    free = sor_phi > 0
+    assert np.max(np.abs(mg_phi[free] - sor_phi[free]) / sor_phi[free]) < 1e-6
+    exact = _direct(b, g)
+    assert np.max(np.abs(mg_phi[free] - exact[free]) / exact[free]) < 1e-6
+
+
+def test_multigrid_keeps_relative_precision_of_tiny_values():
+    """A long corridor: values fall to ~1e-40, the layers must resolve them relatively."""
+    w, L = 6, 300
+    b = np.ones((w + 2, L + 2), bool)
+    b[1:-1, 1:-1] = False
+    g = np.zeros_like(b)
+    g[1:-1, 1] = True
+    phi = np.zeros(b.shape)
+    r = solve(phi, b, g, warm=False)
+    assert r.converged and r.layers > 3
+    mid = (w + 2) // 2
+    assert phi[mid, L] < 1e-30
+    k = math.acosh(2 - math.cos(math.pi / (w + 1)))
+    ratio = phi[mid, 200] / phi[mid, 199]  # the discrete harmonic decay, deep in the tail
+    assert ratio == pytest.approx(math.exp(-k), rel=1e-5)
+    free = ~b & ~g
+    assert navigation_share(phi, free, g) == 1.0
+
+
+def test_multigrid_warm_start_after_a_new_obstacle():
+    b, g = _room(64)
+    phi = np.zeros(b.shape)
+    cold = solve(phi, b, g, warm=False)
+    b2 = b.copy()
+    b2[44:50, 44:50] = True
+    warm = solve(phi, b2, g, warm=True)
+    assert warm.converged and warm.method == "mg" and warm.cycles <= cold.cycles
+    assert np.all(phi[b2 & ~b] == 0.0)
+    exact = _direct(b2, g)
+    free = exact > 0
+    assert np.max(np.abs(phi[free] - exact[free]) / exact[free]) < 1e-6
+    assert navigation_share(phi, free & ~g, g) == 1.0  # free: the reachable cells
+
+
+def test_unknown_method_is_refused():
+    b, g = _room()
+    with pytest.raises(SolverError, match="method"):
+        solve(np.zeros(b.shape), b, g, method="fft")
