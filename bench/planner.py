@@ -164,9 +164,18 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
         return rr.solve_ms, rr
 
     wms, rw = median_ms(warm, repeats)
-    rows.append(dict(map=name, n=n, solver="optimized SOR", cold_ms=ms, cold_it=r.iterations,
-                     warm_ms=wms, warm_it=rw.iterations, note=f"ω {r.omega:.3f}, "
-                     f"converged {r.converged and rw.converged}"))
+    rows.append(dict(map=name, n=n, solver="optimized", cold_ms=ms, cold_it=r.iterations,
+                     warm_ms=wms, warm_it=rw.iterations,
+                     note=f"MG-CG {r.cycles}/{rw.cycles} cycles in {r.layers}/{rw.layers} "
+                     f"layers + {r.sweeps}/{rw.sweeps} GS check sweeps, rel. change "
+                     f"{r.residual:.0e}/{rw.residual:.0e}, converged "
+                     f"{r.converged and rw.converged}"))
+    p0 = np.zeros(blocked.shape)
+    rs = solve(p0, blocked, goal, warm=False, method="sor")
+    rsw = solve(p0.copy(), moved, goal, warm=True, method="sor")
+    rows.append(dict(map=name, n=n, solver="SOR only (previous path)", cold_ms=rs.solve_ms,
+                     cold_it=rs.iterations, warm_ms=rsw.solve_ms, warm_it=rsw.iterations,
+                     note=f"ω {rs.omega:.3f}, converged {rs.converged and rsw.converged}"))
 
     def th_fixed():
         p = np.zeros(blocked.shape)
@@ -298,15 +307,18 @@ def main() -> int:
     ratio_rows = []
     for n in (250, 1000):
         for name in ("thesis room", "maze (lak103d)"):
-            o = by[(name, n, "optimized SOR")]
+            o = by[(name, n, "optimized")]
             t = by[(name, n, "thesis, until no integer changes")]
             a = by[(name, n, "pyamg SA (setup + solve)")]
-            ratio_rows.append(dict(map=name, n=n, vs_thesis=t["cold_ms"] / o["cold_ms"],
+            so = by[(name, n, "SOR only (previous path)")]
+            ratio_rows.append(dict(map=name, n=n, vs_sor=so["cold_ms"] / o["cold_ms"],
+                                   warm_vs_sor=so["warm_ms"] / o["warm_ms"],
+                                   vs_thesis=t["cold_ms"] / o["cold_ms"],
                                    vs_amg=a["cold_ms"] / o["cold_ms"],
                                    warm_vs_amg=a["warm_ms"] / o["warm_ms"]))
     goals = []
     for name in ("thesis room", "maze (lak103d)"):
-        o250, o1000 = by[(name, 250, "optimized SOR")], by[(name, 1000, "optimized SOR")]
+        o250, o1000 = by[(name, 250, "optimized")], by[(name, 1000, "optimized")]
         rr = next(r for r in ratio_rows if r["map"] == name and r["n"] == 250)
         checks = (
             ("250² cold ≤ 20 ms", o250["cold_ms"], o250["cold_ms"] <= 20, "ms"),
@@ -344,8 +356,13 @@ where the field has its median value, starting from the previous field.
 
 Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
 
-- **optimized SOR**: red-black SOR, ω from the box optimum with adaptation, relative
-  convergence test 1e-6 (every free cell changes by less than 1e-6 of its value);
+- **optimized**: multigrid-preconditioned conjugate gradients (symmetric V(2,2) cycle,
+  red-black Gauss-Seidel smoothing, coarse masks by injection) in magnitude layers, then the
+  relative test 1e-6 checked by Gauss-Seidel sweeps (every free cell changes by less than 1e-6
+  of its value), with adaptive SOR as the fallback if the check does not pass in 6 sweeps;
+  "it" = CG cycles + check sweeps;
+- **SOR only (previous path)**: `solve(..., method="sor")`, red-black SOR, ω from the box
+  optimum with adaptation, the same relative test;
 - **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
   integers (+32767 obstacles, -32768 target, 25000 initial), {THESIS_FIRST} iterations cold and
   {THESIS_UPDATE} warm (the thesis measured its counts but does not print them; these are ours);
@@ -361,9 +378,11 @@ Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
                ("warm_ms", "warm ms", ".1f"), ("warm_it", "warm it", "d"),
                ("note", "note", "s")])}
 
-Speed ratios (cold: thesis-until-still / optimized, pyamg / optimized; warm: pyamg / optimized):
+Speed ratios (previous SOR path / optimized; thesis-until-still / optimized, cold; pyamg /
+optimized):
 
-{table(ratio_rows, [("map", "map", "s"), ("n", "n", "d"), ("vs_thesis", "thesis/opt", ".1f"),
+{table(ratio_rows, [("map", "map", "s"), ("n", "n", "d"), ("vs_sor", "SOR/opt cold", ".1f"),
+                    ("warm_vs_sor", "SOR/opt warm", ".1f"), ("vs_thesis", "thesis/opt", ".1f"),
                     ("vs_amg", "pyamg/opt cold", ".2f"),
                     ("warm_vs_amg", "pyamg/opt warm", ".2f")])}
 
@@ -399,15 +418,29 @@ field after {THESIS_FIRST} iterations.
   where the thesis convention (obstacles high) cannot even represent the differences; the
   thesis-faithful solver leaves 30-70 % of the cells without a better neighbour on the maze
   maps. Running it longer makes it worse (integer rounding freezes plateaus).
-- **Speed goals not met.** Red-black SOR is limited by its convergence rate: ~900-1900 sweeps
-  at 250² (about 0.1 ms each) and ~2500 at 1000². The relative test (needed to resolve the
-  tiny values behind a door) makes warm starts help little: a new obstacle changes the far
-  field by O(1) in relative terms. Meeting 20 ms / 3 ms / 500 ms needs a multigrid cycle
-  (with SOR as smoother) — not built; pyamg's figures show the order of what it would give.
-- **ω near 2 amplifies round-off.** With the box optimum ω ≈ 1.975 (250²) the iteration
+- **Multigrid for the bulk, layers for the tail, the relative test as the guarantee.** CG's
+  residual is absolute: one multigrid-CG solve to an absolute residual of 1e-13 resolves the
+  cells above ~1e-8 (about 1e-14 absolute error). The cells below 1e-6 of the layer's scale
+  are then solved again as a problem of their own (the cells above are its boundary data),
+  multiplied by an exact power of two so that their data are O(1); the thesis room needs
+  4 layers, lak103d 6. Afterwards the relative test of the SOR path must pass; in this run
+  it passed in the first Gauss-Seidel sweep every time (largest relative change per cell in
+  the note column, far below 1e-6), so the SOR fallback was never used.
+- **Speed goals: see the goal table; the limit is the V-cycle's convergence.** Each
+  multigrid-CG cycle costs 1-3 ms at 250² (the two cores were shared with other jobs during
+  this run: the same cold solves took 35 / 50 ms in a quieter run, and pyamg's thesis-room
+  figure varies 7× between runs, so the pyamg ratios are noisy) and reduces the residual only
+  by a factor of ~0.3-0.4 (coarse masks by injection move walls and close or open narrow
+  doors on the coarse levels; CG repairs this, but slowly), so a layer takes 10-15 cycles.
+  A Galerkin coarse operator (P^T A P, 9-point stencils) would respect the fine walls on
+  every level and typically reaches 0.1 per cycle; not built. Warm starts help little for the
+  same reason as before: one new obstacle at the median value changes everything behind it
+  by O(1) in relative terms, so the deep layers are re-solved almost from scratch.
+- **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
-  and the relative test never passes; the solver therefore halves the distance of ω to 2 when
-  the test stalls (1.975 → 1.95 → 1.9 ...). The ω actually used is in the table.
+  and its relative test never passes; the SOR path therefore halves the distance of ω to 2
+  when the test stalls (1.975 → 1.95 → 1.9 ...). The multigrid path avoids this by solving
+  each magnitude layer at its own scale.
 - **The 22.5 cm growth closes the thesis room's door for a discrete robot.** Grown by
   (d_robot + d_security)/2, the 50 cm doorway leaves a 5 cm channel (2 cells, as the thesis's
   2·s term says). The field passes it (the path above), but the robot's moves (23 cm, 16°)
