@@ -60,10 +60,9 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     target_is_obstacle_m: float = 0.25  # an obstacle this close to the target is the ball
     # --- target -----------------------------------------------------------------------------
     target_radius_m: float = 0.04  # goal cells stamped around the fused target position
-    # Reached when the ball is nearer than one more step could safely go: bumper 0.36 m ahead
-    # + ball radius 0.12 m (ch. 2, ch. 1) + half a 23 cm step. Nearer than this the sonar
-    # (0.4 m minimum range, 0.3 m ahead of the reference) no longer sees the ball at all.
-    goal_reached_m: float = 0.6
+    # Reached when one more 23 cm step would put the bumper (0.36 m ahead, ch. 2) on the
+    # ball (radius 0.12 m, ch. 1): 0.36 + 0.12 + 0.23 = 0.71 m from the reference point.
+    goal_reached_m: float = 0.72
     clamp_target_to_map: bool = True  # a target beyond the map pulls toward the map edge
 
     # --- the robot as an obstacle (thesis ch. 6 "Potential Field Navigation") --------------
