@@ -255,7 +255,7 @@ def test_re_centring_writes_only_inside_the_write_guard():
                 on_recentre=hook)
     p.grid.pose = (0.7, 0.7, 0.0)
     for _ in range(4):
-        p.on_estimate(target_estimate(p, 2.0, 1.0, obstacle=toward(p, 1.0, 0.4)))
+        p.on_estimate(target_estimate(p, 2.4, 1.2, obstacle=toward(p, 1.0, 0.4)))
         cmd, _ = p.plan()
         done(p, cmd)
     Guard().__enter__()
