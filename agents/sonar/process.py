@@ -32,6 +32,8 @@ class TruePose:
 
     def __call__(self) -> tuple[float, float, float]:
         truth = self.segment.snapshot(("truth",))["truth"]
+        if truth[7] != 1.0:  # the world has not written a pose yet
+            raise RuntimeError("the world process has not published the robot pose yet")
         return float(truth[0]), float(truth[1]), float(truth[2])
 
 
