@@ -184,3 +184,13 @@ def test_fused_target_follows_the_truth(run: Run) -> None:
     d_err = np.median([abs(e[0]) for e in errors])
     a_err = np.median([abs(e[1]) for e in errors])
     assert d_err < 0.3 and a_err < 5.0, (d_err, a_err)
+
+
+def test_camera_keeps_the_ball_once_locked(run: Run) -> None:
+    """After the search found the ball the tracker keeps it through the walk (thesis ch. 4:
+    the camera tracks while the robot moves, senses or thinks)."""
+    readings = [m for _, m in run.robot.feed("camera/reading").items]
+    first = next(i for i, m in enumerate(readings) if m.valid)
+    after = readings[first:]
+    share = sum(m.valid for m in after) / len(after)
+    assert share > 0.8, f"the ball was in view in only {share:.0%} of readings after the lock"
