@@ -18,7 +18,9 @@ from conftest import FULL_STACK, Robot, all_running, pid_alive, robot_running, s
 
 from pneurob.blackboard.schemas import SupervisorCommand
 
-SHARED = {"world": {"scenario": "empty"}}
+# The shared robot is killed and stopped many times in a row: keep escalation out of its way
+# (test_restart_intensity_escalates checks escalation on a robot of its own).
+SHARED = {"world": {"scenario": "empty"}, "supervisor": {"restart_intensity": 50}}
 
 
 @pytest.fixture(scope="module")
@@ -311,7 +313,7 @@ def test_long_move_and_deadman(robot_factory) -> None:
 
 def test_full_default_stack_recovers_each_running_agent(tmp_path) -> None:
     """With the shipped agent set (whatever it enables), every agent survives a SIGKILL."""
-    overlay = {**SHARED, "supervisor": {"restart_intensity": 50}}  # six kills in a row
+    overlay = SHARED  # six kills in a row
     with robot_running(tmp_path, overlay, agents=FULL_STACK) as r:
         status = r.wait_running()
         enabled = {n for n, a in r.config.supervisor.agents.items() if a.enabled}

@@ -153,7 +153,7 @@ def test_sonar_agent_on_the_bus_reads_what_the_algorithm_reads_alone(run: Run) -
     The simulated echoes are noisy near the detection threshold (a door jamb may or may
     not answer), so most, not all, readings must agree with a fresh stand-alone one."""
     agree, checked, bad = 0, 0, []
-    for at, reading in run.robot.feed("sonar/reading").items[:24]:
+    for at, reading in run.robot.feed("sonar/reading").items[:60]:
         truth = _truth_at(run, at)
         if not reading.valid or reading.different_objects or not _still(truth):
             continue  # which of two objects each sensor hears first is chance (Fig. 27)
