@@ -8,6 +8,7 @@ valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -37,11 +38,19 @@ class SimDigitalIO:
         except shm.ShmLayoutError as exc:
             raise DaqError(f"simulated DAQ not available: {exc}") from None
         self.lines = self.segment["lines"]
+        self.events = self.segment["valve_events"]
+        self.head = self.segment["event_head"]
 
     def write_valves(self, states: Sequence[bool]) -> None:
         if len(states) != 4:
             raise DaqError(f"expected 4 valve states, got {len(states)}")
-        self.lines[0:4] = [1 if s else 0 for s in states]
+        bits = [1 if s else 0 for s in states]
+        self.lines[0:4] = bits
+        head = int(self.head[0])
+        slot = head % shm.VALVE_EVENTS
+        self.events[2 * slot] = time.monotonic()
+        self.events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
+        self.head[0] = head + 1  # published last: a reader never sees a half-written event
 
     def read_valves(self) -> tuple[bool, ...]:
         return tuple(bool(v) for v in self.lines[0:4])

@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import msgspec
 
@@ -144,3 +144,37 @@ def run_agent(runtime: AgentRuntime, body: Callable[[AgentRuntime], None]) -> in
         return 1
     finally:
         runtime.close()
+
+
+EXIT_UNAVAILABLE = 4  # a device, file or segment the agent cannot start without
+
+
+def give_up(rt: AgentRuntime, exc: BaseException) -> NoReturn:
+    """Say in one line why the agent cannot start (log and stderr), then exit."""
+    rt.log.error(f"{rt.name} unavailable", error=str(exc))
+    print(f"{rt.name}: {exc}", file=sys.stderr)
+    raise SystemExit(EXIT_UNAVAILABLE)
+
+
+def serve(name: str, argv: Sequence[str] | None, build: Callable[[AgentRuntime], Any],
+          errors: tuple[type[BaseException], ...] = ()) -> int:
+    """The whole life of an agent process: runtime, ``build(rt)``, ``run()``, ``close()``.
+
+    An exception of ``errors`` raised while building is a clear one-line exit; the agent's
+    optional ``close()`` runs however ``run()`` ends.
+    """
+    rt = AgentRuntime(name, argv)
+
+    def body(rt: AgentRuntime) -> None:
+        try:
+            agent = build(rt)
+        except errors as exc:
+            give_up(rt, exc)
+        try:
+            agent.run()
+        finally:
+            close = getattr(agent, "close", None)
+            if close is not None:
+                close()
+
+    return run_agent(rt, body)

@@ -55,9 +55,15 @@ GRID_ARRAYS = (
     ArraySpec("meta", "<f8", False, 8),  # [0]: planner mode the field was solved in (1, 2)
 )
 
+VALVE_EVENTS = 256
 DAQ_ARRAYS = (
     ArraySpec("lines", "<u1", False, 16),  # 0-3 valves V1-V4, 4 bumper
     ArraySpec("truth", "<f8", False, 8),  # world-written: x, y, theta, sim time, ...
+    # Every valve write as (monotonic time, bit mask), a ring the world replays in order,
+    # so the simulated mechanics see each phase for its true length however late the world
+    # process gets the CPU. "event_head" counts writes.
+    ArraySpec("valve_events", "<f8", False, 2 * VALVE_EVENTS),
+    ArraySpec("event_head", "<u8", False, 1),
 )
 
 

@@ -21,6 +21,26 @@ from pneurob.sim.mechanics import Mechanics
 from pneurob.sim.scenario import ScenarioError, load_scenario
 
 
+class ValveReplay:
+    """Valve writes from the simulated board's event ring, oldest first, each read once."""
+
+    def __init__(self, segment: shm.Segment) -> None:
+        self.events = segment["valve_events"]
+        self.head = segment["event_head"]
+        self.read = int(self.head[0])
+
+    def since(self) -> list[tuple[float, tuple[bool, ...]]]:
+        head = int(self.head[0])
+        start = max(self.read, head - shm.VALVE_EVENTS)  # an overrun loses the oldest
+        out = []
+        for n in range(start, head):
+            slot = n % shm.VALVE_EVENTS
+            bits = int(self.events[2 * slot + 1])
+            out.append((float(self.events[2 * slot]), tuple(bool(bits >> i & 1) for i in range(4))))
+        self.read = head
+        return out
+
+
 def drive_time(config) -> float:
     """Nominal drive-phase time of a step, from the motion table (the mechanics' rate)."""
     phases = config.motion.moves["forward"]
@@ -45,14 +65,20 @@ def body(rt: AgentRuntime) -> None:
     period = 1.0 / cfg.world.physics_hz
     truth_period = 1.0 / cfg.world.truth_hz
     last, last_truth, sim_time = time.monotonic(), 0.0, float(truth[3])
+    replay = ValveReplay(segment)
+    valves = tuple(bool(v) for v in lines[0:4])
+    scale = rt.clock.time_scale
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
-        dt = (now - last) * rt.clock.time_scale
+        for at, new_valves in replay.since():  # each valve phase for its true length
+            at = min(max(at, last), now)
+            mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
+            sim_time += (at - last) * scale
+            last, valves = at, new_valves
+        st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
+        sim_time += (now - last) * scale
         last = now
-        valves = tuple(bool(v) for v in lines[0:4])
-        st = mech.step(valves, dt)  # type: ignore[arg-type]
-        sim_time += dt
         lines[BUMPER_LINE] = 1 if st.bumper else 0
         segment.write_begin()
         truth[0:4] = (st.x, st.y, st.theta, sim_time)

@@ -15,7 +15,7 @@ import time
 import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.robot import equivalent_moves
 from pneurob.blackboard.schemas import AbstractReading, MoveResult, SonarReading
 
@@ -92,18 +92,7 @@ class FusionAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    rt = AgentRuntime("fusion", argv)
-
-    def body(rt: AgentRuntime) -> None:
-        try:
-            agent = FusionAgent(rt)
-        except FusionError as exc:
-            rt.log.error("fusion unavailable", error=str(exc))
-            print(f"fusion: {exc}", file=sys.stderr)
-            raise SystemExit(4) from None
-        agent.run()
-
-    return run_agent(rt, body)
+    return serve("fusion", argv, FusionAgent, (FusionError,))
 
 
 if __name__ == "__main__":

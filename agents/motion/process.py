@@ -13,7 +13,7 @@ import time
 
 from pneurob.agents.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult
 
 
@@ -148,6 +148,10 @@ class MotionAgent:
                          source=command.source, bumper_events=outcome.bumper_events)
         self.publish_state(self.idle_state())
 
+    def close(self) -> None:
+        self.executor_safe_quietly()
+        self.dio.close()
+
     def executor_safe_quietly(self) -> None:
         try:
             self.executor.safe()
@@ -156,21 +160,7 @@ class MotionAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    rt = AgentRuntime("motion", argv)
-
-    def body(rt: AgentRuntime) -> None:
-        try:
-            agent = MotionAgent(rt)
-        except DaqError as exc:
-            rt.log.error("daq unavailable", error=str(exc))
-            raise SystemExit(4) from None
-        try:
-            agent.run()
-        finally:
-            agent.executor_safe_quietly()
-            agent.dio.close()
-
-    return run_agent(rt, body)
+    return serve("motion", argv, MotionAgent, (DaqError,))
 
 
 if __name__ == "__main__":

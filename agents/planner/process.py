@@ -21,7 +21,7 @@ from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.grid import Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.robot import RobotGeometry, equivalent_moves
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
@@ -179,18 +179,7 @@ class PlannerAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    rt = AgentRuntime("planner", argv)
-
-    def body(rt: AgentRuntime) -> None:
-        try:
-            agent = PlannerAgent(rt)
-        except (shm.ShmLayoutError, GridError) as exc:
-            rt.log.error("planner unavailable", error=str(exc))
-            print(f"planner: {exc}", file=sys.stderr)
-            raise SystemExit(4) from None
-        agent.run()
-
-    return run_agent(rt, body)
+    return serve("planner", argv, PlannerAgent, (shm.ShmLayoutError, GridError))
 
 
 if __name__ == "__main__":

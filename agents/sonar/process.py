@@ -19,7 +19,7 @@ from pneurob.agents.sonar.daq import make_daq
 from pneurob.agents.sonar.errors import SonarError
 from pneurob.agents.sonar.procedure import SonarProcedure
 from pneurob.blackboard import shm
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
 
@@ -83,6 +83,9 @@ class SonarAgent:
             return False
         return not self.moving
 
+    def close(self) -> None:
+        self.daq.close()
+
     def run(self) -> None:
         rt = self.rt
         rt.subscribe("motion/state", self.on_motion_state)
@@ -111,21 +114,7 @@ class SonarAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    rt = AgentRuntime("sonar", argv)
-
-    def body(rt: AgentRuntime) -> None:
-        try:
-            agent = SonarAgent(rt)
-        except (SonarError, ScenarioError, shm.ShmLayoutError) as exc:
-            rt.log.error("sonar unavailable", error=str(exc))
-            print(f"sonar: {exc}", file=sys.stderr)
-            raise SystemExit(4) from None
-        try:
-            agent.run()
-        finally:
-            agent.daq.close()
-
-    return run_agent(rt, body)
+    return serve("sonar", argv, SonarAgent, (SonarError, ScenarioError, shm.ShmLayoutError))
 
 
 if __name__ == "__main__":
