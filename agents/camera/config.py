@@ -93,8 +93,17 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     pi_ki: float = 0.8  # 1/s²
     pi_deadband_deg: float = 0.5  # no command when centred this well
     velocity_feedforward: float = 1.0  # use the Kalman target rate (the "adaptive" part)
+    # Rate control needs a control period well below the head's time constant (1/pi_kp =
+    # 0.25 s): a rate held for a whole period overshoots by max_rate × period. Above this
+    # nominal period (e.g. the loop at 20 Hz real under --time-scale 20 = 1 s robot time per
+    # frame) the loop commands an absolute position at the Kalman-predicted target instead.
+    # Ours; the thesis ran the PI loop at video rate.
+    rate_control_max_period_s: float = 0.12
+    kalman_max_dt_s: float = 5.0  # longer gaps than this are predicted over this much only
     lock_frames: int = 2  # consecutive detections before "tracking"
-    lost_frames: int = 5  # consecutive misses before "lost"
+    # consecutive missed FRAMES before "lost" (counted in frames, not seconds, so that a long
+    # nominal loop period does not shorten the coasting in frames)
+    lost_frames: int = 5
 
     # --- search procedure (ch. 2 control cycle: "search the target") ---------------------
     search_pan_deg: list[float] = msgspec.field(

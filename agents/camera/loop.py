@@ -2,7 +2,12 @@
 
 A process wrapper builds a :class:`CameraRig` (embedded emulator if configured, driver,
 frame source), then calls :meth:`CameraLoop.step` at ``loop_hz`` and publishes what it
-returns. All timing goes through the injected ``now``; the loop never sleeps itself.
+returns. The loop never sleeps itself, and it keeps two injected clocks apart:
+
+* ``now`` is ROBOT time (nominal seconds, scaled by ``--time-scale``): the emulated head
+  moves on it, and the tracker's motion model and controller measure periods with it;
+* ``io_now`` is REAL time: the VISCA driver's time-outs and the reconnect interval guard
+  real serial I/O, which does not get faster with the time scale.
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ class CameraLoop:
 
     def __init__(self, cfg: CameraConfig, camera: ViscaCamera, frames: FrameSource, *,
                  tracker: HueTracker | None = None, now: Callable[[], float] = time.monotonic,
+                 io_now: Callable[[], float] = time.monotonic,
                  robot_turn: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
         self.camera = camera
@@ -87,6 +93,7 @@ class CameraLoop:
         self.tracker = tracker or HueTracker(cfg)
         self.search = SearchProcedure(cfg)
         self.now = now
+        self.io_now = io_now
         self.robot_turn = robot_turn or (lambda: 0.0)
         self.mode = "starting"  # starting | searching | tracking | link_down
         self.link_ok = False
@@ -95,6 +102,7 @@ class CameraLoop:
         self._last_codes: tuple[int, int] | None = None
         self._last_frame_pub = -math.inf
         self._pan_rate = 0.0
+        self._last_target: tuple[float, float] | None = None  # position-mode command
         self.search_started: float | None = None
         self.locked_at: float | None = None
         self.refused = 0  # "not executable" answers seen
@@ -127,8 +135,9 @@ class CameraLoop:
         self.link_detail = str(exc)
         self.mode = "link_down"
         self._last_codes = None
+        self._last_target = None
         self.tracker.reset()
-        self._next_reconnect = self.now() + self.cfg.reconnect_interval_s
+        self._next_reconnect = self.io_now() + self.cfg.reconnect_interval_s
         if isinstance(exc, ViscaLinkError):
             self.camera.close()
 
@@ -137,6 +146,7 @@ class CameraLoop:
         self.search.reset(near)
         self.tracker.reset()
         self._last_codes = None
+        self._last_target = None
         self.search_started = self.now()
         self.locked_at = None
         self._goto_scan_position()
@@ -168,7 +178,7 @@ class CameraLoop:
     def step(self) -> LoopOutput:
         t = self.now()
         if self.mode == "link_down" or not self.link_ok:
-            if t >= self._next_reconnect:
+            if self.io_now() >= self._next_reconnect:
                 self._connect()
             if not self.link_ok:
                 return self._down_output(t)
@@ -187,7 +197,10 @@ class CameraLoop:
             return self._down_output(t)
         frame = self.frames.read()
         turn = self.robot_turn()
-        result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate)
+        motion = None
+        if self._last_target is not None:  # positional move: at most the remaining travel
+            motion = abs(self._last_target[0] - pan) if self.camera.pending else 0.0
+        result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate, motion)
         try:
             self._act(result, pan, tilt, t)
             if self.mode == "tracking" and not self._scan_pending:
@@ -213,7 +226,7 @@ class CameraLoop:
             if result.locked:
                 self.mode = "tracking"
                 self.locked_at = t
-                self._drive(result.pan_rate, result.tilt_rate)
+                self._command(result, pan, tilt)
                 return
             if self.search.arrived(pan, tilt):
                 self.search.frames_here += 1
@@ -227,7 +240,26 @@ class CameraLoop:
                 self.camera.stop()
                 self._begin_search(pan)
                 return
+            self._command(result, pan, tilt)
+
+    def _command(self, result: TrackResult, pan: float, tilt: float) -> None:
+        if result.pan_target is not None and result.tilt_target is not None:
+            self._point(result.pan_target, result.tilt_target, pan, tilt)
+        else:
             self._drive(result.pan_rate, result.tilt_rate)
+
+    def _point(self, pan_target: float, tilt_target: float, pan: float, tilt: float) -> None:
+        """Absolute move to the target; re-sent only when it changed or was not reached."""
+        db = math.radians(self.cfg.pi_deadband_deg)
+        last = self._last_target
+        if last is not None and abs(pan_target - last[0]) < db and abs(tilt_target - last[1]) < db \
+                and (self.camera.pending or (abs(pan - last[0]) < db and abs(tilt - last[1]) < db)):
+            return
+        self.camera.point(pan_target, tilt_target, self.cfg.pan_speed_max,
+                          self.cfg.tilt_speed_max, wait=False)
+        self._last_target = (pan_target, tilt_target)
+        self._last_codes = None  # a later rate command must be sent even if it repeats
+        self._pan_rate = 0.0
 
     def _drive(self, pan_rate: float, tilt_rate: float) -> None:
         from .units import pan_speed_code, tilt_speed_code
@@ -238,6 +270,7 @@ class CameraLoop:
             return
         self.camera.drive_rates(pan_rate, tilt_rate)
         self._last_codes = codes
+        self._last_target = None
         self._pan_rate = pan_rate
 
     def _state(self, result: TrackResult, pan: float, tilt: float, t: float) -> CameraState:
@@ -260,8 +293,8 @@ class CameraLoop:
 
     # --- viewer frames ----------------------------------------------------------------
     def frame_message(self, out: LoopOutput) -> CameraFrame | None:
-        """An annotated JPEG at most ``frame_publish_hz`` times per second."""
-        t = self.now()
+        """An annotated JPEG at most ``frame_publish_hz`` times per REAL second (viewers)."""
+        t = self.io_now()
         if out.frame is None or out.result is None or self.cfg.frame_publish_hz <= 0:
             return None
         if t - self._last_frame_pub < 1.0 / self.cfg.frame_publish_hz:
@@ -271,24 +304,29 @@ class CameraLoop:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
         if not ok:
             return None
-        return CameraFrame(stamp=t, width=img.shape[1], height=img.shape[0], jpeg=buf.tobytes())
+        return CameraFrame(stamp=self.now(), width=img.shape[1], height=img.shape[0],
+                           jpeg=buf.tobytes())
 
 
 class CameraRig:
     """Owns the embedded emulator (if any), the driver and the frame source; closes all.
 
     ``pose`` gives the robot's (x, y, θ) for the simulated renderer; ``scenario`` the room.
+    ``now`` is robot (nominal) time for the emulated head and the tracker; ``io_now`` real
+    time for the driver's time-outs (see the module docstring).
     """
 
     def __init__(self, cfg: CameraConfig, *, scenario=None,
                  pose: Callable[[], tuple[float, float, float]] | None = None,
-                 now: Callable[[], float] = time.monotonic, light: float | None = None,
+                 now: Callable[[], float] = time.monotonic,
+                 io_now: Callable[[], float] = time.monotonic, light: float | None = None,
                  glare: float = 0.0) -> None:
         self.cfg = cfg
         self.emulator = None
         self.camera: ViscaCamera | None = None
         self.frames: FrameSource | None = None
         self.now = now
+        self.io_now = io_now
         self._scenario, self._pose, self._light, self._glare = scenario, pose, light, glare
 
     def __enter__(self) -> CameraRig:
@@ -312,7 +350,7 @@ class CameraRig:
         self.camera = ViscaCamera(url, address=cfg.address, baudrate=cfg.baudrate,
                                   ack_timeout=cfg.ack_timeout_s,
                                   completion_timeout=cfg.completion_timeout_s,
-                                  inquiry_timeout=cfg.inquiry_timeout_s, now=self.now)
+                                  inquiry_timeout=cfg.inquiry_timeout_s, now=self.io_now)
         if cfg.frame_source == "sim":
             if self.emulator is None or self._scenario is None or self._pose is None:
                 raise ValueError("frame_source 'sim' needs the embedded emulator, a scenario "
@@ -326,7 +364,9 @@ class CameraRig:
 
     def loop(self, **kwargs) -> CameraLoop:
         assert self.camera is not None and self.frames is not None
-        return CameraLoop(self.cfg, self.camera, self.frames, now=self.now, **kwargs)
+        kwargs.setdefault("now", self.now)
+        kwargs.setdefault("io_now", self.io_now)
+        return CameraLoop(self.cfg, self.camera, self.frames, **kwargs)
 
     def close(self) -> None:
         if self.camera is not None:

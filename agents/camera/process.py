@@ -60,7 +60,9 @@ def body(rt: AgentRuntime) -> None:
     turns = TurnAccumulator()
     rt.subscribe("motion/result", turns.on_result)
     try:
-        rig = CameraRig(camera_cfg, scenario=scenario, pose=pose, now=now).__enter__()
+        # driver time-outs guard real serial I/O: real time, whatever the time scale
+        rig = CameraRig(camera_cfg, scenario=scenario, pose=pose, now=now,
+                        io_now=time.monotonic).__enter__()
     except (ViscaError, OSError, ValueError) as exc:
         print(f"camera: {exc}", file=sys.stderr)
         raise SystemExit(4) from None

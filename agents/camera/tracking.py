@@ -250,6 +250,10 @@ class TrackResult:
     window: tuple[int, int, int, int] | None
     locked: bool
     distance_slant: float | None = None
+    # When the loop period is too long for rate control, the head is pointed instead: the
+    # absolute robot-frame pan/tilt (rad) to go to; None = use the rates above.
+    pan_target: float | None = None
+    tilt_target: float | None = None
 
 
 class HueTracker:
@@ -283,6 +287,8 @@ class HueTracker:
         self.last_radius = 0.0
         self._last_t: float | None = None
         self._saved = False
+        self.period = 0.0  # smoothed nominal frame period (s): picks rate or position control
+        self.position_mode = False
 
     def reset(self) -> None:
         """Forget the target (after a search jump or a lost link)."""
@@ -292,6 +298,18 @@ class HueTracker:
         self.hits = self.misses = 0
         self.locked = False
         self._last_t = None
+
+    def _update_period(self, dt: float) -> None:
+        """Smoothed frame period with hysteresis, so one late frame does not flip the mode."""
+        self.period = dt if self.period <= 0 else 0.7 * self.period + 0.3 * dt
+        limit = self.cfg.rate_control_max_period_s
+        if self.position_mode:
+            self.position_mode = self.period > 0.7 * limit
+        else:
+            self.position_mode = self.period > limit
+        if self.position_mode:
+            self.pan_pi.reset()
+            self.tilt_pi.reset()
 
     def _check(self, frame: object) -> np.ndarray:
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 3 \
@@ -316,13 +334,20 @@ class HueTracker:
         return (x0, y0, x1, y1), uv
 
     def step(self, frame: np.ndarray | None, pan: float = 0.0, tilt: float = 0.0,
-             now: float = 0.0, robot_turn: float = 0.0, head_rate: float = 0.0) -> TrackResult:
+             now: float = 0.0, robot_turn: float = 0.0, head_rate: float = 0.0,
+             head_motion: float | None = None) -> TrackResult:
         """Process one frame taken with the head at (pan, tilt) rad at time ``now`` (s).
 
         ``robot_turn`` is the robot's rotation since the last frame (rad, + left), from the
         motion agent; ``head_rate`` the pan rate at exposure time, which widens σ_angle.
+        ``head_motion`` (rad), when given, bounds how far the head can have moved between the
+        pan readback and the exposure instead (a positional move has a known remaining travel).
         """
-        dt = 0.04 if self._last_t is None else max(1e-3, min(1.0, now - self._last_t))
+        if self._last_t is None:
+            dt = 1.0 / max(self.cfg.loop_hz, 1e-3)
+        else:
+            dt = max(1e-3, min(self.cfg.kalman_max_dt_s, now - self._last_t))
+            self._update_period(dt)
         self._last_t = now
         self.kf.predict(dt, robot_turn)
         if frame is None:
@@ -350,9 +375,10 @@ class HueTracker:
         width = 2 * det.radius * cos_off ** 1.5
         slant = self.distance.slant(width, f)
         dist = slant * math.cos(el)
-        pr, tr = self._control(pan, tilt, dt)
+        pr, tr, pt, tt = self._control(pan, tilt, dt)
+        blur = abs(head_rate) * dt if head_motion is None else abs(head_motion)
         sig_a = math.sqrt(math.radians(self.cfg.sigma_angle_floor_deg) ** 2
-                          + (1.0 / f) ** 2 + (abs(head_rate) * dt) ** 2
+                          + (1.0 / f) ** 2 + blur ** 2
                           + ((det.radius / f) if det.partial else 0.0) ** 2)
         sig_d = self.distance.sigma(dist, width, det.partial)
         trained = min(1.0, self.hue.samples / max(1, self.cfg.training_frames))
@@ -372,7 +398,7 @@ class HueTracker:
             reading = AbstractReading(stamp=now, source="camera", valid=False, status="invalid")
             state = CameraState(stamp=now, state="tracking" if self.locked else "searching",
                                 pan=pan, tilt=tilt, detail="size and elevation disagree")
-            return TrackResult(reading, state, det, pr, tr, window, self.locked, slant)
+            return TrackResult(reading, state, det, pr, tr, window, self.locked, slant, pt, tt)
         if self.locked and math.isfinite(dist) and dist > 0 and math.isfinite(sig_d):
             reading = AbstractReading(
                 stamp=now, source="camera", valid=True, status="ok", distance=dist,
@@ -384,18 +410,25 @@ class HueTracker:
             reading = AbstractReading(stamp=now, source="camera", valid=False, status="lost")
             state = CameraState(stamp=now, state="searching" if not self.locked else "lost",
                                 pan=pan, tilt=tilt, detail="acquiring")
-        return TrackResult(reading, state, det, pr, tr, window, self.locked, slant)
+        return TrackResult(reading, state, det, pr, tr, window, self.locked, slant, pt, tt)
 
-    def _control(self, pan: float, tilt: float, dt: float) -> tuple[float, float]:
+    def _control(self, pan: float, tilt: float, dt: float,
+                 ) -> tuple[float, float, float | None, float | None]:
+        """Pan/tilt rates from the PI regulator, or at long periods absolute targets."""
         if self.fixed or not self.kf.initialised:
-            return 0.0, 0.0
+            return 0.0, 0.0, None, None
         lim_t = math.radians(self.cfg.tilt_limit_deg)
         lim_p = math.radians(self.cfg.pan_limit_deg)
         target_p = max(-lim_p, min(lim_p, self.kf.az.angle))
         target_t = max(-lim_t, min(lim_t, self.kf.el.angle))
+        if self.position_mode:
+            # A rate held for a long period overshoots; a position move cannot. The target
+            # is the filtered bearing now (no lead: a robot turn lasts only a few frames, so
+            # extrapolating its rate over a whole long period overshoots when it stops).
+            return 0.0, 0.0, target_p, target_t
         pr = self.pan_pi.step(wrap(target_p - pan), self.kf.az.rate, dt)
         tr = self.tilt_pi.step(target_t - tilt, self.kf.el.rate, dt)
-        return pr, tr
+        return pr, tr, None, None
 
     def _miss(self, now: float, pan: float, tilt: float, dt: float, window, why: str,
               ) -> TrackResult:
@@ -406,12 +439,12 @@ class HueTracker:
             if self.locked:
                 self.reset()
             self.locked = False
-        pr, tr = self._control(pan, tilt, dt) if coasting else (0.0, 0.0)
+        pr, tr, pt, tt = self._control(pan, tilt, dt) if coasting else (0.0, 0.0, None, None)
         status = "fault" if why == "no frame" else "lost"
         reading = AbstractReading(stamp=now, source="camera", valid=False, status=status)
         state = CameraState(stamp=now, state="lost", pan=pan, tilt=tilt,
                             detail=f"{why} (coasting {self.misses})" if coasting else why)
-        return TrackResult(reading, state, None, pr, tr, window, False)
+        return TrackResult(reading, state, None, pr, tr, window, False, None, pt, tt)
 
     def _maybe_save(self) -> None:
         c = self.cfg

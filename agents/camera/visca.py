@@ -364,7 +364,29 @@ class ViscaCamera:
                 )
 
     def drain(self, duration: float = 0.0) -> None:
-        """Consume completions that arrived for commands sent with ``wait=False``."""
+        """Consume completions that arrived for commands sent with ``wait=False``.
+
+        With ``duration`` 0 it only takes what is already received, and keeps a half
+        received packet for the next read instead of discarding it as a time-out would.
+        """
+        if duration <= 0:
+            ser = self._port()
+            try:
+                waiting = ser.in_waiting
+                if waiting:
+                    self._rx += ser.read(waiting)
+            except (serial.SerialException, OSError) as exc:
+                self.close()
+                raise ViscaLinkError(f"VISCA port {self.url!r} read failed: {exc}") from None
+            while self.pending and (packet := self._take_packet()) is not None:
+                try:
+                    reply = parse_reply(packet)
+                except ViscaProtocolError:
+                    self.garbage_bytes += len(packet)
+                    continue
+                if reply.kind in ("completion", "error") and reply.sender == self.address:
+                    self.pending.discard(reply.socket)
+            return
         deadline = self.now() + duration
         while self.pending:
             try:
