@@ -192,7 +192,7 @@ def test_stale_reading_is_ignored():
     f.on_reading(w.sonar(0.0))
     f.on_reading(w.camera(0.0))
     assert f.estimate(0.5).target.valid
-    f2 = Fusion(FusionConfig(max_reading_age_s=1.0))
+    f2 = Fusion(FusionConfig(max_reading_age_s=1.0, sonar_hold_s=1.0))
     f2.on_reading(w.sonar(0.0))
     f2.on_reading(w.camera(0.0))
     e = f2.estimate(5.0)

@@ -30,6 +30,11 @@ class FusionConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # A reading older than this at estimate time is treated as missing (not in the thesis:
     # its loop is synchronous; here the camera publishes on its own clock).
     max_reading_age_s: float = 3.0
+    # A sonar reading taken since the last move describes the present frame as long as the
+    # robot stands still; it is held this long (nominal s) so the estimates between two sonar
+    # series (several seconds of pings, ch. 4 "Sensor control") still carry the echo.
+    # Readings taken before or during a move are always dropped.
+    sonar_hold_s: float = 30.0
     # Explicit accuracy bounds [x - kσ, x + kσ] (ch. 5 "The benefit of using explicit
     # accuracy bounds": k = 3).
     gate_sigma_factor: float = 3.0

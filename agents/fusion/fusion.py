@@ -120,9 +120,12 @@ def decide_gate(
             g.sonar_on_target = overlap(s, pt, k) and in_sonar_view(pt)
         g.sonar_on_obstacle = not g.sonar_on_target
     if pt is not None and c is None and s is not None and not g.sonar_on_target \
-            and in_sonar_view(pt):
-        # the sonar looks where the target should be and sees something else, nearer
-        g.predicted_target_kept = s.distance > pt.distance
+            and abs(pt.angle) + k * pt.sigma_angle <= sonar_max_angle \
+            and s.distance - k * s.sigma_distance > pt.distance + k * pt.sigma_distance:
+        # the sonar looks straight through where the target should be (surely inside the
+        # beam) and its first echo comes from beyond: the target is not there. A nearer
+        # echo only hides the target (an obstacle in the way), so the memory stays.
+        g.predicted_target_kept = False
     if po is not None:
         if g.sonar_on_obstacle:
             g.predicted_obstacle_kept = overlap(po, s, k)
@@ -280,8 +283,10 @@ class Fusion:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        if not (math.isfinite(cfg.max_reading_age_s) and cfg.max_reading_age_s > 0):
-            raise FusionError(f"max_reading_age_s must be > 0, got {cfg.max_reading_age_s}")
+        for name in ("max_reading_age_s", "sonar_hold_s"):
+            v = getattr(cfg, name)
+            if not (math.isfinite(v) and v > 0):
+                raise FusionError(f"{name} must be > 0, got {v}")
         self.core = FusionCore(cfg, systems)
         kw = dict(geometry=cfg.geometry, sigma_m=cfg.prediction_sigma_m,
                   sigma_growth_m=cfg.prediction_sigma_growth_m,
@@ -294,11 +299,23 @@ class Fusion:
             raise FusionError(str(e)) from None
         self._now = now
         self.readings: dict[str, AbstractReading | None] = {SONAR: None, CAMERA: None}
+        self.taken_at: dict[str, float] = {SONAR: 0.0, CAMERA: 0.0}
         self.last: FusionEstimate | None = None
         self.rejected = 0
+        # frame bookkeeping: a reading describes the robot frame it was taken in, so one
+        # taken before (or during) a move is in the wrong frame after it
+        self.moving = False
+        self.moved_at = -math.inf
+        self.dropped = 0
 
-    def on_reading(self, reading: AbstractReading, kind: str | None = None) -> None:
-        """Store the latest sonar or camera reading (``kind`` defaults to its source)."""
+    def on_reading(self, reading: AbstractReading, kind: str | None = None, *,
+                   taken_at: float | None = None) -> bool:
+        """Store the latest sonar or camera reading (``kind`` defaults to its source).
+
+        ``taken_at`` is when the measurement began (default: its stamp). A reading taken
+        while the robot moves, or before the last move ended, is in a frame the robot has
+        left: it is dropped (False returned, ``dropped`` counted), not an error.
+        """
         kind = kind or getattr(reading, "source", None)
         if kind not in self.readings:
             self.rejected += 1
@@ -310,7 +327,36 @@ class Fusion:
             self.readings[kind] = None
             self.rejected += 1
             raise
+        began = reading.stamp if taken_at is None else taken_at
+        if not (isinstance(began, int | float) and math.isfinite(began)):
+            self.rejected += 1
+            raise FusionError(f"{kind}: taken_at must be a finite time, got {taken_at!r}")
+        if self.moving or began < self.moved_at:
+            self.dropped += 1
+            return False
         self.readings[kind] = reading
+        self.taken_at[kind] = float(began)
+        return True
+
+    def on_motion(self, moving: bool, stamp: float | None = None) -> None:
+        """The robot started (True) or stopped (False) moving, at ``stamp``.
+
+        Starting clears the sonar and camera readings: the robot is leaving their frame.
+        Stopping (a motion result of any kind, even an aborted move that went part way)
+        marks ``stamp`` as the start of the new frame; older readings stay out.
+        """
+        if stamp is not None and not (isinstance(stamp, int | float) and math.isfinite(stamp)):
+            raise FusionError(f"motion stamp must be a finite time, got {stamp!r}")
+        if moving:
+            self.moving = True
+            self.readings = {SONAR: None, CAMERA: None}
+            return
+        self.moving = False
+        if stamp is not None:
+            self.moved_at = max(self.moved_at, float(stamp))
+        for k, at in self.taken_at.items():
+            if self.readings[k] is not None and at < self.moved_at:
+                self.readings[k] = None
 
     def on_move_result(self, result: MoveResult) -> None:
         """Carry both predictions through a move that actually displaced the robot."""
@@ -325,13 +371,21 @@ class Fusion:
             raise FusionError(f"move result {result.seq}: {e}") from None
         self.target_prediction.apply_move(result.move)
         self.obstacle_prediction.apply_move(result.move)
+        self.on_motion(False, result.stamp)
 
     def current_readings(self, now: float) -> dict[str, AbstractReading | None]:
-        """Sonar and camera readings young enough to use, and both predictions."""
+        """Sonar and camera readings young enough to use, and both predictions.
+
+        Only readings taken since the last move are stored, so a sonar reading describes
+        the robot's present frame; it is held for ``sonar_hold_s`` (the sonar measures
+        only between moves and a series takes several seconds), the camera, which
+        reports continuously, for ``max_reading_age_s``.
+        """
         out: dict[str, AbstractReading | None] = {}
+        limit = {SONAR: max(self.config.sonar_hold_s, self.config.max_reading_age_s),
+                 CAMERA: self.config.max_reading_age_s}
         for k, r in self.readings.items():
-            out[k] = r if r is not None and abs(now - r.stamp) <= self.config.max_reading_age_s \
-                else None
+            out[k] = r if r is not None and abs(now - r.stamp) <= limit[k] else None
         out[SOURCE_TARGET] = self.target_prediction.reading(now)
         out[SOURCE_OBSTACLE] = self.obstacle_prediction.reading(now)
         return out

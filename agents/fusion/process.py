@@ -4,6 +4,11 @@ The sonar sets the pace: every sonar reading (taken while the robot stands still
 one ``fusion/estimate`` from it, the newest camera reading and the two prediction sensors.
 Without sonar readings for a while the agent still publishes at a low rate from the camera
 and the predictions, so the planner is never left without the target.
+
+While the robot moves (``motion/state`` moving, reflex or recovering) nothing is published
+and sonar and camera readings are dropped: they belong to no fixed frame. A motion result
+of any outcome ends the move; readings taken before it stay out, so the first estimate
+after a move is built from the predictions and fresh readings only.
 """
 
 from __future__ import annotations
@@ -17,9 +22,10 @@ import msgspec
 from pneurob.agents.fusion.fusion import Fusion, FusionError
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.robot import equivalent_moves
-from pneurob.blackboard.schemas import AbstractReading, MoveResult, SonarReading
+from pneurob.blackboard.schemas import AbstractReading, MotionState, MoveResult, SonarReading
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
+MOVING_STATES = ("moving", "reflex", "recovering")
 
 
 class FusionAgent:
@@ -28,7 +34,8 @@ class FusionAgent:
         clock = rt.clock
         config = msgspec.structs.replace(
             rt.config.fusion, geometry=rt.config.robot,
-            max_reading_age_s=clock.seconds(rt.config.fusion.max_reading_age_s))
+            max_reading_age_s=clock.seconds(rt.config.fusion.max_reading_age_s),
+            sonar_hold_s=clock.seconds(rt.config.fusion.sonar_hold_s))
         self.fusion = Fusion(config, now=time.time)
         self.lock = threading.Lock()
         self.last_sonar_at = 0.0
@@ -48,20 +55,30 @@ class FusionAgent:
         started = reading.stamp - self.rt.clock.seconds(reading.duration_s)
 
         def act() -> None:
-            self.fusion.on_reading(reading, "sonar")
-            self.sensed_at = started
+            if self.fusion.on_reading(reading, "sonar", taken_at=started):
+                self.sensed_at = started
 
         self._guard("sonar/reading", act)
-        self.publish()
+        if not self.fusion.moving:
+            self.publish()
 
     def on_camera(self, reading: AbstractReading) -> None:
         self._guard("camera/reading", lambda: self.fusion.on_reading(reading, "camera"))
+
+    def on_motion_state(self, state: MotionState) -> None:
+        # idle (or stopped) without a result yet: accept readings again; the result, when
+        # it comes, still drops those taken before it
+        moving = state.state in MOVING_STATES
+        if moving != self.fusion.moving:
+            self._guard("motion/state", lambda: self.fusion.on_motion(moving, None))
 
     def on_result(self, result: MoveResult) -> None:
         step = self.rt.config.robot.step_m
         for move in equivalent_moves(result.move, result.outcome, result.dx, step):
             done = msgspec.structs.replace(result, move=move, outcome="completed")
             self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
+        stamp = result.stamp if result.stamp > 0 else time.time()
+        self._guard("motion/result", lambda: self.fusion.on_motion(False, stamp))
 
     def publish(self) -> None:
         try:
@@ -80,12 +97,15 @@ class FusionAgent:
         rt.subscribe("sonar/reading", self.on_sonar)
         rt.subscribe("camera/reading", self.on_camera)
         rt.subscribe("motion/result", self.on_result)
+        rt.subscribe("motion/state", self.on_motion_state)
         rt.ready()
         fallback = rt.clock.seconds(FALLBACK_PERIOD_S, minimum=0.05)
         last = time.monotonic()
         while not rt.wait(0.02):
             rt.beat()
             now = time.monotonic()
+            if self.fusion.moving:
+                continue
             if now - self.last_sonar_at > 3 * fallback and now - last > fallback:
                 last = now
                 self.publish()
