@@ -12,9 +12,13 @@ angle and of the obstacle distance, split by gate case:
 
 Truth (the world's ``sim/truth``, which no agent reads): the target is the ball centre,
 distance = hypot(ball − robot), bearing = atan2(ball − robot) − θ, from the reference point;
-the obstacle is the nearest non-ball surface within ±7° of the sonar axis (the sonar's
-trusted angle, thesis Fig. 31), raycast from the sonar board and measured from the
-reference point. Also counts how often the gate's sonar attribution agrees with the truth.
+the obstacle error is the distance from the point the estimate names (its distance and
+bearing from the robot) to the nearest solid surface of the scenario (walls, room edge,
+obstacles, the ball): is there really something where the fusion says? A remembered
+obstacle that left the sonar's view is checked at its remembered bearing, not ahead.
+The sonar attribution truth is the nearest surface within ±7° of the sonar axis (the
+sonar's trusted angle, thesis Fig. 31), raycast from the sonar board. Also counts how
+often the gate's sonar attribution (for the estimates that used an echo) agrees with it.
 
     python -m bench.fusion_live run.mcap [--scenario thesis-room]
 """
@@ -43,7 +47,7 @@ def _wrap(a: float) -> float:
 
 class Truth:
     def __init__(self, scenario: str) -> None:
-        sc = load_scenario(scenario)
+        sc = self.scenario = load_scenario(scenario)
         self.segments = sc.segments(min_height=G.sonar_height_m)
         self.circles = sc.circle_array(G.sonar_height_m)
         b = sc.ball
@@ -65,6 +69,15 @@ class Truth:
                 hx, hy = ox + d * math.cos(th + a), oy + d * math.sin(th + a)
                 best = min(best, math.hypot(hx - x, hy - y))
         return best
+
+    def surface_error(self, t, distance: float, angle: float) -> float:
+        """Distance from the estimated obstacle point to the nearest solid (or the ball)."""
+        a = t.robot.theta + angle
+        x, y = t.robot.x + distance * math.cos(a), t.robot.y + distance * math.sin(a)
+        sc = self.scenario
+        room = min(abs(x), abs(y), abs(sc.width - x), abs(sc.height - y))
+        ball = math.hypot(x - t.ball.x, y - t.ball.y) - t.ball.radius
+        return abs(min(sc.clearance(x, y), room, ball, key=abs))
 
     def obstacle(self, t) -> float:
         return self.nearest(t, self.circles, self.segments)
@@ -89,8 +102,8 @@ def analyse(path: str, scenario: str) -> dict:
     s_times = [t for t, _ in sonar]
 
     def truth_window(a: float, b: float):
-        i, j = bisect.bisect_left(t_times, a - 0.02), bisect.bisect_right(t_times, b + 0.02)
-        return [m for _, m in truths[max(i - 1, 0):j + 1]]
+        i, j = bisect.bisect_left(t_times, a), bisect.bisect_right(t_times, b)
+        return [m for _, m in truths[i:j]]
 
     cases: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     counts: dict[str, int] = defaultdict(int)
@@ -116,7 +129,7 @@ def analyse(path: str, scenario: str) -> dict:
         d_true, a_true = truth.target(t)
         o_true = truth.obstacle(t)
         b_true = truth.ball_in_cone(t)
-        if last_sonar is not None and last_sonar.valid:
+        if g.get("sonar_on_target") or g.get("sonar_on_obstacle"):
             attribution["total"] += 1
             ball_seen = b_true < o_true
             attribution["agree"] += int(ball_seen == bool(g.get("sonar_on_target")))
@@ -128,9 +141,9 @@ def analyse(path: str, scenario: str) -> dict:
                 c["target_angle"].append(abs(math.degrees(_wrap(est.target.angle - a_true))))
             else:
                 c["target_missing"].append(1.0)
-            if est.obstacle.valid and math.isfinite(o_true):
-                nearest = min(o_true, b_true) if g.get("sonar_on_target") else o_true
-                c["obstacle_distance"].append(abs(est.obstacle.distance - nearest))
+            if est.obstacle.valid:
+                c["obstacle_distance"].append(
+                    truth.surface_error(t, est.obstacle.distance, est.obstacle.angle))
                 c["obstacle_sigma"].append(est.obstacle.sigma_distance)
             elif not est.obstacle.valid:
                 c["obstacle_missing"].append(1.0)
@@ -144,7 +157,7 @@ def _med(v: list[float]) -> str:
 
 def table(res: dict) -> str:
     lines = ["| gate case | estimates | target valid | median \\|Δd\\| target (m) | "
-             "median \\|Δα\\| target (°) | obstacle valid | median \\|Δd\\| obstacle (m) | "
+             "median \\|Δα\\| target (°) | obstacle valid | median obstacle-to-surface (m) | "
              "median σ obstacle (m) |",
              "|---|---|---|---|---|---|---|---|"]
     for name in ("sonar on target", "sonar on obstacle", "camera lost", "sonar no echo", "all"):

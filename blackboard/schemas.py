@@ -185,6 +185,8 @@ class FusionEstimate(Message, kw_only=True):
 
     target: AbstractReading
     obstacle: AbstractReading
+    # raw fuzzy weights K per quantity and source (COG outputs in [0, 1], NOT normalised;
+    # value = Σ K·x / Σ K, a gated-out or missing source has K = 0), see docs/fusion.md
     weights: dict[str, dict[str, float]] = {}
     firing: dict[str, list[float]] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
