@@ -104,3 +104,16 @@ def test_readings_during_a_move_are_dropped_and_a_result_of_any_outcome_ends_it(
     with pytest.raises(FusionError, match="taken_at"):
         f.on_reading(_sonar(3.0, 1.7), taken_at=math.inf)
     assert f.estimate(3.0).obstacle.valid
+
+
+def test_prediction_with_a_wrong_bearing_is_dropped_when_the_camera_sees():
+    """Seen live: two turns reported complete, the robot stuck; the prediction's distance
+    still agrees with the camera, its bearing is 32° off: not the same object."""
+    w = World(ball=(0.5, 37 * DEG))
+    f = Fusion()
+    w.feed(f, 1.0)
+    for seq in (1, 2):
+        f.on_move_result(MoveResult(seq=seq, move="left", outcome="completed", stamp=2.0))
+    e = w.feed(f, 3.0)  # the world did not turn
+    assert not e.gate["predicted_target_kept"]
+    assert e.target.angle == pytest.approx(37 * DEG, abs=2 * DEG)

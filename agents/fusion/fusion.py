@@ -112,7 +112,10 @@ def decide_gate(
 
     # the prediction of the target survives only if it agrees with a fresh target reading
     if pt is not None:
-        g.predicted_target_kept = overlap(pt, c, k) if c is not None else True
+        # distance AND bearing: a move that did not happen (a turn reported complete while
+        # the robot stuck) leaves the distance right and the bearing wrong by 16° a turn
+        g.predicted_target_kept = (overlap(pt, c, k) and overlap(pt, c, k, "angle")) \
+            if c is not None else True
     if s is not None:
         if c is not None:
             g.sonar_on_target = overlap(s, c, k) and in_sonar_view(c)
