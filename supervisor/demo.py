@@ -86,7 +86,7 @@ def _drive(args: argparse.Namespace, config, sup: subprocess.Popen) -> int:
             if truths:
                 path.append(_pose(truths[-1]))
             recorded = 0
-            while time.monotonic() < end:
+            while time.monotonic() < end and sup.poll() is None:
                 if states and states[-1].state in TERMINAL:
                     break
                 if len(results) >= args.max_moves:
@@ -110,6 +110,10 @@ def _drive(args: argparse.Namespace, config, sup: subprocess.Popen) -> int:
                     path.append(_pose(truths[-1]))
         time.sleep(0.2)
         _report(results, states, truths, path)
+        if sup.poll() is not None:
+            print(f"pneurob: the supervisor stopped on its own (exit code {sup.returncode}); "
+                  "its reason is printed above", flush=True)
+            return 1
     finally:
         bus.close()
     return 0

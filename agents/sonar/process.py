@@ -52,10 +52,15 @@ class SonarAgent:
         def now() -> float:  # nominal robot seconds
             return time.monotonic() * scale
 
+        def sleep(nominal: float) -> None:
+            # a reading is ~50 pings of 50 ms: keep answering the heartbeat through it
+            rt.beat()
+            rt.clock.sleep(nominal)
+
         self.daq = make_daq(self.config, pose=pose, scenario=scenario, geometry=cfg.robot,
-                            now=now, sleep=rt.clock.sleep)
+                            now=now, sleep=sleep)
         self.procedure = SonarProcedure.from_daq(self.config, self.daq, cfg.robot, now=now,
-                                                 sleep=rt.clock.sleep)
+                                                 sleep=sleep)
         self.moving = False
         self.moves_seen = 0
         self.cycle_request = threading.Event()
