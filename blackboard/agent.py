@@ -59,6 +59,7 @@ class AgentRuntime:
         self.log = get_logger()
         self.clock = Clock(self.config.clock.time_scale)
         self.stop_event = threading.Event()
+        self._stop_flag = False
         self.heartbeat_seq = -1
         self.heartbeat_at = time.monotonic()
         self.estop = False
@@ -77,10 +78,12 @@ class AgentRuntime:
 
     @property
     def stopping(self) -> bool:
-        return self.stop_event.is_set()
+        return self._stop_flag or self.stop_event.is_set()
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
-        self.stop_event.set()
+        # only a flag: Event.set() takes a lock, and a second signal arriving while the
+        # first handler holds it would deadlock the process
+        self._stop_flag = True
 
     def _on_heartbeat(self, beat: Heartbeat) -> None:
         self.heartbeat_seq = beat.seq
@@ -127,7 +130,16 @@ class AgentRuntime:
 
     def wait(self, seconds: float) -> bool:
         """Sleep up to ``seconds`` real seconds; True if the agent is stopping."""
-        return self.stop_event.wait(seconds)
+        deadline = time.monotonic() + seconds
+        while True:
+            if self._stop_flag:  # a signal's flag is seen within 0.1 s
+                self.stop_event.set()
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return self.stopping
+            if self.stop_event.wait(min(remaining, 0.1)):
+                return True
 
     def close(self) -> None:
         self.log.info("stopping")

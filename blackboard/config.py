@@ -56,7 +56,8 @@ def _default_agents() -> dict[str, AgentSpec]:
 
 class SupervisorConfig(_Table):
     heartbeat_period_s: float = 0.1
-    hang_timeout_s: float = 0.6  # missing health replies for this long = hung (issue: <= 1 s)
+    hang_timeout_s: float = 0.6  # a stopped agent silent this long is hung (issue: <= 1 s)
+    unresponsive_s: float = 5.0  # a running but silent agent (stuck, or starved) gets this long
     start_timeout_s: float = 30.0  # per agent, real seconds (numba caches compile on first run)
     restart_intensity: int = 5  # more than this many restarts ...
     restart_period_s: float = 10.0  # ... within this many seconds escalates (OTP MaxR / MaxT)

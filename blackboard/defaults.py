@@ -9,7 +9,7 @@ from pneurob.blackboard.config import Config, to_toml
 HEADER = (
     "# pneurob default configuration: every key with its default value.\n"
     "# Generated from blackboard/config.py and agents/*/config.py by\n"
-    "# `python -m pneurob.blackboard.defaults`. Copy only the keys you change into your own file.\n\n"
+    "# `python -m pneurob.blackboard.defaults --write`. Copy only the keys you change into your own file.\n\n"
 )
 
 
@@ -17,5 +17,20 @@ def render() -> str:
     return HEADER + to_toml(Config())
 
 
+def main(argv: list[str] | None = None) -> int:
+    """Print the defaults; ``--write`` regenerates the shipped file in the source tree."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m pneurob.blackboard.defaults")
+    parser.add_argument("--write", action="store_true",
+                        help="rewrite blackboard/pneurob.toml (for developers)")
+    args = parser.parse_args(argv)
+    if args.write:
+        Path(__file__).with_name("pneurob.toml").write_text(render())
+    else:
+        print(render(), end="")
+    return 0
+
+
 if __name__ == "__main__":
-    Path(__file__).with_name("pneurob.toml").write_text(render())
+    raise SystemExit(main())

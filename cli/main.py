@@ -42,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"pneurob: {exc}", 1)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # e.g. `status | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

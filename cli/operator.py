@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import queue
+import sys
 import threading
 import time
 
@@ -31,6 +32,9 @@ def cmd_move(args: argparse.Namespace) -> int:
     try:
         if "motion" not in bus.alive_agents(timeout=1.0):
             return fail("pneurob move: the motion agent is not running")
+        motion_lost = threading.Event()
+        bus.watch_alive(lambda agent, alive: motion_lost.set()
+                        if agent == "motion" and not alive else None)
         bus.subscribe("motion/result", results.put)
         time.sleep(0.1)  # let the subscription reach the router before publishing
         base = int(time.time() * 1000) % 1_000_000_000
@@ -41,10 +45,15 @@ def cmd_move(args: argparse.Namespace) -> int:
                                                      stamp=time.time()))
             deadline = time.monotonic() + 10 * step_time * (config.motion.recovery_steps + 2) + 5
             while True:
+                if motion_lost.is_set():
+                    return fail(f"pneurob move: the motion agent went down during move {i + 1}; "
+                                "the supervisor drives the valves safe and restarts it")
                 try:
-                    result = results.get(timeout=max(0.0, deadline - time.monotonic()))
+                    result = results.get(timeout=min(0.1, max(0.0, deadline - time.monotonic())))
                 except queue.Empty:
-                    return fail(f"pneurob move: no result for move {i + 1} in time")
+                    if time.monotonic() >= deadline:
+                        return fail(f"pneurob move: no result for move {i + 1} in time")
+                    continue
                 if result.seq == seq and result.source == "operator":
                     break
             line = f"{args.move} {i + 1}/{args.count}: {result.outcome}"
@@ -77,6 +86,9 @@ def _render(key: str, payload: bytes, as_json: bool) -> str | None:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
+    if not any(ch in args.key for ch in "*$") and args.key not in SCHEMAS:
+        print(f"pneurob echo: warning: no schema is registered for {args.key!r}; known keys: "
+              f"{', '.join(sorted(SCHEMAS))}", file=sys.stderr)
     config = config_from_args(args)
     bus = connect(config)
     lines: queue.Queue[str] = queue.Queue()

@@ -23,7 +23,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     sup = Supervisor(config, args.config)
 
     def on_signal(signum: int, _frame: object) -> None:
-        sup.stop_event.set()
+        # only a flag: Event.set() takes a lock, and a second signal arriving while the
+        # first handler holds it would deadlock the supervisor
+        sup.stop_requested = True
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -154,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"pneurob-supervisor: {exc}", 1)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # e.g. `status | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

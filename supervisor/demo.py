@@ -56,10 +56,11 @@ def run_demo(args: argparse.Namespace) -> int:
 def _drive(args: argparse.Namespace, config, sup: subprocess.Popen) -> int:
     deadline = time.monotonic() + 120
     bus = None
+    enabled = {name for name, spec in config.supervisor.agents.items() if spec.enabled}
     while time.monotonic() < deadline and sup.poll() is None:
         try:
             bus = connect(config, timeout_s=1.0)
-            if {"world", "motion"} <= set(bus.alive_agents(timeout=0.5)):
+            if enabled <= set(bus.alive_agents(timeout=0.5)):
                 break
             bus.close()
             bus = None
@@ -76,7 +77,7 @@ def _drive(args: argparse.Namespace, config, sup: subprocess.Popen) -> int:
     bus.subscribe("motion/result", results.append)
     bus.subscribe("planner/state", states.append)
     time.sleep(0.5)
-    autonomous = "planner" in bus.alive_agents(timeout=0.5)
+    autonomous = "planner" in enabled
     path: list[tuple[float, float, float]] = []
     try:
         if autonomous:

@@ -10,7 +10,9 @@ supervisor drives the lines safe itself before anything else.
 
 from __future__ import annotations
 
+import fcntl
 import importlib.util
+import os
 import threading
 import time
 
@@ -25,6 +27,7 @@ from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, Supervis
 from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
+from pneurob.supervisor.preflight import preflight
 
 
 class AgentStatus(msgspec.Struct):
@@ -43,6 +46,17 @@ class SupervisorStatus(msgspec.Struct):
     estop_reason: str
     state: str
     agents: dict[str, AgentStatus]
+
+
+def process_state(pid: int) -> str:
+    """The one-letter state of a process from /proc (R, S, D, T, Z ...), '' if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as handle:
+            stat = handle.read().decode(errors="replace")
+    except OSError:
+        return ""
+    # the command name sits in parentheses and may itself contain spaces or ')'
+    return stat.rsplit(")", 1)[-1].split()[0] if ")" in stat else ""
 
 
 class EscalationError(RuntimeError):
@@ -72,6 +86,8 @@ class Supervisor:
         self.escalated = ""
         self.segments: list[str] = []
         self.bus: Bus | None = None
+        self.stop_requested = False  # set from signal handlers (no locks there)
+        self._lock_file: int | None = None
 
     # --- set-up --------------------------------------------------------------------------
 
@@ -86,6 +102,26 @@ class Supervisor:
                 load_scenario(self.config.world.scenario)
             except ScenarioError as exc:
                 raise RuntimeError(f"world.scenario: {exc}") from None
+        problem = preflight(self.config, set(self.children))
+        if problem:
+            raise RuntimeError(problem)
+
+    def _take_robot_lock(self) -> None:
+        """One supervisor per robot id on this machine: the segments are named after it."""
+        path = shm.SHM_DIR / shm.segment_name(self.robot_id, "lock")
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RuntimeError(
+                f"robot id {self.robot_id!r} is already run by another supervisor (pid {holder}); "
+                "use another --robot-id or bring that one down") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._lock_file = fd
+        self.segments.append(shm.segment_name(self.robot_id, "lock"))
 
     def _create_segments(self) -> None:
         planner = self.config.planner
@@ -109,6 +145,7 @@ class Supervisor:
     def start(self) -> None:
         """Router, segments, agents; returns when every agent announced itself."""
         self._check_modules()
+        self._take_robot_lock()
         self.bus = Bus(self.config.bus, mode="router")
         self._create_segments()
         bus = self.bus
@@ -133,6 +170,8 @@ class Supervisor:
                         )
             if not waiting:
                 break
+            if self.stop_requested:
+                raise RuntimeError("stopped by a signal while the agents were starting")
             time.sleep(0.02)
         else:
             raise RuntimeError(f"agents did not announce themselves in time: {', '.join(waiting)}")
@@ -164,6 +203,8 @@ class Supervisor:
             child = self.children.get(health.agent)
             if child is None or child.popen is None or health.pid != child.popen.pid:
                 return
+            if child.state not in ("starting", "running"):
+                return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
             child.health_detail = health.detail
@@ -227,6 +268,9 @@ class Supervisor:
         """Supervise until ``down`` or escalation. Raises EscalationError on escalation."""
         last = time.monotonic()
         while not self.stop_event.wait(0.01):
+            if self.stop_requested:
+                self.stop_event.set()
+                break
             now = time.monotonic()
             if now - last > self.config.supervisor.hang_timeout_s / 2:
                 # The supervisor itself stalled (SIGSTOP, swap, a loaded machine): the agents'
@@ -257,13 +301,32 @@ class Supervisor:
                 if code is not None:
                     self._on_exit(child, code, f"exited with code {code}")
                 elif child.ready and child.last_health_at and now - child.last_health_at > hang:
+                    silent = now - child.last_health_at
+                    why = self._hang_verdict(p.pid, silent)
+                    if why is None:
+                        continue
                     self.log.error("agent hung: no health reply", child=child.name,
-                                   silent_s=round(now - child.last_health_at, 3))
+                                   silent_s=round(silent, 3), why=why)
                     kill(p)
-                    self._on_exit(child, p.returncode, f"hung: no health reply for {hang} s")
+                    self._on_exit(child, p.returncode, f"hung: {why}")
                 elif not child.ready and now - child.started_at > self.config.supervisor.start_timeout_s:
                     kill(p)
                     self._on_exit(child, p.returncode, "did not announce itself in time")
+
+    def _hang_verdict(self, pid: int, silent: float) -> str | None:
+        """Why a silent agent counts as hung, or None to give it more time.
+
+        A stopped process (SIGSTOP, a debugger) is hung at ``hang_timeout_s``. One that is
+        running or runnable but silent may be starved on a loaded machine, so it gets
+        ``unresponsive_s`` before it is replaced: a stuck loop is still caught, a slow
+        machine no longer sets off a restart storm.
+        """
+        state = process_state(pid)
+        if state in ("T", "t"):
+            return f"stopped (process state {state}) and silent for {silent:.2f} s"
+        if silent > self.config.supervisor.unresponsive_s:
+            return f"no health reply for {silent:.2f} s (process state {state or '?'})"
+        return None
 
     def _on_exit(self, child: Child, code: int | None, why: str) -> None:
         child.exit_code = code
@@ -316,8 +379,6 @@ class Supervisor:
                     health=c.health_state)
                 for c in self.children.values()
             }
-        import os
-
         return SupervisorStatus(robot_id=self.robot_id, pid=os.getpid(), estop=self.estop,
                                 estop_reason=self.estop_reason, state=self.state, agents=agents)
 
@@ -343,6 +404,9 @@ class Supervisor:
         for name in self.segments:
             shm.unlink_segment(name)
         self.segments.clear()
+        if self._lock_file is not None:
+            os.close(self._lock_file)
+            self._lock_file = None
         if self.bus:
             self.bus.close()
             self.bus = None

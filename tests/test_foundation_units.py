@@ -47,7 +47,7 @@ def test_shipped_default_toml_is_the_generated_one() -> None:
     from importlib import resources
 
     shipped = (resources.files("pneurob.blackboard") / "pneurob.toml").read_text()
-    assert shipped == render(), "run `python -m pneurob.blackboard.defaults` to regenerate"
+    assert shipped == render(), "run `python -m pneurob.blackboard.defaults --write` to regenerate"
 
 
 def test_overrides_from_the_command_line(tmp_path) -> None:
