@@ -1,55 +1,239 @@
-"""Geometric multigrid for the masked 5-point Laplacian, used as a CG preconditioner.
+"""Algebraic-geometric multigrid for the masked 5-point Laplacian, a CG preconditioner.
 
-Why a preconditioner and not a stand-alone solver: the coarse grids are taken from the fine
-mask by injection (coarse point (I, J) is free when fine cell (2I, 2J) is), so a one-cell
-wall can vanish and a two-cell door can close on a coarse level. The V-cycle is then a poor
-solver for the modes those leaks touch, but it stays symmetric positive definite (symmetric
-Gauss-Seidel smoothing, restriction = transpose of the masked bilinear prolongation), and
-conjugate gradients repair the few bad modes. The equations are the correction form
-``4 e_i - sum(free neighbours e) = f_i`` on free cells, e = 0 on every fixed cell.
+Coarse operators are Galerkin products P^T A P with the masked bilinear prolongation P
+(coarse point (a, b) sits on fine cell (2a, 2b); the rows of fixed fine cells are zero), so
+every level is a 9-point stencil that couples only what the fine operator couples: a one-cell
+wall or a two-cell door is seen on every level (the previous injected masks moved them,
+which held the V-cycle to ~0.35 per cycle). Smoothing is red-black Gauss-Seidel on the fine
+5-point level and four-colour Gauss-Seidel on the 9-point levels, reversed on the way up, so
+the V-cycle is a fixed symmetric positive definite map and conjugate gradients can use it.
+The equations are the correction form ``4 e_i - sum(free neighbours e) = f_i`` on free
+cells, e = 0 on every fixed cell.
 
 Absolute precision only: the residual CG drives down is absolute, so the caller
 (``solver.solve``) runs it in magnitude layers and checks the relative test afterwards.
+Building a hierarchy costs about as much as three V-cycles; ``Hierarchy.for_mask`` keeps
+the last few, keyed on the mask, for callers that solve the same mask again.
 """
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
+
 import numpy as np
 from numba import njit
 
-COARSEST = 8  # stop coarsening when a side would fall below this many points
+COARSEST = 8  # stop coarsening when a side would fall below 2 * COARSEST points
 COARSE_SWEEPS = 24  # symmetric Gauss-Seidel sweep pairs on the coarsest grid
+CACHE_SIZE = 8  # hierarchies kept by Hierarchy.for_mask
 
 
-@njit(cache=True)
-def _coarse_mask(free):
-    H, W = free.shape
-    Hc, Wc = (H - 1) // 2 + 1, (W - 1) // 2 + 1
-    fc = np.zeros((Hc, Wc), dtype=np.uint8)
-    for i in range(1, Hc - 1):
-        for j in range(1, Wc - 1):
-            fc[i, j] = free[2 * i, 2 * j]
-    return fc
+# --- fine level: the masked 5-point operator -------------------------------------------------
 
 
-@njit(cache=True)
-def _gs(e, f, free, colour):
-    """One Gauss-Seidel half-sweep over one colour ((i + j) % 2 == colour)."""
+@njit(cache=True, fastmath=True)
+def _gs(e, f, fq, colour, tmp):
+    """One red-black Gauss-Seidel half-sweep over the cells with (i + j) % 2 == colour.
+
+    ``fq`` is 0.25 on free cells, 0 on fixed ones. Each row is computed contiguously into
+    ``tmp`` (it reads only the other colour) and then copied to its own colour: this
+    vectorizes, where the stride-2 update did not (60 instead of 106 us at 250^2)."""
     H, W = e.shape
     for i in range(1, H - 1):
-        start = 1 + ((i + colour + 1) & 1)
-        row, up, down, fr, ff = e[i], e[i - 1], e[i + 1], free[i], f[i]
-        for j in range(start, W - 1, 2):  # branch-free: free is 1.0 / 0.0
-            row[j] = fr[j] * 0.25 * (ff[j] + up[j] + down[j] + row[j - 1] + row[j + 1])
+        row, up, down, fr, ff = e[i], e[i - 1], e[i + 1], fq[i], f[i]
+        par = (i + colour) & 1
+        for j in range(1, W - 1):
+            tmp[j] = fr[j] * (ff[j] + up[j] + down[j] + row[j - 1] + row[j + 1])
+        for j in range(1 + ((par + 1) & 1), W - 1, 2):
+            row[j] = tmp[j]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _residual(e, f, free, out):
     H, W = e.shape
     for i in range(1, H - 1):
         for j in range(1, W - 1):
             out[i, j] = free[i, j] * (f[i, j] - (4.0 * e[i, j] - e[i - 1, j] - e[i + 1, j]
                                                  - e[i, j - 1] - e[i, j + 1]))
+
+
+@njit(cache=True, fastmath=True)
+def _prolong_add(ec, free, e, tmp):
+    """e += P ec on the free fine cells (bilinear; inactive coarse points carry 0)."""
+    H, W = e.shape
+    Wc = ec.shape[1]
+    for i in range(1, H - 1):
+        a = i >> 1
+        if i & 1:
+            for b in range(Wc):
+                tmp[b] = 0.5 * (ec[a, b] + ec[a + 1, b])
+        else:
+            for b in range(Wc):
+                tmp[b] = ec[a, b]
+        row, fr = e[i], free[i]
+        for j in range(1, W - 1):
+            b = j >> 1
+            if j & 1:
+                row[j] += fr[j] * 0.5 * (tmp[b] + tmp[b + 1])
+            else:
+                row[j] += fr[j] * tmp[b]
+
+
+@njit(cache=True, fastmath=True)
+def _apply_dot(p, free, out):
+    """out = A p on free cells (p is 0 on fixed cells), 0 elsewhere; returns p . out."""
+    H, W = p.shape
+    s = 0.0
+    for i in range(1, H - 1):
+        for j in range(1, W - 1):
+            v = free[i, j] * (4.0 * p[i, j] - p[i - 1, j] - p[i + 1, j] - p[i, j - 1]
+                              - p[i, j + 1])
+            out[i, j] = v
+            s += v * p[i, j]
+    return s
+
+
+# --- coarse levels: Galerkin 9-point stencils ------------------------------------------------
+# Stencil layout: S[i, j, 3 * (di + 1) + (dj + 1)] couples (i, j) with (i + di, j + dj).
+
+
+@njit(cache=True, fastmath=True)
+def _gs9(e, f, S, inv, sweeps, backward, tmp):
+    """Four-colour Gauss-Seidel sweeps of a 9-point stencil S[d, i, j] (d = 3 (di+1) + dj+1;
+    ``inv`` the inverse diagonal, 0 when inactive); colours (i % 2, j % 2) in the order
+    0..3, reversed when ``backward``. Points of one colour never touch, so a row is computed
+    contiguously into tmp and copied to its colour (vectorizes; a lexicographic sweep and a
+    point-major stencil layout did not)."""
+    H, W = e.shape
+    for _ in range(sweeps):
+        for k in range(4):
+            colour = 3 - k if backward else k
+            ci, cj = colour >> 1, colour & 1
+            for i in range(1 + ((ci + 1) & 1), H - 1, 2):
+                up, row, dn, ff = e[i - 1], e[i], e[i + 1], f[i]
+                s0, s1, s2, s3, s4 = S[0, i], S[1, i], S[2, i], S[3, i], inv[i]
+                s5, s6, s7, s8 = S[5, i], S[6, i], S[7, i], S[8, i]
+                for j in range(1, W - 1):
+                    s = ff[j] - (s0[j] * up[j - 1] + s1[j] * up[j] + s2[j] * up[j + 1]
+                                 + s3[j] * row[j - 1] + s5[j] * row[j + 1]
+                                 + s6[j] * dn[j - 1] + s7[j] * dn[j] + s8[j] * dn[j + 1])
+                    tmp[j] = s * s4[j]
+                for j in range(1 + ((cj + 1) & 1), W - 1, 2):
+                    row[j] = tmp[j]
+
+
+@njit(cache=True)
+def _parents(i, n_c):
+    """Coarse parents of fine index i (bilinear) and weights; ring parents are dropped."""
+    if i & 1:
+        a0, a1, w0, w1, k = (i - 1) >> 1, (i + 1) >> 1, 0.5, 0.5, 2
+    else:
+        a0, a1, w0, w1, k = i >> 1, 0, 1.0, 0.0, 1
+    if k == 2 and (a1 < 1 or a1 > n_c - 2):
+        k = 1
+    if a0 < 1 or a0 > n_c - 2:
+        if k == 2:
+            a0, w0, k = a1, w1, 1
+        else:
+            k = 0
+    return a0, a1, w0, w1, k
+
+
+@njit(cache=True)
+def _parent_table(n, n_c):
+    """_parents for every fine index 0..n-1: indices (n, 2), weights (n, 2), counts (n)."""
+    idx = np.zeros((n, 2), np.int64)
+    w = np.zeros((n, 2))
+    k = np.zeros(n, np.int64)
+    for i in range(n):
+        a0, a1, w0, w1, kk = _parents(i, n_c)
+        idx[i, 0], idx[i, 1], w[i, 0], w[i, 1], k[i] = a0, a1, w0, w1, kk
+    return idx, w, k
+
+
+@njit(cache=True)
+def _galerkin(S, mask, level0, Hc, Wc):
+    """Coarse stencil P^T A P (plane-major, 9 planes) for masked bilinear P.
+
+    ``level0``: A is the masked 5-point operator of the uint8 ``mask`` (S unused); else A is
+    the 9-point stencil S[d, i, j]. Coarse point (a, b) is fine (2a, 2b); points whose hat
+    touches no free fine cell come out empty (diagonal 0) and are cut off."""
+    if level0:
+        H, W = mask.shape
+    else:
+        H, W = S.shape[1], S.shape[2]
+    pi, wi, ki = _parent_table(H, Hc)
+    pj, wj, kj = _parent_table(W, Wc)
+    Sc = np.zeros((Hc, Wc, 9))  # point-major while scattering (cache), planes at the end
+    for i in range(1, H - 1):
+        if ki[i] == 0:
+            continue
+        for j in range(1, W - 1):
+            if kj[j] == 0:
+                continue
+            if level0:
+                if not mask[i, j]:
+                    continue
+            elif S[4, i, j] == 0.0:
+                continue
+            for d in range(9):
+                di, dj = d // 3 - 1, d % 3 - 1
+                k_, l_ = i + di, j + dj
+                if level0:
+                    if d == 4:
+                        s = 4.0
+                    elif (di == 0 or dj == 0) and mask[k_, l_]:
+                        s = -1.0
+                    else:
+                        continue
+                else:
+                    s = S[d, i, j]
+                    if s == 0.0:
+                        continue
+                for x in range(ki[i]):
+                    a = pi[i, x]
+                    wa = wi[i, x] * s
+                    for y in range(kj[j]):
+                        b = pj[j, y]
+                        wab = wa * wj[j, y]
+                        for u in range(ki[k_]):
+                            c = pi[k_, u]
+                            wc = wab * wi[k_, u]
+                            dc = 3 * (c - a + 1) + 1 - b
+                            for v in range(kj[l_]):
+                                Sc[a, b, dc + pj[l_, v]] += wc * wj[l_, v]
+    out = np.zeros((9, Hc, Wc))
+    for a in range(1, Hc - 1):
+        for b in range(1, Wc - 1):
+            if Sc[a, b, 4] <= 1e-12:
+                continue
+            for d in range(9):
+                if Sc[a + d // 3 - 1, b + d % 3 - 1, 4] > 1e-12:
+                    out[d, a, b] = Sc[a, b, d]
+    return out
+
+
+@njit(cache=True)
+def _sgs9(e, f, S, inv, pairs, tmp):
+    """``pairs`` symmetric (forward + backward) Gauss-Seidel sweeps: the coarsest solve."""
+    for _ in range(pairs):
+        _gs9(e, f, S, inv, 1, False, tmp)
+        _gs9(e, f, S, inv, 1, True, tmp)
+
+
+@njit(cache=True, fastmath=True)
+def _residual9(e, f, S, out):
+    """out = f - A e for the 9-point stencil S[d, i, j] (0 on inactive points)."""
+    H, W = e.shape
+    for i in range(1, H - 1):
+        up, row, dn, ff, o = e[i - 1], e[i], e[i + 1], f[i], out[i]
+        s0, s1, s2, s3, s4 = S[0, i], S[1, i], S[2, i], S[3, i], S[4, i]
+        s5, s6, s7, s8 = S[5, i], S[6, i], S[7, i], S[8, i]
+        for j in range(1, W - 1):
+            o[j] = ff[j] - (s0[j] * up[j - 1] + s1[j] * up[j] + s2[j] * up[j + 1]
+                            + s3[j] * row[j - 1] + s4[j] * row[j] + s5[j] * row[j + 1]
+                            + s6[j] * dn[j - 1] + s7[j] * dn[j] + s8[j] * dn[j + 1])
 
 
 @njit(cache=True)
@@ -62,37 +246,6 @@ def _restrict(r, free_c, fc):
             fc[a, b] = free_c[a, b] * (
                 r[i, j] + 0.5 * (r[i - 1, j] + r[i + 1, j] + r[i, j - 1] + r[i, j + 1])
                 + 0.25 * (r[i - 1, j - 1] + r[i - 1, j + 1] + r[i + 1, j - 1] + r[i + 1, j + 1]))
-
-
-@njit(cache=True)
-def _prolong_add(ec, free, e):
-    """e += P ec on the free fine cells (bilinear; fixed coarse points carry 0)."""
-    H, W = e.shape
-    for i in range(1, H - 1):
-        a = i >> 1
-        odd_i = i & 1
-        for j in range(1, W - 1):
-            b = j >> 1
-            if odd_i:
-                if j & 1:
-                    v = 0.25 * (ec[a, b] + ec[a + 1, b] + ec[a, b + 1] + ec[a + 1, b + 1])
-                else:
-                    v = 0.5 * (ec[a, b] + ec[a + 1, b])
-            elif j & 1:
-                v = 0.5 * (ec[a, b] + ec[a, b + 1])
-            else:
-                v = ec[a, b]
-            e[i, j] += free[i, j] * v
-
-
-@njit(cache=True)
-def _apply(p, free, out):
-    """out = A p on free cells (p is 0 on fixed cells), 0 elsewhere."""
-    H, W = p.shape
-    for i in range(1, H - 1):
-        for j in range(1, W - 1):
-            out[i, j] = free[i, j] * (4.0 * p[i, j] - p[i - 1, j] - p[i + 1, j] - p[i, j - 1]
-                                      - p[i, j + 1])
 
 
 @njit(cache=True)
@@ -114,55 +267,99 @@ def laplace_residual(phi, free, out):
     return worst
 
 
-class Hierarchy:
-    """Masks and work arrays of every level for one fine mask (the outer ring must be fixed)."""
+_CACHE: OrderedDict[bytes, Hierarchy] = OrderedDict()
 
-    def __init__(self, free: np.ndarray, nu: int = 2):
+
+class Hierarchy:
+    """Operators and work arrays of every level for one fine mask (the outer ring fixed).
+
+    Level 0 is the masked 5-point Laplacian (red-black Gauss-Seidel); every coarser level is
+    the Galerkin product P^T A P with masked bilinear P, a 9-point stencil smoothed by
+    four-colour Gauss-Seidel. Coarse points whose hat touches no free fine cell are inactive.
+    """
+
+    def __init__(self, free: np.ndarray, nu: int = 1):
         self.nu = nu
-        masks = [np.ascontiguousarray(free, dtype=np.uint8)]
-        while min(masks[-1].shape) >= 2 * COARSEST:
-            fc = _coarse_mask(masks[-1])
-            if not fc.any():
+        f0 = np.ascontiguousarray(free, dtype=np.uint8)
+        self.shape = f0.shape
+        self.free0 = f0.astype(np.float64)  # 1.0 free, 0.0 fixed
+        self.quarter0 = 0.25 * self.free0
+        self.stencils: list[np.ndarray] = []  # levels 1.. (9 planes)
+        self.inv: list[np.ndarray] = []  # their inverse diagonals (0 when inactive)
+        self.active: list[np.ndarray] = [self.free0]
+        S, level0 = np.zeros((9, 1, 1)), True
+        shape = f0.shape
+        while min(shape) >= 2 * COARSEST:
+            shape = (shape[0] // 2 + 1, shape[1] // 2 + 1)
+            S = _galerkin(S, f0, level0, shape[0], shape[1])
+            level0 = False
+            act = S[4] > 0
+            if not act.any():
                 break
-            masks.append(fc)
-        self.free = [m.astype(np.float64) for m in masks]  # 1.0 free, 0.0 fixed
-        self.e = [np.zeros(f.shape) for f in self.free]
-        self.f = [np.zeros(f.shape) for f in self.free]
-        self.r = [np.zeros(f.shape) for f in self.free]
+            self.stencils.append(S)
+            self.inv.append(np.where(act, 1.0 / np.where(act, S[4], 1.0), 0.0))
+            self.active.append(act.astype(np.float64))
+        self.e = [np.zeros(a.shape) for a in self.active]
+        self.f = [np.zeros(a.shape) for a in self.active]
+        self.r = [np.zeros(a.shape) for a in self.active]
+        self.tmp = np.zeros(max(f0.shape) + 2)
+
+    @classmethod
+    def for_mask(cls, free: np.ndarray) -> Hierarchy:
+        """The hierarchy of this mask, from a small cache keyed on the mask's bytes."""
+        f = np.ascontiguousarray(free, dtype=np.uint8)
+        key = hashlib.blake2b(f.tobytes(), digest_size=16).digest() + repr(f.shape).encode()
+        h = _CACHE.get(key)
+        if h is None:
+            h = cls(f)
+            _CACHE[key] = h
+            while len(_CACHE) > CACHE_SIZE:
+                _CACHE.popitem(last=False)
+        else:
+            _CACHE.move_to_end(key)
+        return h
 
     @property
     def depth(self) -> int:
-        return len(self.free)
+        return 1 + len(self.stencils)
+
+    def _smooth9(self, lev: int, sweeps: int, backward: bool) -> None:
+        _gs9(self.e[lev], self.f[lev], self.stencils[lev - 1], self.inv[lev - 1], sweeps,
+             backward, self.tmp)
 
     def vcycle(self, rhs: np.ndarray, out: np.ndarray) -> None:
         """out = M^-1 rhs: one symmetric V(nu, nu) cycle from zero (a fixed linear SPD map)."""
+        nu, fq, t = self.nu, self.quarter0, self.tmp
+        out[...] = 0.0
+        if not self.stencils:
+            for _ in range(COARSE_SWEEPS):
+                for c in (0, 1, 1, 0):
+                    _gs(out, rhs, fq, c, t)
+            return
+        for _ in range(nu):
+            _gs(out, rhs, fq, 0, t)
+            _gs(out, rhs, fq, 1, t)
+        _residual(out, rhs, self.free0, self.r[0])
         L = self.depth
-        self.f[0] = rhs
-        self.e[0] = out
-        for lev in range(L):
+        for lev in range(1, L):
+            _restrict(self.r[lev - 1], self.active[lev], self.f[lev])  # P^T r
             self.e[lev][...] = 0.0
-            fr, e, f = self.free[lev], self.e[lev], self.f[lev]
-            sweeps = COARSE_SWEEPS if lev == L - 1 else self.nu
-            for _ in range(sweeps):
-                _gs(e, f, fr, 0)
-                _gs(e, f, fr, 1)
             if lev == L - 1:
-                for _ in range(sweeps):
-                    _gs(e, f, fr, 1)
-                    _gs(e, f, fr, 0)
+                _sgs9(self.e[lev], self.f[lev], self.stencils[lev - 1], self.inv[lev - 1],
+                      COARSE_SWEEPS, self.tmp)
                 break
-            r = self.r[lev]
-            _residual(e, f, fr, r)
-            _restrict(r, self.free[lev + 1], self.f[lev + 1])
-        for lev in range(L - 2, -1, -1):
-            fr, e, f = self.free[lev], self.e[lev], self.f[lev]
-            _prolong_add(self.e[lev + 1], fr, e)
-            for _ in range(self.nu):
-                _gs(e, f, fr, 1)
-                _gs(e, f, fr, 0)
+            self._smooth9(lev, nu, False)
+            _residual9(self.e[lev], self.f[lev], self.stencils[lev - 1], self.r[lev])
+        for lev in range(L - 2, 0, -1):
+            _prolong_add(self.e[lev + 1], self.active[lev], self.e[lev], t)
+            self._smooth9(lev, nu, True)
+        _prolong_add(self.e[1], self.free0, out, t)
+        for _ in range(nu):
+            _gs(out, rhs, fq, 1, t)
+            _gs(out, rhs, fq, 0, t)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _dot(a, b):
     """Sum of a * b (both are 0 on fixed cells)."""
     s = 0.0
@@ -173,7 +370,7 @@ def _dot(a, b):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _update(x, r, p, q, alpha):
     """x += alpha p, r -= alpha q; returns max |r|."""
     H, W = x.shape
@@ -183,12 +380,11 @@ def _update(x, r, p, q, alpha):
             x[i, j] += alpha * p[i, j]
             v = r[i, j] - alpha * q[i, j]
             r[i, j] = v
-            if abs(v) > worst:
-                worst = abs(v)
+            worst = max(worst, abs(v))
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _direction(p, z, beta):
     H, W = p.shape
     for i in range(H):
@@ -203,8 +399,8 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
     Stops when the true largest absolute residual is at most ``atol`` (or after max_iter
     iterations). Returns (iterations, largest residual).
     """
-    h = hierarchy if hierarchy is not None else Hierarchy(free)
-    fr = h.free[0]
+    h = hierarchy if hierarchy is not None else Hierarchy.for_mask(free)
+    fr = h.free0
     r = np.zeros(phi.shape)
     worst = laplace_residual(phi, fr, r)
     if worst <= atol:
@@ -217,8 +413,7 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
     it = 0
     while it < max_iter:
         it += 1
-        _apply(p, fr, q)
-        pq = _dot(p, q)
+        pq = _apply_dot(p, fr, q)
         if pq <= 0.0:
             break
         alpha = rz / pq
@@ -234,3 +429,8 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
         _direction(p, z, rz_new / rz)
         rz = rz_new
     return it, worst
+
+
+def clear_cache() -> None:
+    """Forget the cached hierarchies (benchmarks: a cold solve must build its own)."""
+    _CACHE.clear()

@@ -261,18 +261,25 @@ def _mg_layers(phi: np.ndarray, free: np.ndarray) -> tuple[int, int]:
     region = free
     scale = 1.0
     while region.any() and layers < MAX_LAYERS:
-        if scale == 1.0:
-            it, _ = pcg(phi, region, MG_ATOL, MG_MAX_CYCLES)
-        else:
-            work = phi * scale
-            it, _ = pcg(work, region, MG_ATOL, MG_MAX_CYCLES)
-            phi[region] = work[region] / scale
+        sl = _bbox(region)  # a deep layer is often a small corner of the map: crop to it
+        sub = np.ascontiguousarray(region[sl])
+        work = phi[sl] * scale  # a copy; exact (power of two)
+        it, _ = pcg(work, sub, MG_ATOL, MG_MAX_CYCLES)
+        view = phi[sl]
+        view[sub] = work[sub] / scale
         cycles += it
         layers += 1
         threshold = LAYER_STEP / scale
         region = free & (phi < threshold)
         scale = 2.0 ** round(-math.log2(threshold))  # exact: no rounding of the data
     return cycles, layers
+
+
+def _bbox(region: np.ndarray) -> tuple[slice, slice]:
+    """The region's bounding box plus the one-cell ring of fixed cells around it."""
+    rows = np.flatnonzero(region.any(axis=1))
+    cols = np.flatnonzero(region.any(axis=0))
+    return (slice(max(0, rows[0] - 1), rows[-1] + 2), slice(max(0, cols[0] - 1), cols[-1] + 2))
 
 
 def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0) -> SolveResult:
