@@ -225,3 +225,138 @@ def test_unknown_method_is_refused():
     b, g = _room()
     with pytest.raises(SolverError, match="method"):
         solve(np.zeros(b.shape), b, g, method="fft")
+
+
+# --- the Galerkin hierarchy ------------------------------------------------------------------
+
+
+def _dense_level1(free: np.ndarray):
+    """Dense masked 5-point A and masked bilinear P (ring coarse points dropped)."""
+    H, W = free.shape
+    n = H * W
+    A = np.zeros((n, n))
+    for i in range(1, H - 1):
+        for j in range(1, W - 1):
+            if free[i, j]:
+                k = i * W + j
+                A[k, k] = 4.0
+                for a, c in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+                    if free[a, c]:
+                        A[k, a * W + c] = -1.0
+    Hc, Wc = H // 2 + 1, W // 2 + 1
+    P = np.zeros((n, Hc * Wc))
+    for i in range(H):
+        for j in range(W):
+            if not free[i, j]:
+                continue
+            for a in range(1, Hc - 1):
+                for b in range(1, Wc - 1):
+                    wi = max(0.0, 1 - abs(i - 2 * a) / 2)
+                    wj = max(0.0, 1 - abs(j - 2 * b) / 2)
+                    P[i * W + j, a * Wc + b] = wi * wj
+    return A, P, (Hc, Wc)
+
+
+def test_galerkin_coarse_stencil_is_the_dense_product():
+    from pneurob.agents.planner.multigrid import Hierarchy
+
+    rng = np.random.default_rng(3)
+    free = rng.random((19, 22)) > 0.3
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
+    free[9, :] = False  # a one-cell wall with a one-cell door
+    free[9, 11] = True
+    h = Hierarchy(free)
+    A, P, (Hc, Wc) = _dense_level1(free)
+    Ac = P.T @ A @ P
+    S = h.stencils[0]
+    got = np.zeros_like(Ac)
+    for a in range(Hc):
+        for b in range(Wc):
+            for d in range(9):
+                c, e = a + d // 3 - 1, b + d % 3 - 1
+                if S[d, a, b] != 0.0:
+                    got[a * Wc + b, c * Wc + e] = S[d, a, b]
+    assert np.allclose(got, Ac, atol=1e-12)
+    assert np.allclose(got, got.T, atol=1e-12)
+
+
+def test_vcycle_is_a_symmetric_positive_map():
+    """CG needs M symmetric positive definite: <Mx, y> = <x, My> and <Mx, x> > 0."""
+    from pneurob.agents.planner.multigrid import Hierarchy
+
+    raw = load_map(MAPS / "lak103d.map")
+    b = np.pad(scale_map(raw, max(1, 70 // max(raw.shape))), 1, constant_values=True)
+    free = ~b
+    h = Hierarchy(free)
+    assert h.depth >= 3
+    rng = np.random.default_rng(0)
+    x, y = rng.standard_normal(b.shape) * free, rng.standard_normal(b.shape) * free
+    mx, my = np.zeros(b.shape), np.zeros(b.shape)
+    h.vcycle(x, mx)
+    h.vcycle(y, my)
+    assert np.sum(mx * y) == pytest.approx(np.sum(x * my), rel=1e-10)
+    assert np.sum(mx * x) > 0
+
+
+def test_galerkin_multigrid_converges_fast_on_a_maze_and_matches_the_direct_solve():
+    """Walls and doors one cell wide: the Galerkin coarse levels see them, so one layer of
+    MG-CG to an absolute residual of 1e-13 takes few cycles (injected masks needed ~40)."""
+    from pneurob.agents.planner.multigrid import pcg
+
+    raw = load_map(MAPS / "lak103d.map")
+    b = np.pad(scale_map(raw, max(1, 120 // max(raw.shape))), 1, constant_values=True)
+    free_cells = np.argwhere(~b)
+    g = np.zeros_like(b)
+    g[tuple(free_cells[len(free_cells) // 2])] = True
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    phi = np.zeros(b.shape)
+    phi[g] = 1.0
+    it, res = pcg(phi, reach & ~g, 1e-13, 60)
+    assert res <= 1e-13 and it <= 20
+    full = np.zeros(b.shape)
+    r = solve(full, b, g, warm=False)
+    assert r.converged and r.method == "mg"
+    exact = _direct(b, g)
+    ok = exact > 1e-200
+    assert np.max(np.abs(full[ok] - exact[ok]) / exact[ok]) < 1e-5
+    assert navigation_share(full, reach & ~g, g) == 1.0
+
+
+def test_warm_solve_after_a_new_obstacle_on_a_maze_is_a_navigation_function():
+    raw = load_map(MAPS / "lak105d.map")
+    b = np.pad(scale_map(raw, max(1, 100 // max(raw.shape))), 1, constant_values=True)
+    free_cells = np.argwhere(~b)
+    g = np.zeros_like(b)
+    g[tuple(free_cells[len(free_cells) // 2])] = True
+    phi = np.zeros(b.shape)
+    assert solve(phi, b, g, warm=False).converged
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    cells = np.argwhere(reach & ~g)
+    i, j = cells[np.argmin(np.abs(phi[reach & ~g] - np.median(phi[reach & ~g])))]
+    b2 = b.copy()
+    b2[i - 2 : i + 3, j - 2 : j + 3] = True
+    b2 &= ~g
+    warm = solve(phi, b2, g, warm=True)
+    assert warm.converged and warm.method == "mg"
+    reach2 = flood_from_goal(b2.view(np.uint8), g.view(np.uint8)).astype(bool)
+    assert np.all(phi[~reach2] == 0.0)
+    assert navigation_share(phi, reach2 & ~g, g) == 1.0
+    exact = _direct(b2, g)
+    ok = exact > 1e-200
+    assert np.max(np.abs(phi[ok] - exact[ok]) / exact[ok]) < 1e-5
+
+
+def test_hierarchy_cache_is_keyed_on_the_mask():
+    from pneurob.agents.planner.multigrid import Hierarchy, clear_cache
+
+    clear_cache()
+    b, _ = _room(40)
+    free = ~b
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
+    h1 = Hierarchy.for_mask(free)
+    assert Hierarchy.for_mask(free.copy()) is h1
+    other = free.copy()
+    other[35, 35] = False
+    assert Hierarchy.for_mask(other) is not h1
+    clear_cache()
+    assert Hierarchy.for_mask(free) is not h1

@@ -60,24 +60,24 @@ def _residual(e, f, free, out):
 
 @njit(cache=True, fastmath=True)
 def _prolong_add(ec, free, e, tmp):
-    """e += P ec on the free fine cells (bilinear; inactive coarse points carry 0)."""
+    """e += P ec on the free fine cells (bilinear; inactive coarse points carry 0).
+
+    The coarse row (or the mean of two) is interpolated along j into ``tmp`` first, so the
+    update of the fine row is one contiguous, vectorizable loop."""
     H, W = e.shape
     Wc = ec.shape[1]
     for i in range(1, H - 1):
         a = i >> 1
-        if i & 1:
-            for b in range(Wc):
-                tmp[b] = 0.5 * (ec[a, b] + ec[a + 1, b])
-        else:
-            for b in range(Wc):
-                tmp[b] = ec[a, b]
+        up, lo = ec[a], ec[a + 1] if i & 1 else ec[a]
+        h = 0.5 if i & 1 else 1.0
+        for b in range(Wc - 1):
+            c0 = h * (up[b] + lo[b]) if i & 1 else up[b]
+            c1 = h * (up[b + 1] + lo[b + 1]) if i & 1 else up[b + 1]
+            tmp[2 * b] = c0
+            tmp[2 * b + 1] = 0.5 * (c0 + c1)
         row, fr = e[i], free[i]
         for j in range(1, W - 1):
-            b = j >> 1
-            if j & 1:
-                row[j] += fr[j] * 0.5 * (tmp[b] + tmp[b + 1])
-            else:
-                row[j] += fr[j] * tmp[b]
+            row[j] += fr[j] * tmp[j]
 
 
 @njit(cache=True, fastmath=True)
@@ -302,7 +302,7 @@ class Hierarchy:
         self.e = [np.zeros(a.shape) for a in self.active]
         self.f = [np.zeros(a.shape) for a in self.active]
         self.r = [np.zeros(a.shape) for a in self.active]
-        self.tmp = np.zeros(max(f0.shape) + 2)
+        self.tmp = np.zeros(2 * max(f0.shape) + 4)
 
     @classmethod
     def for_mask(cls, free: np.ndarray) -> Hierarchy:
