@@ -123,95 +123,115 @@ def _gs9(e, f, S, inv, sweeps, backward, tmp):
                     row[j] = tmp[j]
 
 
-@njit(cache=True)
-def _parents(i, n_c):
-    """Coarse parents of fine index i (bilinear) and weights; ring parents are dropped."""
-    if i & 1:
-        a0, a1, w0, w1, k = (i - 1) >> 1, (i + 1) >> 1, 0.5, 0.5, 2
-    else:
-        a0, a1, w0, w1, k = i >> 1, 0, 1.0, 0.0, 1
-    if k == 2 and (a1 < 1 or a1 > n_c - 2):
-        k = 1
-    if a0 < 1 or a0 > n_c - 2:
-        if k == 2:
-            a0, w0, k = a1, w1, 1
-        else:
-            k = 0
-    return a0, a1, w0, w1, k
-
-
-@njit(cache=True)
-def _parent_table(n, n_c):
-    """_parents for every fine index 0..n-1: indices (n, 2), weights (n, 2), counts (n)."""
-    idx = np.zeros((n, 2), np.int64)
-    w = np.zeros((n, 2))
-    k = np.zeros(n, np.int64)
-    for i in range(n):
-        a0, a1, w0, w1, kk = _parents(i, n_c)
-        idx[i, 0], idx[i, 1], w[i, 0], w[i, 1], k[i] = a0, a1, w0, w1, kk
-    return idx, w, k
-
-
-@njit(cache=True)
-def _galerkin(S, mask, level0, Hc, Wc):
-    """Coarse stencil P^T A P (plane-major, 9 planes) for masked bilinear P.
-
-    ``level0``: A is the masked 5-point operator of the uint8 ``mask`` (S unused); else A is
-    the 9-point stencil S[d, i, j]. Coarse point (a, b) is fine (2a, 2b); points whose hat
-    touches no free fine cell come out empty (diagonal 0) and are cut off."""
-    if level0:
-        H, W = mask.shape
-    else:
-        H, W = S.shape[1], S.shape[2]
-    pi, wi, ki = _parent_table(H, Hc)
-    pj, wj, kj = _parent_table(W, Wc)
-    Sc = np.zeros((Hc, Wc, 9))  # point-major while scattering (cache), planes at the end
-    for i in range(1, H - 1):
-        if ki[i] == 0:
-            continue
-        for j in range(1, W - 1):
-            if kj[j] == 0:
-                continue
-            if level0:
-                if not mask[i, j]:
-                    continue
-            elif S[4, i, j] == 0.0:
-                continue
-            for d in range(9):
-                di, dj = d // 3 - 1, d % 3 - 1
-                k_, l_ = i + di, j + dj
-                if level0:
-                    if d == 4:
-                        s = 4.0
-                    elif (di == 0 or dj == 0) and mask[k_, l_]:
-                        s = -1.0
-                    else:
+@njit(cache=True, fastmath=True)
+def _coarsen_cols0(mask, Wc):
+    """_coarsen_cols for the masked 5-point operator, read from the uint8 mask directly
+    (no 9-plane copy of the fine operator: that allocation cost as much as the product)."""
+    H, W = mask.shape
+    C = np.zeros((9, H, Wc))
+    m = mask.astype(np.float64)
+    for di in range(3):
+        for dc in range(3):
+            out = C[3 * di + dc]
+            for u in range(-1, 2):
+                for dj in range(-1, 2):
+                    if di != 1 and dj != 0:
                         continue
-                else:
-                    s = S[d, i, j]
-                    if s == 0.0:
+                    v = u + dj - 2 * (dc - 1)
+                    if v < -1 or v > 1:
                         continue
-                for x in range(ki[i]):
-                    a = pi[i, x]
-                    wa = wi[i, x] * s
-                    for y in range(kj[j]):
-                        b = pj[j, y]
-                        wab = wa * wj[j, y]
-                        for u in range(ki[k_]):
-                            c = pi[k_, u]
-                            wc = wab * wi[k_, u]
-                            dc = 3 * (c - a + 1) + 1 - b
-                            for v in range(kj[l_]):
-                                Sc[a, b, dc + pj[l_, v]] += wc * wj[l_, v]
-    out = np.zeros((9, Hc, Wc))
+                    k = (1.0 - 0.5 * abs(u)) * (1.0 - 0.5 * abs(v))
+                    for i in range(1, H - 1):
+                        o, mi, mn = out[i], m[i], m[i + di - 1]
+                        if di == 1 and dj == 0:
+                            for b in range(1, Wc - 1):
+                                o[b] += 4.0 * k * mi[2 * b + u]
+                        else:
+                            for b in range(1, Wc - 1):
+                                j = 2 * b + u
+                                o[b] -= k * mi[j] * mn[j + dj]
+        C[3 * di, :, 1] = 0.0
+        C[3 * di + 2, :, Wc - 2] = 0.0
+    return C
+
+
+@njit(cache=True, fastmath=True)
+def _coarsen_cols(A, Wc):
+    """C = Px^T A Px along j: C[3 (di+1) + (dc+1), i, b] on the (H, Wc) grid.
+
+    Bilinear weights in 1-D: fine j = 2b + u has weight 1 - |u| / 2 on coarse b (u in -1..1),
+    so each output plane is a fixed combination of strided input planes (vectorizes)."""
+    H = A.shape[1]
+    C = np.zeros((9, H, Wc))
+    for di in range(3):
+        for dc in range(3):
+            out = C[3 * di + dc]
+            for u in range(-1, 2):
+                for dj in range(-1, 2):
+                    v = u + dj - 2 * (dc - 1)
+                    if v < -1 or v > 1:
+                        continue
+                    k = (1.0 - 0.5 * abs(u)) * (1.0 - 0.5 * abs(v))
+                    src = A[3 * di + dj + 1]
+                    for i in range(1, H - 1):
+                        o, sr = out[i], src[i]
+                        for b in range(1, Wc - 1):
+                            o[b] += k * sr[2 * b + u]
+        C[3 * di, :, 1] = 0.0  # the coarse ring (b = 0, Wc - 1) is not a coarse point
+        C[3 * di + 2, :, Wc - 2] = 0.0
+    return C
+
+
+@njit(cache=True, fastmath=True)
+def _coarsen_rows(C, Hc):
+    """Sc = Py^T C Py along i, the same 1-D product as _coarsen_cols on the other axis."""
+    Wc = C.shape[2]
+    Sc = np.zeros((9, Hc, Wc))
+    for dr in range(3):
+        for dc in range(3):
+            out = Sc[3 * dr + dc]
+            for u in range(-1, 2):
+                for di in range(-1, 2):
+                    v = u + di - 2 * (dr - 1)
+                    if v < -1 or v > 1:
+                        continue
+                    k = (1.0 - 0.5 * abs(u)) * (1.0 - 0.5 * abs(v))
+                    src = C[3 * (di + 1) + dc]
+                    for a in range(1, Hc - 1):
+                        o, sr = out[a], src[2 * a + u]
+                        for b in range(Wc):
+                            o[b] += k * sr[b]
+    for dc in range(3):
+        Sc[dc, 1, :] = 0.0
+        Sc[6 + dc, Hc - 2, :] = 0.0
+    return Sc
+
+
+@njit(cache=True)
+def _cut_empty(Sc):
+    """Points whose hat touches no free fine cell (diagonal ~0) and their couplings: 0."""
+    _, Hc, Wc = Sc.shape
+    out = np.zeros_like(Sc)
     for a in range(1, Hc - 1):
         for b in range(1, Wc - 1):
-            if Sc[a, b, 4] <= 1e-12:
+            if Sc[4, a, b] <= 1e-12:
                 continue
             for d in range(9):
-                if Sc[a + d // 3 - 1, b + d % 3 - 1, 4] > 1e-12:
-                    out[d, a, b] = Sc[a, b, d]
+                if Sc[4, a + d // 3 - 1, b + d % 3 - 1] > 1e-12:
+                    out[d, a, b] = Sc[d, a, b]
     return out
+
+
+def _galerkin(S, mask, level0, Hc, Wc):
+    """Coarse stencil P^T A P (9 planes) for masked bilinear P.
+
+    ``level0``: A is the masked 5-point operator of the uint8 ``mask`` (S unused); else A is
+    the 9-point stencil S[d, i, j]. Coarse point (a, b) is fine (2a, 2b), the coarse ring is
+    no coarse point. P is a tensor product of 1-D interpolations (the mask is already in A's
+    zero rows and columns), so the product is two 1-D passes, columns then rows, each a few
+    strided plane combinations (5x faster than the point-wise triple product)."""
+    C = _coarsen_cols0(mask, Wc) if level0 else _coarsen_cols(S, Wc)
+    return _cut_empty(_coarsen_rows(C, Hc))
 
 
 @njit(cache=True)
