@@ -7,6 +7,7 @@ One process, one core (numba kernels are single-threaded), every figure from thi
 from __future__ import annotations
 
 import math
+import os
 import platform
 import sys
 import time
@@ -17,6 +18,7 @@ import scipy.sparse as sp
 
 from pneurob.agents.planner.grid import dilate
 from pneurob.agents.planner.maps import load_map, rasterise_scenario, scale_map
+from pneurob.agents.planner.multigrid import clear_cache
 from pneurob.agents.planner.paths import (
     astar_length,
     descent_path,
@@ -152,6 +154,7 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
 
     def cold():
         phi = np.zeros(blocked.shape)
+        clear_cache()  # every timed solve builds its own hierarchies
         r = solve(phi, blocked, goal, warm=False)
         return r.solve_ms, (r, phi)
 
@@ -160,6 +163,7 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
 
     def warm():
         p = phi.copy()
+        clear_cache()
         rr = solve(p, moved, goal, warm=True)
         return rr.solve_ms, rr
 
@@ -203,6 +207,42 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
                      note=f"solve only {info['solve_ms']:.1f} / {winfo['solve_ms']:.1f} ms, "
                      f"assembly {info['assemble_ms']:.0f} ms not counted, tol 1e-8"))
     return rows
+
+
+def mg_parts(name: str, blocked, goal) -> dict:
+    """Setup, one V-cycle, one CG cycle and the residual reduction of the first layer
+    (minimum of repeated runs: the machine is shared, the minimum is the least disturbed)."""
+    from pneurob.agents.planner.multigrid import Hierarchy, laplace_residual, pcg
+
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    reach = flood_from_goal(b.view(np.uint8), goal.view(np.uint8)).astype(bool)
+    free = reach & ~goal
+
+    def best(fn, k):
+        t = []
+        for _ in range(k):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+        return min(t) * 1e3
+
+    setup = best(lambda: Hierarchy(free), 5)
+    h = Hierarchy(free)
+    r = np.random.default_rng(0).random(b.shape) * free
+    z = np.zeros(b.shape)
+    vc = best(lambda: h.vcycle(r, z), 20)
+    runs = []
+    for _ in range(3):
+        phi = np.zeros(b.shape)
+        phi[goal] = 1.0
+        r0 = laplace_residual(phi, h.free0, np.zeros(b.shape))
+        t0 = time.perf_counter()
+        it, res = pcg(phi, free, 1e-13, 60, h)
+        runs.append(((time.perf_counter() - t0) * 1e3, it, res, r0))
+    ms, it, res, r0 = min(runs)
+    return dict(map=name, n=b.shape[0], levels=h.depth, setup_ms=setup, vcycle_ms=vc,
+                cycle_ms=ms / max(it, 1), cycles=it, factor=(res / r0) ** (1.0 / max(it, 1)))
 
 
 # --- field quality ---------------------------------------------------------------------------
@@ -276,6 +316,7 @@ def plot(q: dict, path: Path) -> None:
 
 def main() -> int:
     t_start = time.perf_counter()
+    load_start = os.getloadavg()[0]
     # compile (numba cache) outside the timings
     b0, g0, _ = thesis_room(64)
     solve(np.zeros(b0.shape), b0, g0, warm=False)
@@ -290,6 +331,10 @@ def main() -> int:
             speed.extend(speed_rows(name, blocked, goal, n))
             print(f"speed {name} {n}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
+    parts = []
+    for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
+        blocked, goal, _ = world(250)
+        parts.append(mg_parts(name, blocked, goal))
     qual: list[dict] = []
     b, g, s = thesis_room(250)
     qual.append(quality("thesis room", b, g, s))
@@ -302,6 +347,7 @@ def main() -> int:
     png = DOCS / "planner-field.png"
     plot(qual[0], png)
     total = time.perf_counter() - t_start
+    load_end = os.getloadavg()[0]
 
     by = {(r["map"], r["n"], r["solver"]): r for r in speed}
     ratio_rows = []
@@ -347,6 +393,9 @@ def main() -> int:
 Command: `{COMMAND}` (from the repository root, with the dev extras installed).
 Machine: {platform.processor() or platform.machine()}, Python {sys.version.split()[0]},
 one core (numba kernels are single-threaded). Total benchmark time {total:.0f} s.
+The machine is shared: load average {load_start:.1f} at the start and {load_end:.1f} at the end
+of this run (on {os.cpu_count()} cores), so single timings can be several times the undisturbed
+ones; the multigrid parts table below gives minima of repeated runs.
 
 Worlds: the `thesis-room` scenario rasterised on n × n cells (5 m × 5 m, so 2 cm cells at
 250² and 5 mm at 1000²) with every obstacle grown by 22.5 cm, the robot's start and the ball
@@ -356,11 +405,14 @@ where the field has its median value, starting from the previous field.
 
 Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
 
-- **optimized**: multigrid-preconditioned conjugate gradients (symmetric V(2,2) cycle,
-  red-black Gauss-Seidel smoothing, coarse masks by injection) in magnitude layers, then the
-  relative test 1e-6 checked by Gauss-Seidel sweeps (every free cell changes by less than 1e-6
-  of its value), with adaptive SOR as the fallback if the check does not pass in 6 sweeps;
-  "it" = CG cycles + check sweeps;
+- **optimized**: multigrid-preconditioned conjugate gradients (symmetric V(1,1) cycle;
+  Galerkin coarse operators P^T A P with masked bilinear P, 9-point stencils; red-black
+  Gauss-Seidel on the fine level, four-colour Gauss-Seidel on the coarse levels) in magnitude
+  layers, each cropped to its bounding box with its own hierarchy, then the relative test 1e-6
+  checked by Gauss-Seidel sweeps (every free cell changes by less than 1e-6 of its value),
+  with adaptive SOR as the fallback if the check does not pass in 6 sweeps; "it" = CG
+  cycles + check sweeps. Every timed solve, cold or warm, builds its hierarchies (the cache
+  is cleared), so the times include the setup;
 - **SOR only (previous path)**: `solve(..., method="sor")`, red-black SOR, ω from the box
   optimum with adaptation, the same relative test;
 - **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
@@ -385,6 +437,14 @@ optimized):
                     ("warm_vs_sor", "SOR/opt warm", ".1f"), ("vs_thesis", "thesis/opt", ".1f"),
                     ("vs_amg", "pyamg/opt cold", ".2f"),
                     ("warm_vs_amg", "pyamg/opt warm", ".2f")])}
+
+Multigrid parts at 250² (first layer only, minimum of repeated runs): hierarchy setup (the
+Galerkin products of every level), one V-cycle, one CG cycle (V-cycle + operator + vector
+updates) and the mean residual reduction per CG cycle from the start to 1e-13:
+
+{table(parts, [("map", "map", "s"), ("levels", "levels", "d"), ("setup_ms", "setup ms", ".2f"),
+               ("vcycle_ms", "V-cycle ms", ".3f"), ("cycle_ms", "CG cycle ms", ".3f"),
+               ("cycles", "cycles to 1e-13", "d"), ("factor", "reduction / cycle", ".3f")])}
 
 Goals from the issue, checked against this run:
 
@@ -422,20 +482,35 @@ field after {THESIS_FIRST} iterations.
   residual is absolute: one multigrid-CG solve to an absolute residual of 1e-13 resolves the
   cells above ~1e-8 (about 1e-14 absolute error). The cells below 1e-6 of the layer's scale
   are then solved again as a problem of their own (the cells above are its boundary data),
-  multiplied by an exact power of two so that their data are O(1); the thesis room needs
-  4 layers, lak103d 6. Afterwards the relative test of the SOR path must pass; in this run
-  it passed in the first Gauss-Seidel sweep every time (largest relative change per cell in
-  the note column, far below 1e-6), so the SOR fallback was never used.
-- **Speed goals: see the goal table; the limit is the V-cycle's convergence.** Each
-  multigrid-CG cycle costs 1-3 ms at 250² (the two cores were shared with other jobs during
-  this run: the same cold solves took 35 / 50 ms in a quieter run, and pyamg's thesis-room
-  figure varies 7× between runs, so the pyamg ratios are noisy) and reduces the residual only
-  by a factor of ~0.3-0.4 (coarse masks by injection move walls and close or open narrow
-  doors on the coarse levels; CG repairs this, but slowly), so a layer takes 10-15 cycles.
-  A Galerkin coarse operator (P^T A P, 9-point stencils) would respect the fine walls on
-  every level and typically reaches 0.1 per cycle; not built. Warm starts help little for the
-  same reason as before: one new obstacle at the median value changes everything behind it
-  by O(1) in relative terms, so the deep layers are re-solved almost from scratch.
+  multiplied by an exact power of two so that their data are O(1), on the bounding box of the
+  region only (the deep layers behind doors are a fraction of the map); layers per map in
+  the note column. Afterwards the relative test of the SOR path must pass; its largest
+  relative change per cell is in the note column (converged True = passed, the SOR fallback
+  runs only if it does not).
+- **Galerkin coarse levels.** The coarse operators are P^T A P (masked bilinear P, 9-point
+  stencils), so a one-cell wall or a two-cell door is seen on every level; the first layer's
+  residual falls by {parts[0]["factor"]:.2f} (thesis room) and {parts[1]["factor"]:.2f} (lak103d)
+  per CG cycle ({parts[0]["cycles"]} and {parts[1]["cycles"]} cycles to 1e-13, table above). The
+  previous version (coarse masks by injection, docs/planner.md at commit d8c9592, not this
+  run) reported 0.3-0.4 per cycle and 28-55 cycles per cold solve. The price is the setup:
+  {parts[0]["setup_ms"]:.1f} / {parts[1]["setup_ms"]:.1f} ms per hierarchy at 250², about
+  {parts[0]["setup_ms"] / parts[0]["cycle_ms"]:.0f} CG cycles' worth, once per layer (each layer
+  has its own mask). Smoothing kernels compute each row contiguously into a buffer and copy
+  it to its colour, which vectorizes (the stride-2 red-black loop ran at 1.7 ns per cell
+  update, this one at ~1 ns).
+- **Speed goals: see the goal table.** A cold solve at 250² is one large hierarchy and about
+  a dozen cycles for the first layer, then one smaller hierarchy and a few cycles for each
+  deep layer (the parts table gives the undisturbed cost of each piece; the solve-time table
+  is a single shared-machine run, see the load average above). **Warm ≤ 3 ms is not reached,
+  and cannot be under this solver's definition of converged**: a warm solve must pass the
+  same per-cell relative test (1e-6 of each cell's own value) on every reachable cell, which
+  is what keeps the navigation property on the whole map; one new obstacle changes the mask
+  (new hierarchies: the cache keyed on the mask only helps an unchanged mask) and changes the
+  values behind it by O(1) relatively, so each deep layer needs a few cycles again. Reaching
+  3 ms would need a hierarchy updated only in the window of the changed cells and a
+  convergence test limited to the robot's neighbourhood (the solver API has no robot
+  position); neither is built. pyamg's figures vary several-fold between runs on this machine,
+  so the pyamg ratios are noisy.
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
   and its relative test never passes; the SOR path therefore halves the distance of ω to 2

@@ -322,7 +322,9 @@ def test_galerkin_multigrid_converges_fast_on_a_maze_and_matches_the_direct_solv
     assert navigation_share(full, reach & ~g, g) == 1.0
 
 
-def test_warm_solve_after_a_new_obstacle_on_a_maze_is_a_navigation_function():
+@pytest.mark.parametrize("reuse", [0.0, 0.05])
+def test_warm_solve_after_a_new_obstacle_on_a_maze_is_a_navigation_function(reuse):
+    """Warm start from the previous field, with its own hierarchy or the previous map's."""
     raw = load_map(MAPS / "lak105d.map")
     b = np.pad(scale_map(raw, max(1, 100 // max(raw.shape))), 1, constant_values=True)
     free_cells = np.argwhere(~b)
@@ -336,7 +338,7 @@ def test_warm_solve_after_a_new_obstacle_on_a_maze_is_a_navigation_function():
     b2 = b.copy()
     b2[i - 2 : i + 3, j - 2 : j + 3] = True
     b2 &= ~g
-    warm = solve(phi, b2, g, warm=True)
+    warm = solve(phi, b2, g, warm=True, reuse=reuse)
     assert warm.converged and warm.method == "mg"
     reach2 = flood_from_goal(b2.view(np.uint8), g.view(np.uint8)).astype(bool)
     assert np.all(phi[~reach2] == 0.0)
@@ -360,3 +362,35 @@ def test_hierarchy_cache_is_keyed_on_the_mask():
     assert Hierarchy.for_mask(other) is not h1
     clear_cache()
     assert Hierarchy.for_mask(free) is not h1
+
+
+def test_pcg_with_the_hierarchy_of_a_nearby_mask_reaches_the_same_field():
+    """After one new obstacle the first layer may reuse the previous map's hierarchy
+    (restricted to the new free cells): same field, only a few more cycles."""
+    from pneurob.agents.planner.multigrid import Hierarchy, clear_cache, pcg
+
+    raw = load_map(MAPS / "lak105d.map")
+    b = np.pad(scale_map(raw, max(1, 100 // max(raw.shape))), 1, constant_values=True)
+    free_cells = np.argwhere(~b)
+    g = np.zeros_like(b)
+    g[tuple(free_cells[len(free_cells) // 2])] = True
+    i, j = free_cells[len(free_cells) // 3]
+    b2 = b.copy()
+    b2[i - 2 : i + 3, j - 2 : j + 3] = True
+    b2 &= ~g
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    reach2 = flood_from_goal(b2.view(np.uint8), g.view(np.uint8)).astype(bool)
+    clear_cache()
+    old = Hierarchy.for_mask(reach & ~g)
+    h, exact = Hierarchy.near_mask(reach2 & ~g, 0.05)
+    assert h is old and not exact
+    reused = np.zeros(b.shape)
+    reused[g] = 1.0
+    fresh = reused.copy()
+    it_r, res_r = pcg(reused, reach2 & ~g, 1e-13, 60, reuse=0.05)
+    clear_cache()
+    it_f, res_f = pcg(fresh, reach2 & ~g, 1e-13, 60)
+    assert res_r <= 1e-13 and res_f <= 1e-13 and it_r <= it_f + 6
+    assert np.max(np.abs(reused - fresh)) < 1e-11
+    assert np.all(reused[~reach2] == 0.0)
+    clear_cache()

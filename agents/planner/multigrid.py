@@ -268,23 +268,33 @@ def _restrict(r, free_c, fc):
                 + 0.25 * (r[i - 1, j - 1] + r[i - 1, j + 1] + r[i + 1, j - 1] + r[i + 1, j + 1]))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def laplace_residual(phi, free, out):
     """out = sum of the 4 neighbours - 4 phi on free cells (Dirichlet data in phi), 0 elsewhere.
 
-    Returns the largest |out|."""
+    Returns the largest |out|. ``free`` is 0/1 and 0 on the outer ring."""
     H, W = phi.shape
     worst = 0.0
+    out[0, :] = 0.0
+    out[H - 1, :] = 0.0
+    for i in range(1, H - 1):
+        up, row, dn, fr, o = phi[i - 1], phi[i], phi[i + 1], free[i], out[i]
+        o[0] = 0.0
+        o[W - 1] = 0.0
+        for j in range(1, W - 1):
+            v = fr[j] * (up[j] + dn[j] + row[j - 1] + row[j + 1] - 4.0 * row[j])
+            o[j] = v
+            worst = max(worst, abs(v))
+    return worst
+
+
+@njit(cache=True, fastmath=True)
+def _restrict_to(z, fnew, extra, r):
+    """z = fnew z + extra r: a hierarchy of a nearby mask made SPD on the new free cells."""
+    H, W = z.shape
     for i in range(H):
         for j in range(W):
-            if i == 0 or j == 0 or i == H - 1 or j == W - 1 or not free[i, j]:
-                out[i, j] = 0.0
-            else:
-                v = phi[i - 1, j] + phi[i + 1, j] + phi[i, j - 1] + phi[i, j + 1] - 4.0 * phi[i, j]
-                out[i, j] = v
-                if abs(v) > worst:
-                    worst = abs(v)
-    return worst
+            z[i, j] = fnew[i, j] * z[i, j] + extra[i, j] * r[i, j]
 
 
 _CACHE: OrderedDict[bytes, Hierarchy] = OrderedDict()
@@ -302,6 +312,7 @@ class Hierarchy:
         self.nu = nu
         f0 = np.ascontiguousarray(free, dtype=np.uint8)
         self.shape = f0.shape
+        self.mask = f0
         self.free0 = f0.astype(np.float64)  # 1.0 free, 0.0 fixed
         self.quarter0 = 0.25 * self.free0
         self.stencils: list[np.ndarray] = []  # levels 1.. (9 planes)
@@ -338,6 +349,26 @@ class Hierarchy:
         else:
             _CACHE.move_to_end(key)
         return h
+
+    @classmethod
+    def near_mask(cls, free: np.ndarray, fraction: float) -> tuple[Hierarchy, bool]:
+        """(hierarchy, exact): this mask's cached hierarchy, else a cached one of the same
+        shape whose mask differs in at most ``fraction`` of the cells (a map that changed by
+        one new obstacle), else a new one (cached). Why: rebuilding costs several cycles,
+        and a hierarchy of a nearby mask, restricted to the new free cells, is still an SPD
+        preconditioner that CG corrects for the few changed cells (see ``pcg``)."""
+        f = np.ascontiguousarray(free, dtype=np.uint8)
+        key = hashlib.blake2b(f.tobytes(), digest_size=16).digest() + repr(f.shape).encode()
+        h = _CACHE.get(key)
+        if h is not None:
+            _CACHE.move_to_end(key)
+            return h, True
+        limit = fraction * f.size
+        for k in reversed(_CACHE):
+            c = _CACHE[k]
+            if c.shape == f.shape and np.count_nonzero(c.mask != f) <= limit:
+                return c, False
+        return cls.for_mask(f), True
 
     @property
     def depth(self) -> int:
@@ -413,21 +444,39 @@ def _direction(p, z, beta):
 
 
 def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
-        hierarchy: Hierarchy | None = None) -> tuple[int, float]:
+        hierarchy: Hierarchy | None = None, reuse: float = 0.0) -> tuple[int, float]:
     """Solve the Laplace equation on ``free`` in place, Dirichlet data = phi elsewhere.
 
     Stops when the true largest absolute residual is at most ``atol`` (or after max_iter
-    iterations). Returns (iterations, largest residual).
+    iterations). Returns (iterations, largest residual). ``reuse`` > 0 accepts a cached
+    hierarchy of a mask that differs in at most that fraction of the cells: its V-cycle M is
+    applied as z = Pi M Pi r + r / 4 on cells free now but not then (Pi: the new free cells),
+    which is symmetric positive definite on the new free cells, so CG still converges and
+    only pays a few extra cycles for the changed cells.
     """
-    h = hierarchy if hierarchy is not None else Hierarchy.for_mask(free)
-    fr = h.free0
+    if hierarchy is not None:
+        h, exact = hierarchy, bool(np.array_equal(hierarchy.mask, free))
+    elif reuse > 0.0:
+        h, exact = Hierarchy.near_mask(free, reuse)
+    else:
+        h, exact = Hierarchy.for_mask(free), True
+    if exact:
+        fr = h.free0
+        precond = h.vcycle
+    else:
+        fr = np.ascontiguousarray(free, dtype=np.float64)
+        extra = 0.25 * fr * (1.0 - h.free0)
+
+        def precond(rhs: np.ndarray, out: np.ndarray) -> None:
+            h.vcycle(rhs, out)
+            _restrict_to(out, fr, extra, rhs)
     r = np.zeros(phi.shape)
     worst = laplace_residual(phi, fr, r)
     if worst <= atol:
         return 0, worst
     z = np.zeros(phi.shape)
     q = np.zeros(phi.shape)
-    h.vcycle(r, z)
+    precond(r, z)
     p = z.copy()
     rz = _dot(r, z)
     it = 0
@@ -442,7 +491,7 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
             worst = laplace_residual(phi, fr, r)  # the recurrence drifts; trust only this
             if worst <= atol:
                 break
-        h.vcycle(r, z)
+        precond(r, z)
         rz_new = _dot(r, z)
         if rz_new <= 0.0:
             break

@@ -196,6 +196,7 @@ def solve(
     warm: bool = True,
     adapt: bool | None = None,
     method: str = "mg",
+    reuse: float = 0.0,
 ) -> SolveResult:
     """Solve in place: goal 1, blocked and goal-disconnected cells 0, free cells harmonic.
 
@@ -209,6 +210,10 @@ def solve(
     layers (``_mg_layers``) and then requires the same relative test as the SOR path: Gauss-
     Seidel sweeps until no free cell changes by more than ``tol`` of its value, falling back
     to adaptive SOR when a few sweeps do not pass. ``method="sor"`` is SOR alone.
+    ``reuse`` > 0 lets the first layer precondition with a cached multigrid hierarchy whose
+    mask differs from this one in at most that fraction of the cells (the previous map,
+    before one new obstacle) instead of building its own: one setup saved for about two
+    extra cycles at 250² (docs/planner.md), so it is off by default.
     """
     _check(phi, blocked, goal)
     t0 = time.perf_counter()
@@ -230,7 +235,7 @@ def solve(
         raise SolverError(f"method must be 'mg' or 'sor', got {method!r}")
     adapt = (omega is None) if adapt is None else adapt
     if method == "mg" and free.any():
-        return _solve_mg(phi, free, w, float(tol), int(max_iter), adapt, t0)
+        return _solve_mg(phi, free, w, float(tol), int(max_iter), adapt, t0, float(reuse))
     it, res, ok, w = _adaptive_sor(phi, free.view(np.uint8), w, float(tol), int(max_iter),
                                    max(1, int(check_every)), adapt=adapt)
     ms = (time.perf_counter() - t0) * 1e3
@@ -249,7 +254,7 @@ MAX_LAYERS = 60
 CHECK_SWEEPS = 6  # Gauss-Seidel sweeps allowed for the relative check before falling back
 
 
-def _mg_layers(phi: np.ndarray, free: np.ndarray) -> tuple[int, int]:
+def _mg_layers(phi: np.ndarray, free: np.ndarray, reuse: float = 0.0) -> tuple[int, int]:
     """Solve in place by multigrid-CG, layer by layer down the magnitudes (see above).
 
     Why layers: CG's residual is absolute, so one solve resolves values above ~1e-8 only;
@@ -264,7 +269,11 @@ def _mg_layers(phi: np.ndarray, free: np.ndarray) -> tuple[int, int]:
         sl = _bbox(region)  # a deep layer is often a small corner of the map: crop to it
         sub = np.ascontiguousarray(region[sl])
         work = phi[sl] * scale  # a copy; exact (power of two)
-        it, _ = pcg(work, sub, MG_ATOL, MG_MAX_CYCLES)
+        # only the first layer reuses: its mask is the reachable set, which one obstacle
+        # changes locally; the deeper layers' threshold contours move everywhere (measured:
+        # reuse there doubled their cycles)
+        it, _ = pcg(work, sub, MG_ATOL, MG_MAX_CYCLES,
+                    reuse=reuse if layers == 0 else 0.0)
         view = phi[sl]
         view[sub] = work[sub] / scale
         cycles += it
@@ -282,8 +291,8 @@ def _bbox(region: np.ndarray) -> tuple[slice, slice]:
     return (slice(max(0, rows[0] - 1), rows[-1] + 2), slice(max(0, cols[0] - 1), cols[-1] + 2))
 
 
-def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0) -> SolveResult:
-    cycles, layers = _mg_layers(phi, free)
+def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0, reuse=0.0) -> SolveResult:
+    cycles, layers = _mg_layers(phi, free, reuse)
     f8 = free.view(np.uint8)
     it, res, ok = _sor_sweeps(phi, f8, 1.0, tol, CHECK_SWEEPS, 1)
     sweeps = it
