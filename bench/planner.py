@@ -161,19 +161,22 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
     ms, (r, phi) = median_ms(cold, repeats)
     moved = new_obstacle(blocked, phi, goal)
 
-    def warm():
+    def warm(reuse=0.0):
+        clear_cache()  # the cache as the previous (cold) solve leaves it, nothing more
+        solve(np.zeros(blocked.shape), blocked, goal, warm=False)
         p = phi.copy()
-        clear_cache()
-        rr = solve(p, moved, goal, warm=True)
+        rr = solve(p, moved, goal, warm=True, reuse=reuse)
         return rr.solve_ms, rr
 
     wms, rw = median_ms(warm, repeats)
+    rms, rr_ = median_ms(lambda: warm(0.05), repeats)
     rows.append(dict(map=name, n=n, solver="optimized", cold_ms=ms, cold_it=r.iterations,
                      warm_ms=wms, warm_it=rw.iterations,
                      note=f"MG-CG {r.cycles}/{rw.cycles} cycles in {r.layers}/{rw.layers} "
                      f"layers + {r.sweeps}/{rw.sweeps} GS check sweeps, rel. change "
                      f"{r.residual:.0e}/{rw.residual:.0e}, converged "
-                     f"{r.converged and rw.converged}"))
+                     f"{r.converged and rw.converged}; warm with reuse=0.05 {rms:.1f} ms, "
+                     f"{rr_.cycles} cycles, converged {rr_.converged}"))
     p0 = np.zeros(blocked.shape)
     rs = solve(p0, blocked, goal, warm=False, method="sor")
     rsw = solve(p0.copy(), moved, goal, warm=True, method="sor")
@@ -411,8 +414,11 @@ Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
   layers, each cropped to its bounding box with its own hierarchy, then the relative test 1e-6
   checked by Gauss-Seidel sweeps (every free cell changes by less than 1e-6 of its value),
   with adaptive SOR as the fallback if the check does not pass in 6 sweeps; "it" = CG
-  cycles + check sweeps. Every timed solve, cold or warm, builds its hierarchies (the cache
-  is cleared), so the times include the setup;
+  cycles + check sweeps. A cold solve starts with an empty hierarchy cache, so its time
+  includes every setup; a warm solve finds the cache as the cold solve on the old map left
+  it (a layer whose mask did not change reuses its hierarchy). The note also gives the warm
+  solve with `reuse=0.05`: the first layer preconditions with the old map's hierarchy,
+  restricted to the new free cells, instead of building its own;
 - **SOR only (previous path)**: `solve(..., method="sor")`, red-black SOR, ω from the box
   optimum with adaptation, the same relative test;
 - **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
@@ -506,10 +512,13 @@ field after {THESIS_FIRST} iterations.
   same per-cell relative test (1e-6 of each cell's own value) on every reachable cell, which
   is what keeps the navigation property on the whole map; one new obstacle changes the mask
   (new hierarchies: the cache keyed on the mask only helps an unchanged mask) and changes the
-  values behind it by O(1) relatively, so each deep layer needs a few cycles again. Reaching
-  3 ms would need a hierarchy updated only in the window of the changed cells and a
-  convergence test limited to the robot's neighbourhood (the solver API has no robot
-  position); neither is built. pyamg's figures vary several-fold between runs on this machine,
+  values behind it by O(1) relatively, so each deep layer needs a few cycles again.
+  Preconditioning the first layer with the old map's hierarchy (`reuse=0.05`, note column)
+  saves its setup but costs about two cycles for the changed cells (the same trade on the
+  deeper layers doubled their cycles: their threshold contours move everywhere), so it is
+  not the default. Reaching 3 ms would need a hierarchy updated only in the window of the
+  changed cells and a convergence test limited to the robot's neighbourhood (the solver API
+  has no robot position); neither is built. pyamg's figures vary several-fold between runs on this machine,
   so the pyamg ratios are noisy.
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
