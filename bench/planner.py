@@ -391,6 +391,8 @@ def main() -> int:
     for q in qual:
         print(f"{q['map']:22s} {q['shape']:9s} share {q['share']:.4f} thesis {q['th_share']:.4f}"
               f"/{q['ths_share']:.4f} path/A* {q['ratio']:.3f}")
+    grow = [by[(m, 1000, "optimized")]["cold_ms"] / by[(m, 250, "optimized")]["cold_ms"]
+            for m in ("thesis room", "maze (lak103d)")]
     md = f"""# Planner benchmark
 
 Command: `{COMMAND}` (from the repository root, with the dev extras installed).
@@ -501,25 +503,32 @@ field after {THESIS_FIRST} iterations.
   run) reported 0.3-0.4 per cycle and 28-55 cycles per cold solve. The price is the setup:
   {parts[0]["setup_ms"]:.1f} / {parts[1]["setup_ms"]:.1f} ms per hierarchy at 250², about
   {parts[0]["setup_ms"] / parts[0]["cycle_ms"]:.0f} CG cycles' worth, once per layer (each layer
-  has its own mask). Smoothing kernels compute each row contiguously into a buffer and copy
-  it to its colour, which vectorizes (the stride-2 red-black loop ran at 1.7 ns per cell
-  update, this one at ~1 ns).
+  has its own mask; the product is taken in two vectorized 1-D passes). Smoothing kernels
+  compute each row contiguously into a buffer and copy it to its colour, which vectorizes
+  where a stride-2 update loop did not.
 - **Speed goals: see the goal table.** A cold solve at 250² is one large hierarchy and about
   a dozen cycles for the first layer, then one smaller hierarchy and a few cycles for each
   deep layer (the parts table gives the undisturbed cost of each piece; the solve-time table
-  is a single shared-machine run, see the load average above). **Warm ≤ 3 ms is not reached,
+  is a single shared-machine run, see the load average above). At 1000² (16× the cells)
+  the cold solves take {by[("thesis room", 1000, "optimized")]["cold_it"]} /
+  {by[("maze (lak103d)", 1000, "optimized")]["cold_it"]} iterations and
+  {grow[0]:.0f}× / {grow[1]:.0f}×
+  the 250² time: the cycle count grows little, the cost per cell does (8 MB per array no
+  longer fits the caches, so the kernels run at memory speed; not measured separately).
+  **Warm ≤ 3 ms is not reached,
   and cannot be under this solver's definition of converged**: a warm solve must pass the
   same per-cell relative test (1e-6 of each cell's own value) on every reachable cell, which
   is what keeps the navigation property on the whole map; one new obstacle changes the mask
   (new hierarchies: the cache keyed on the mask only helps an unchanged mask) and changes the
   values behind it by O(1) relatively, so each deep layer needs a few cycles again.
-  Preconditioning the first layer with the old map's hierarchy (`reuse=0.05`, note column)
-  saves its setup but costs about two cycles for the changed cells (the same trade on the
-  deeper layers doubled their cycles: their threshold contours move everywhere), so it is
-  not the default. Reaching 3 ms would need a hierarchy updated only in the window of the
-  changed cells and a convergence test limited to the robot's neighbourhood (the solver API
-  has no robot position); neither is built. pyamg's figures vary several-fold between runs on this machine,
-  so the pyamg ratios are noisy.
+  Preconditioning the first layer with the old map's hierarchy (`reuse=0.05`, note column,
+  to compare with the warm column) saves its setup but costs extra cycles for the changed
+  cells (the same trade on the deeper layers doubled their cycles in a trial: their
+  threshold contours move everywhere); the difference is of the order of the machine's
+  noise and goes either way, so it is not the default. Reaching 3 ms would need a hierarchy
+  updated only in the window of the changed cells and a convergence test limited to the
+  robot's neighbourhood (the solver API has no robot position); neither is built. pyamg's
+  figures vary several-fold between runs on this machine, so the pyamg ratios are noisy.
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
   and its relative test never passes; the SOR path therefore halves the distance of ω to 2
