@@ -1,0 +1,87 @@
+"""Supervisor behaviour a loaded robot PC needs: fair hang verdicts, one supervisor per
+robot id, agent configuration checked before start, and a stop that survives two signals."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import Robot, robot_running, shm_segments
+from pneurob.blackboard.config import Config
+from pneurob.supervisor.supervisor import Supervisor, process_state
+
+
+@pytest.fixture
+def sleeper():
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        yield proc
+    finally:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+def test_process_state_tells_stopped_from_sleeping(sleeper) -> None:
+    time.sleep(0.2)
+    assert process_state(sleeper.pid) in ("S", "R")
+    sleeper.send_signal(signal.SIGSTOP)
+    deadline = time.monotonic() + 5
+    while process_state(sleeper.pid) != "T" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert process_state(sleeper.pid) == "T"
+    assert process_state(2**22 + 12345) == ""  # no such process
+
+
+def test_hang_verdict_is_quick_for_stopped_and_patient_for_running(sleeper) -> None:
+    sup = Supervisor(Config())
+    time.sleep(0.2)
+    unresponsive = sup.config.supervisor.unresponsive_s
+    assert sup._hang_verdict(sleeper.pid, 0.7) is None  # running: maybe just starved
+    assert "no health reply" in sup._hang_verdict(sleeper.pid, unresponsive + 0.1)
+    sleeper.send_signal(signal.SIGSTOP)
+    time.sleep(0.2)
+    assert "stopped" in sup._hang_verdict(sleeper.pid, 0.7)
+
+
+def test_second_supervisor_with_the_same_robot_id_is_refused(tmp_path) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    with robot_running(tmp_path / "a") as first:
+        other = tmp_path / "b"
+        second = Robot(other)
+        second.robot_id = first.robot_id  # same id, another port
+        out = second.supervisor_cli("up", timeout=60)
+        assert out.returncode == 2
+        assert "already run by another supervisor" in out.stderr
+        assert "Traceback" not in out.stderr
+        # the first robot's segments were not touched
+        assert len(shm_segments(first.robot_id)) == 3
+        assert first.move("forward").outcome == "completed"
+
+
+def test_agent_configuration_is_checked_before_any_agent_starts(tmp_path) -> None:
+    r = Robot(tmp_path, {"sonar": {"pings_per_series": 0}},
+              agents={"supervisor": {"agents": {"sonar": {"enabled": True}}}})
+    out = r.supervisor_cli("up", timeout=60)
+    assert out.returncode == 2
+    lines = [line for line in out.stderr.strip().splitlines() if not line.startswith("{")]
+    assert len(lines) == 1 and "[sonar]" in lines[0] and "pings_per_series" in lines[0], lines
+    assert shm_segments(r.robot_id) == []
+
+
+def test_two_quick_signals_still_shut_down_cleanly(tmp_path) -> None:
+    r = Robot(tmp_path)
+    try:
+        r.start()
+        r.wait_running()
+        r.proc.send_signal(signal.SIGTERM)
+        r.proc.send_signal(signal.SIGTERM)
+        assert r.proc.wait(timeout=30) == 0
+        assert shm_segments(r.robot_id) == []
+    finally:
+        r.cleanup()
