@@ -9,8 +9,8 @@ import sys
 import time
 
 import pytest
-
 from conftest import Robot, robot_running, shm_segments
+
 from pneurob.blackboard.config import Config
 from pneurob.supervisor.supervisor import Supervisor, process_state
 
