@@ -55,7 +55,8 @@ class AgentRuntime:
             print(f"{name}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         self.name = name
-        setup_logging(name, self.config.log.dir or None, self.config.log.level)
+        setup_logging(name, self.config.log.dir or None, self.config.log.level,
+                      self.config.bus.robot_id)
         self.log = get_logger()
         self.clock = Clock(self.config.clock.time_scale)
         self.stop_event = threading.Event()

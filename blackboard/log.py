@@ -16,8 +16,9 @@ import structlog
 _configured = False
 
 
-def setup_logging(agent: str, log_dir: str | None = None, level: str = "info") -> None:
-    """Configure structlog once per process."""
+def setup_logging(agent: str, log_dir: str | None = None, level: str = "info",
+                  robot_id: str | None = None) -> None:
+    """Configure structlog once per process; every record names the agent, pid and robot."""
     global _configured
     numeric = logging.getLevelName(level.upper())
     if not isinstance(numeric, int):
@@ -47,7 +48,9 @@ def setup_logging(agent: str, log_dir: str | None = None, level: str = "info") -
     root = logging.getLogger()
     root.handlers = handlers
     root.setLevel(numeric)
-    identity = {"agent": agent, "pid": os.getpid()}
+    identity: dict[str, object] = {"agent": agent, "pid": os.getpid()}
+    if robot_id:
+        identity["robot"] = robot_id
 
     def add_identity(_logger: object, _method: str, event_dict: dict) -> dict:
         # Not contextvars alone: zenoh calls back on its own threads, whose context is empty,

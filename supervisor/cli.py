@@ -19,7 +19,7 @@ from pneurob.supervisor.supervisor import EscalationError, Supervisor, Superviso
 
 def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    setup_logging("supervisor", config.log.dir or None, config.log.level)
+    setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
     sup = Supervisor(config, args.config)
 
     def on_signal(signum: int, _frame: object) -> None:

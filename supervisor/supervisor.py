@@ -394,7 +394,7 @@ class Supervisor:
         if motion and motion.popen:
             terminate([motion.popen], self.config.supervisor.grace_s)
         terminate(motion_first, self.config.supervisor.grace_s)
-        if motion is not None:
+        if motion is not None and motion.popen is not None:  # nothing to make safe otherwise
             self._valves_safe()
         for p in popens:
             kill(p)
