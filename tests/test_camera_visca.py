@@ -120,8 +120,12 @@ def test_absolute_takes_time_at_low_speed():
     with ViscaEmulator() as emu, ViscaCamera(emu.url) as cam:
         cam.initialise()
         t0 = time.monotonic()
-        cam.absolute(0x84, 0, 0x06, 0x14)  # 15° at 20°/s
-        assert time.monotonic() - t0 == pytest.approx(0.75, abs=0.25)
+        cam.absolute(0x84, 0, 0x06, 0x14)  # 15° at 20°/s: 0.75 s of real head travel
+        took = time.monotonic() - t0
+        # the completion waited for the head to get there: never much under 0.75 s; the upper
+        # bound is generous (a loaded CI machine is slow, the head is not faster)
+        assert 0.5 <= took < 5.0
+        assert cam.position_units() == (0x84, 0)
 
 
 def test_drive_directions_and_stop(cam):

@@ -110,11 +110,14 @@ def test_clock_scales_every_duration() -> None:
     clock = Clock(20.0)
     assert clock.seconds(2.0) == pytest.approx(0.1)
     assert clock.seconds(0.01, minimum=0.05) == 0.05
+    fast = Clock(100.0)
     t0 = time.monotonic()
-    clock.sleep(1.0)  # 50 ms real
-    assert 0.04 <= time.monotonic() - t0 < 0.5
+    fast.sleep(10.0)  # 0.1 s real
+    # it slept the scaled time, far from the nominal 10 s; the upper bound is generous
+    # because a loaded CI machine oversleeps
+    assert 0.09 <= time.monotonic() - t0 < 5.0
     start = clock.now() - 0.1
-    assert clock.robot_elapsed(start) == pytest.approx(2.0, abs=0.5)
+    assert 2.0 <= clock.robot_elapsed(start) < 20.0  # 0.1 s real = 2 robot s at scale 20
     event = threading.Event()
     event.set()
     assert clock.wait(event, 100.0) is True
