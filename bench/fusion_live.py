@@ -34,15 +34,11 @@ import numpy as np
 
 from pneurob.blackboard.bus import decode
 from pneurob.blackboard.recording import read_messages
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.sim.scenario import load_scenario, raycast
 
 G = RobotGeometry()
 KEYS = ["sim/truth", "sonar/reading", "camera/reading", "fusion/estimate", "motion/result"]
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class Truth:
@@ -56,7 +52,7 @@ class Truth:
     @staticmethod
     def target(t) -> tuple[float, float]:
         dx, dy = t.ball.x - t.robot.x, t.ball.y - t.robot.y
-        return math.hypot(dx, dy), _wrap(math.atan2(dy, dx) - t.robot.theta)
+        return math.hypot(dx, dy), wrap_angle(math.atan2(dy, dx) - t.robot.theta)
 
     def nearest(self, t, circles: np.ndarray, segments: np.ndarray) -> float:
         """Nearest hit in the ±7° sonar cone, as a distance from the reference point."""
@@ -138,7 +134,7 @@ def analyse(path: str, scenario: str) -> dict:
             c = cases[name]
             if est.target.valid:
                 c["target_distance"].append(abs(est.target.distance - d_true))
-                c["target_angle"].append(abs(math.degrees(_wrap(est.target.angle - a_true))))
+                c["target_angle"].append(abs(math.degrees(wrap_angle(est.target.angle - a_true))))
             else:
                 c["target_missing"].append(1.0)
             if est.obstacle.valid:

@@ -9,8 +9,10 @@ as the thesis's prediction formulas assume (ch. 4, "Mathematical sensors").
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import msgspec
+import numpy as np
 
 
 class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -59,3 +61,21 @@ def equivalent_moves(move: str, outcome: str, forward_m: float, step_m: float) -
     if forward_m < 0 and step_m > 0:
         return ["backward"] * int(round(-forward_m / step_m))
     return []
+
+
+@overload
+def wrap_angle(a: float) -> float: ...
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
+def wrap_angle(a):
+    """An angle (radians) wrapped to [-pi, pi); a numpy array is wrapped element-wise.
+
+    One convention for the whole stack, so a bearing straight behind is always -pi. A float
+    already in range comes back unchanged (no rounding through the modulo).
+    """
+    if isinstance(a, np.ndarray):
+        return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
+    if -math.pi <= a < math.pi:
+        return a
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return w - 2.0 * math.pi if w >= math.pi else w  # -tiny % 2pi can round up to 2pi

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.sim.scenario import Scenario
 
 BGR = tuple[int, int, int]
@@ -154,7 +154,7 @@ class CameraRenderer:
         tan_el = Z / hn
         az = np.arctan2(Y, X)
         # azimuth relative to yaw keeps the bins contiguous across ±π
-        rel = np.mod(az - yaw + math.pi, 2 * math.pi) - math.pi
+        rel = wrap_angle(az - yaw)
         lo = float(rel.min())
         nb = int((float(rel.max()) - lo) / self.bin) + 2
         bins = np.minimum(((rel - lo) / self.bin).astype(np.int32), nb - 1)

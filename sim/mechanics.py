@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.sim.scenario import Scenario
 
 
@@ -100,7 +100,7 @@ class Mechanics:
                     if what not in self.contacts:
                         self.contacts.append(what)
                 else:
-                    st.x, st.y, st.theta = nx, ny, _wrap(nth)
+                    st.x, st.y, st.theta = nx, ny, wrap_angle(nth)
                     st.stroke = target
         touching, _ = self.contact(st.x, st.y, st.theta)
         if not touching:
@@ -119,8 +119,5 @@ class Mechanics:
         c, s = math.cos(st.theta), math.sin(st.theta)
         nx, ny = st.x + c * along - s * across, st.y + s * along + c * across
         if not self.contact(nx, ny, st.theta + dth)[0]:
-            st.x, st.y, st.theta = nx, ny, _wrap(st.theta + dth)
+            st.x, st.y, st.theta = nx, ny, wrap_angle(st.theta + dth)
 
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi

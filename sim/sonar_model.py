@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 
 from .scenario import Scenario, raycast
 
@@ -233,7 +233,7 @@ class SonarWorld:
             if r < 1e-6:
                 continue
             ang = math.atan2(fy - sy, fx - sx)
-            phi = _wrap(ang - th)
+            phi = wrap_angle(ang - th)
             d = float(self.directivity(phi))
             if d <= 0:
                 continue
@@ -249,7 +249,7 @@ class SonarWorld:
             if rho <= a:
                 continue
             ang = math.atan2(cy - sy, cx - sx)
-            phi = _wrap(ang - th)
+            phi = wrap_angle(ang - th)
             d = float(self.directivity(phi))
             if d <= 0 or not self._clear(sx, sy, ang, rho - a, with_ball=True):
                 continue
@@ -346,6 +346,3 @@ class SonarWorld:
             return None
         return max(0.0, result + p.module_delay_s + rng.normal(0.0, p.timing_noise_s))
 
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi

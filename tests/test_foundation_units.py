@@ -403,3 +403,22 @@ def test_bad_scenarios(data, match) -> None:
 def test_unknown_scenario_name() -> None:
     with pytest.raises(ScenarioError, match="unknown scenario 'atlantis'"):
         load_scenario("atlantis")
+
+
+# --- angle wrapping -------------------------------------------------------------------------
+
+
+def test_wrap_angle_is_half_open_and_keeps_in_range_values() -> None:
+    from pneurob.blackboard.robot import wrap_angle
+
+    assert wrap_angle(math.pi) == pytest.approx(-math.pi)  # [-π, π): behind is -π
+    assert wrap_angle(-math.pi) == -math.pi
+    assert wrap_angle(0.3) == 0.3  # exact, no round trip through the modulo
+    assert wrap_angle(2 * math.pi + 0.3) == pytest.approx(0.3)
+    assert wrap_angle(-7 * math.pi / 2) == pytest.approx(math.pi / 2)
+    assert -math.pi <= wrap_angle(-math.pi - 4e-16) < math.pi  # -tiny % 2π rounds up to 2π
+    a = np.array([-3 * math.pi, -math.pi, 0.0, math.pi, 5.0])
+    w = wrap_angle(a)
+    assert isinstance(w, np.ndarray) and ((w >= -math.pi) & (w < math.pi)).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)

@@ -64,7 +64,7 @@ def test_forward_then_backward_is_identity():
 def test_turns_wrap_behind_the_robot():
     d, a = predict_move(1.0, math.radians(175), "right")
     assert a == pytest.approx(math.radians(-169))
-    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi)  # [-π, π): behind is -π
 
 
 def test_unknown_move():

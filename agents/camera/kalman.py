@@ -11,9 +11,7 @@ import math
 
 import numpy as np
 
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+from pneurob.blackboard.robot import wrap_angle
 
 
 class AxisKalman:
@@ -47,13 +45,13 @@ class AxisKalman:
             return
         y = z - self.x[0]
         if circular:
-            y = wrap(y)
+            y = wrap_angle(y)
         S = self.P[0, 0] + self.r ** 2
         K = self.P[:, 0] / S
         self.x = self.x + K * y
         self.P = self.P - np.outer(K, self.P[0, :])
         if circular:
-            self.x[0] = wrap(self.x[0])
+            self.x[0] = wrap_angle(self.x[0])
 
     @property
     def angle(self) -> float:
@@ -87,7 +85,7 @@ class BearingKalman:
         self.az.predict(dt, -robot_turn)  # the robot turns left: the target moves right
         self.el.predict(dt)
         if self.az.initialised:
-            self.az.x[0] = wrap(self.az.x[0])
+            self.az.x[0] = wrap_angle(self.az.x[0])
 
     def update(self, az: float, el: float) -> None:
         self.az.update(az, circular=True)

@@ -19,13 +19,13 @@ import cv2
 import numpy as np
 import tomli_w
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading, CameraState
 
 from .config import CameraConfig
 from .controller import PIAxis
 from .hue import HueModel
-from .kalman import BearingKalman, wrap
+from .kalman import BearingKalman
 from .units import PAN_MAX_RAD_S, TILT_MAX_RAD_S
 
 
@@ -403,7 +403,7 @@ class HueTracker:
             reading = AbstractReading(
                 stamp=now, source="camera", valid=True, status="ok", distance=dist,
                 sigma_distance=sig_d,
-                angle=wrap(az), sigma_angle=sig_a)
+                angle=wrap_angle(az), sigma_angle=sig_a)
             state = CameraState(stamp=now, state="tracking", pan=pan, tilt=tilt,
                                 detail="partial view" if det.partial else "")
         else:
@@ -426,7 +426,7 @@ class HueTracker:
             # is the filtered bearing now (no lead: a robot turn lasts only a few frames, so
             # extrapolating its rate over a whole long period overshoots when it stops).
             return 0.0, 0.0, target_p, target_t
-        pr = self.pan_pi.step(wrap(target_p - pan), self.kf.az.rate, dt)
+        pr = self.pan_pi.step(wrap_angle(target_p - pan), self.kf.az.rate, dt)
         tr = self.tilt_pi.step(target_t - tilt, self.kf.el.rate, dt)
         return pr, tr, None, None
 

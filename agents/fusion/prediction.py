@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading
 
 SOURCE_TARGET = "predicted_target"
@@ -23,14 +23,6 @@ SOURCE_OBSTACLE = "predicted_obstacle"
 
 class PredictionError(ValueError):
     """A move or an object state the prediction cannot use."""
-
-
-def wrap_angle(a: float) -> float:
-    """Angle in (-π, π]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
 
 
 def displace(

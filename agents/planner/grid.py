@@ -36,6 +36,8 @@ import math
 import cv2
 import numpy as np
 
+from pneurob.blackboard.robot import wrap_angle
+
 STATE_FIELDS: tuple[str, ...] = (
     "robot_x",  # m, odometry frame
     "robot_y",
@@ -204,7 +206,7 @@ class Grid:
         if not all(math.isfinite(v) for v in (x, y, th)):
             raise GridError(f"pose must be finite, got {value!r}")
         self.state[0], self.state[1] = x, y
-        self.state[2] = math.atan2(math.sin(th), math.cos(th))
+        self.state[2] = wrap_angle(th)
 
     def to_cell(self, x: float, y: float) -> tuple[float, float]:
         """Continuous (row, col) coordinates of a point; cell centres at k + 0.5."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 
 _INVERSE = {"forward": "backward", "backward": "forward", "left": "right", "right": "left"}
 Pose = tuple[float, float, float]
@@ -50,7 +50,7 @@ def apply_move(pose: Pose, move: str, geometry: RobotGeometry) -> Pose:
     x, y, th = pose
     x += fwd * math.cos(th) - left * math.sin(th)
     y += fwd * math.sin(th) + left * math.cos(th)
-    th = math.atan2(math.sin(th + dth), math.cos(th + dth))
+    th = wrap_angle(th + dth)
     return x, y, th
 
 
