@@ -125,6 +125,16 @@ def test_bad_config_values():
         msgspec.convert({"no_such_field": 1}, FusionConfig)
 
 
+def test_wrong_aggregation_is_refused_when_the_configuration_loads():
+    from pneurob.blackboard.config import ConfigError, config_from_dict
+
+    with pytest.raises(msgspec.ValidationError, match="aggregation"):
+        msgspec.convert({"aggregation": "mean"}, FusionConfig)
+    with pytest.raises(ConfigError, match="aggregation"):
+        config_from_dict({"fusion": {"aggregation": "mean"}})
+    assert config_from_dict({"fusion": {"aggregation": "max"}}).fusion.aggregation == "max"
+
+
 def _rule_copy(tmp_path: Path, name: str, old: str, new: str) -> Path:
     (tmp_path / "terms.toml").write_text((RULES_DIR / "terms.toml").read_text())
     p = tmp_path / f"{name}.toml"

@@ -2,7 +2,34 @@
 
 from __future__ import annotations
 
+import math
+
 import msgspec
+
+# Fields that must be finite and > 0 (durations, rates, limits, sizes, noise levels).
+_POSITIVE = (
+    "ack_timeout_s", "completion_timeout_s", "inquiry_timeout_s", "reconnect_interval_s",
+    "pan_limit_deg", "tilt_limit_deg", "pan_max_speed_dps", "tilt_max_speed_dps",
+    "ball_diameter_m", "sigma_distance_floor_m", "sigma_angle_floor_deg", "hue_halfwidth_min",
+    "hue_sigma_k", "max_area_frac", "min_range_m", "window_scale", "kalman_q_dps2",
+    "kalman_r_deg", "rate_control_max_period_s", "kalman_max_dt_s", "frame_publish_hz",
+    "loop_hz",
+)
+# Fields that must be finite and >= 0 (0 means "derive" or "off").
+_NON_NEGATIVE = (
+    "focal_px", "distance_a", "sigma_distance_rel", "sigma_width_px", "hue_max_shift",
+    "pi_kp", "pi_ki", "pi_deadband_deg", "velocity_feedforward",
+)
+# Integer counts and sizes that must be >= 1.
+_AT_LEAST_ONE = (
+    "baudrate", "image_width", "image_height", "blur_ksize", "morph_ksize", "median_ksize",
+    "min_area_px", "training_frames", "lock_frames", "lost_frames", "search_dwell_frames",
+)
+_FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial")  # in [0, 1]
+
+
+class CameraConfigError(ValueError):
+    """A [camera] value the agent cannot run with; the message names the key."""
 
 
 class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -125,3 +152,55 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         if self.focal_px > 0:
             return self.focal_px
         return (self.image_width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
+
+    def validate(self) -> CameraConfig:
+        """Check the values msgspec's types cannot (ranges, finiteness); return self."""
+        def bad(key: str, why: str) -> CameraConfigError:
+            return CameraConfigError(f"[camera].{key}: {why}, got {getattr(self, key)!r}")
+
+        floats = [k for k in self.__struct_fields__ if isinstance(getattr(self, k), float)]
+        for key in floats:
+            if not math.isfinite(getattr(self, key)):
+                raise bad(key, "must be a finite number")
+        for key in _POSITIVE:
+            if getattr(self, key) <= 0:
+                raise bad(key, "must be > 0")
+        for key in _NON_NEGATIVE:
+            if getattr(self, key) < 0:
+                raise bad(key, "must be >= 0")
+        for key in _AT_LEAST_ONE:
+            if getattr(self, key) < 1:
+                raise bad(key, "must be >= 1")
+        for key in _FRACTIONS:
+            if not 0 <= getattr(self, key) <= 1:
+                raise bad(key, "must be within [0, 1]")
+        if not 0 < self.hfov_deg < 180:
+            raise bad("hfov_deg", "must be within (0, 180) degrees")
+        if not 1 <= self.address <= 7:
+            raise bad("address", "a VISCA camera address is 1..7")
+        for key, top in (("pan_speed_max", 0x18), ("tilt_speed_max", 0x14),
+                         ("search_speed", 0x18)):
+            if not 1 <= getattr(self, key) <= top:
+                raise bad(key, f"a VISCA speed code is 1..{top:#04x}")
+        if self.median_ksize > 1 and self.median_ksize % 2 == 0:
+            raise bad("median_ksize", "a median filter needs an odd size")
+        if not self.hue_halfwidth_min <= self.hue_halfwidth <= self.hue_halfwidth_max:
+            raise bad("hue_halfwidth", "must lie within [hue_halfwidth_min, hue_halfwidth_max]")
+        if self.hue_halfwidth_max >= 90:
+            raise bad("hue_halfwidth_max", "must be < 90 (OpenCV hue is 0..179)")
+        if not 0 <= self.hue_center < 180:
+            raise bad("hue_center", "must be within [0, 180) (OpenCV hue)")
+        for key in ("sat_min", "val_min"):
+            if not 0 <= getattr(self, key) <= 255:
+                raise bad(key, "must be within 0..255")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise bad("jpeg_quality", "must be within 0..100")
+        if self.window_margin_px < 0:
+            raise bad("window_margin_px", "must be >= 0")
+        if not self.search_pan_deg:
+            raise bad("search_pan_deg", "must list at least one pan position")
+        if any(not math.isfinite(p) or abs(p) > self.pan_limit_deg for p in self.search_pan_deg):
+            raise bad("search_pan_deg", "every position must be finite and within ±pan_limit_deg")
+        if abs(self.search_tilt_deg) > self.tilt_limit_deg:
+            raise bad("search_tilt_deg", "must be within ±tilt_limit_deg")
+        return self

@@ -15,6 +15,7 @@ import time
 
 import msgspec
 
+from pneurob.agents.camera.config import CameraConfigError
 from pneurob.agents.camera.loop import CameraRig
 from pneurob.agents.camera.visca import ViscaError
 from pneurob.agents.sonar.process import TruePose
@@ -44,6 +45,11 @@ class TurnAccumulator:
 def body(rt: AgentRuntime) -> None:
     cfg = rt.config
     camera_cfg = cfg.camera
+    try:
+        camera_cfg.validate()
+    except CameraConfigError as exc:
+        print(f"camera: {exc}", file=sys.stderr)
+        raise SystemExit(4) from None
     scale = rt.clock.time_scale
 
     def now() -> float:  # nominal robot seconds: the emulated head moves on robot time

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 
@@ -22,8 +23,9 @@ class FusionConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     obstacle_distance_rules: str = ""
     obstacle_angle_rules: str = ""
     # "sum" is the thesis's deliberate deviation (ch. 5 "Implementation", Fig. 52); "max" is
-    # classical Max-Min. Overrides the rule files' own setting when not empty.
-    aggregation: str = "sum"
+    # classical Max-Min. Overrides the rule files' own setting; any other value is refused
+    # when the configuration loads.
+    aggregation: Literal["sum", "max"] = "sum"
     # Points on each output (weight) universe for aggregation and COG; the thesis has a
     # K_Precision parameter (ch. 5 "Programming issues") without a value. 201 → 0.005 steps.
     resolution: int = 201
