@@ -52,9 +52,6 @@ class SimDigitalIO:
         self.events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
         self.head[0] = head + 1  # published last: a reader never sees a half-written event
 
-    def read_valves(self) -> tuple[bool, ...]:
-        return tuple(bool(v) for v in self.lines[0:4])
-
     def read_bumper(self) -> bool:
         return bool(self.lines[BUMPER_LINE])
 

@@ -56,10 +56,6 @@ class Membership:
         """Interval outside which the function is 0 (may be infinite)."""
         return (-math.inf, math.inf)
 
-    def plot_points(self, lo: float, hi: float, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
-        x = np.linspace(lo, hi, n)
-        return x, self(x)
-
 
 @dataclass(frozen=True)
 class Trapezoid(Membership):
