@@ -110,11 +110,14 @@ def test_clock_scales_every_duration() -> None:
     clock = Clock(20.0)
     assert clock.seconds(2.0) == pytest.approx(0.1)
     assert clock.seconds(0.01, minimum=0.05) == 0.05
+    fast = Clock(100.0)
     t0 = time.monotonic()
-    clock.sleep(1.0)  # 50 ms real
-    assert 0.04 <= time.monotonic() - t0 < 0.5
+    fast.sleep(10.0)  # 0.1 s real
+    # it slept the scaled time, far from the nominal 10 s; the upper bound is generous
+    # because a loaded CI machine oversleeps
+    assert 0.09 <= time.monotonic() - t0 < 5.0
     start = clock.now() - 0.1
-    assert clock.robot_elapsed(start) == pytest.approx(2.0, abs=0.5)
+    assert 2.0 <= clock.robot_elapsed(start) < 20.0  # 0.1 s real = 2 robot s at scale 20
     event = threading.Event()
     event.set()
     assert clock.wait(event, 100.0) is True
@@ -400,3 +403,22 @@ def test_bad_scenarios(data, match) -> None:
 def test_unknown_scenario_name() -> None:
     with pytest.raises(ScenarioError, match="unknown scenario 'atlantis'"):
         load_scenario("atlantis")
+
+
+# --- angle wrapping -------------------------------------------------------------------------
+
+
+def test_wrap_angle_is_half_open_and_keeps_in_range_values() -> None:
+    from pneurob.blackboard.robot import wrap_angle
+
+    assert wrap_angle(math.pi) == pytest.approx(-math.pi)  # [-π, π): behind is -π
+    assert wrap_angle(-math.pi) == -math.pi
+    assert wrap_angle(0.3) == 0.3  # exact, no round trip through the modulo
+    assert wrap_angle(2 * math.pi + 0.3) == pytest.approx(0.3)
+    assert wrap_angle(-7 * math.pi / 2) == pytest.approx(math.pi / 2)
+    assert -math.pi <= wrap_angle(-math.pi - 4e-16) < math.pi  # -tiny % 2π rounds up to 2π
+    a = np.array([-3 * math.pi, -math.pi, 0.0, math.pi, 5.0])
+    w = wrap_angle(a)
+    assert isinstance(w, np.ndarray) and ((w >= -math.pi) & (w < math.pi)).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
