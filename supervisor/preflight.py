@@ -1,7 +1,7 @@
 """Check each agent's configuration before any process starts.
 
-A value an agent would refuse at start-up (a sonar series of zero pings, a fusion rule file
-with an unknown term, a camera with a negative field of view) would otherwise show only as
+A value an agent would refuse at start-up (a fusion rule file with an unknown term, say)
+would otherwise show only as
 "agent exited with code 4" and a line in its stderr file. Here it becomes the one-line
 error of ``pneurob-supervisor up``, naming the key.
 """
@@ -13,11 +13,8 @@ from pneurob.blackboard.config import Config
 
 def preflight(config: Config, agents: set[str]) -> str | None:
     """The first configuration problem of an enabled agent, or None."""
-    checks = {
-        "sonar": lambda: config.sonar.validate(),
-        "camera": lambda: getattr(config.camera, "validate", lambda: None)(),
-        "fusion": lambda: _fusion(config),
-    }
+    # sonar and camera ranges are already checked when the configuration loads
+    checks = {"fusion": lambda: _fusion(config)}
     for name, check in checks.items():
         if name not in agents:
             continue

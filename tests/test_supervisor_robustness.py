@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 
 import pytest
 from conftest import Robot, robot_running, shm_segments
@@ -64,13 +65,22 @@ def test_second_supervisor_with_the_same_robot_id_is_refused(tmp_path) -> None:
         assert first.move("forward").outcome == "completed"
 
 
-def test_agent_configuration_is_checked_before_any_agent_starts(tmp_path) -> None:
-    r = Robot(tmp_path, {"sonar": {"pings_per_series": 0}},
-              agents={"supervisor": {"agents": {"sonar": {"enabled": True}}}})
+@pytest.mark.parametrize("overlay, names", [
+    ({"sonar": {"pings_per_series": 0}}, ("[sonar]", "pings_per_series")),
+    ({"camera": {"hfov_deg": -5.0}}, ("[camera]", "hfov_deg")),
+    ({"fusion": {"target_distance_rules": "/nonexistent/rules.toml"}}, ("[fusion]", "rules")),
+])
+def test_agent_configuration_is_checked_before_any_agent_starts(tmp_path, overlay, names) -> None:
+    import tomli_w
+
+    r = Robot(tmp_path, agents={"supervisor": {"agents": {}}})  # the shipped agent set
+    data = tomllib.loads(r.config_path.read_text())
+    data.update(overlay)
+    r.config_path.write_text(tomli_w.dumps(data))  # written after Robot() loaded it
     out = r.supervisor_cli("up", timeout=60)
     assert out.returncode == 2
     lines = [line for line in out.stderr.strip().splitlines() if not line.startswith("{")]
-    assert len(lines) == 1 and "[sonar]" in lines[0] and "pings_per_series" in lines[0], lines
+    assert len(lines) == 1 and all(n in lines[0] for n in names), lines
     assert shm_segments(r.robot_id) == []
 
 
