@@ -194,3 +194,18 @@ def test_camera_keeps_the_ball_once_locked(run: Run) -> None:
     after = readings[first:]
     share = sum(m.valid for m in after) / len(after)
     assert share > 0.8, f"the ball was in view in only {share:.0%} of readings after the lock"
+
+
+def test_sonar_measure_reads_the_running_robot(run: Run) -> None:
+    import json
+    import subprocess
+    import sys
+
+    r = run.robot
+    out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "sonar", "measure", "--json",
+                          "--robot-id", r.robot_id, "--port", str(r.port), "--wait", "20"],
+                         capture_output=True, text=True, timeout=60)
+    assert "no robot running" not in out.stderr, out.stderr
+    reading = json.loads(out.stdout)
+    assert reading["source"] == "sonar" and "valid" in reading
+    assert out.returncode == (0 if reading["valid"] else 1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import queue
 import sys
 import time
 from pathlib import Path
@@ -17,6 +18,7 @@ from pathlib import Path
 import msgspec
 
 from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import SonarReading
 
 from .calibrate import DEFAULT_DISTANCES, collect_pairs, fit_calibration, write_calibration
 from .config import SonarConfig, load_config
@@ -47,6 +49,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     measure.add_argument("--json", action="store_true", help="print the reading as JSON")
     _common(measure)
     measure.add_argument("--scenario", default="empty", help="simulated scenario (name or path)")
+    measure.add_argument("--robot-id", help="read the sonar agent of this running robot")
+    measure.add_argument("--port", type=int, help="the running robot's supervisor port")
+    measure.add_argument("--wait", type=float, default=30.0,
+                         help="seconds to wait for the running sonar agent's reading")
+    measure.add_argument("--standalone", action="store_true",
+                         help="never ask a running robot: measure in the simulated room alone")
     measure.set_defaults(func=cmd_measure)
 
     calibrate = sub.add_parser("calibrate", help="fit speed-of-sound factor and correction")
@@ -82,7 +90,53 @@ def _clock(args: argparse.Namespace, config: SonarConfig):
     return time.monotonic, time.sleep
 
 
+def _reading_from_robot(args: argparse.Namespace) -> SonarReading | None:
+    """The next reading of a running robot's sonar agent, or None when none is running."""
+    from pneurob.blackboard.config import load_config as load_robot_config
+    from pneurob.cli.client import NoSupervisorError, connect
+
+    robot = load_robot_config(args.config if args.config.exists() else None,
+                              robot_id=args.robot_id, port=args.port)
+    try:
+        bus = connect(robot, timeout_s=1.0)
+    except NoSupervisorError:
+        return None
+    readings: queue.Queue[SonarReading] = queue.Queue()
+    try:
+        if "sonar" not in bus.alive_agents(timeout=1.0):
+            return None
+        bus.subscribe("sonar/reading", readings.put)
+        try:
+            return readings.get(timeout=args.wait)
+        except queue.Empty:
+            raise SonarError(f"the sonar agent published no reading in {args.wait:g} s") from None
+    finally:
+        bus.close()
+
+
+def _print_reading(reading: SonarReading, as_json: bool, error: str = "") -> int:
+    if as_json:
+        print(msgspec.json.encode(reading).decode())
+    elif reading.valid:
+        print(f"distance {reading.distance:.3f} m (sigma {reading.sigma_distance:.3f}), "
+              f"angle {math.degrees(reading.angle):+.1f} deg "
+              f"(sigma {math.degrees(reading.sigma_angle):.1f}), {reading.pings_used} pings"
+              + (", different objects" if reading.different_objects else ""))
+    else:
+        print(f"no reading: {reading.status}" + (f" ({error})" if error else ""))
+    return 0 if reading.valid else 1
+
+
 def cmd_measure(args: argparse.Namespace) -> int:
+    if not args.standalone:
+        try:
+            reading = _reading_from_robot(args)
+        except (SonarError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if reading is not None:
+            return _print_reading(reading, args.json)
+        print("no robot running: measuring in the simulated room alone", file=sys.stderr)
     try:
         config = _config(args)
         now, sleep = _clock(args, config)
@@ -101,17 +155,7 @@ def cmd_measure(args: argparse.Namespace) -> int:
         result = SonarProcedure.from_daq(config, daq, now=now, sleep=sleep).measure()
     finally:
         daq.close()
-    reading = result.reading
-    if args.json:
-        print(msgspec.json.encode(reading).decode())
-    elif reading.valid:
-        print(f"distance {reading.distance:.3f} m (sigma {reading.sigma_distance:.3f}), "
-              f"angle {math.degrees(reading.angle):+.1f} deg "
-              f"(sigma {math.degrees(reading.sigma_angle):.1f}), {reading.pings_used} pings"
-              + (", different objects" if reading.different_objects else ""))
-    else:
-        print(f"no reading: {reading.status}" + (f" ({result.error})" if result.error else ""))
-    return 0 if reading.valid else 1
+    return _print_reading(result.reading, args.json, result.error)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
