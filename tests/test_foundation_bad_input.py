@@ -31,7 +31,8 @@ BAD_PAYLOADS = [
     encode(MoveCommand(seq=1, move="forward")),
     encode(SupervisorCommand(command="down"))[:-3],  # truncated
 ]
-MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "planner/move", "operator/move"]
+MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "supervisor/command", "planner/move",
+               "operator/move"]  # motion hears e-stop requests directly (its fast path)
 SUPERVISOR_KEYS = ["supervisor/command", "world/health", "motion/health"]
 
 
@@ -61,7 +62,7 @@ def test_bad_payloads_on_every_subscribed_key_are_counted_and_logged(robot: Robo
     health = robot.feed("motion/health")
     rejected_before = health.latest().rejected
     expected = {}
-    for key in MOTION_KEYS + SUPERVISOR_KEYS:
+    for key in dict.fromkeys(MOTION_KEYS + SUPERVISOR_KEYS):  # each key once
         bad = [p for p in BAD_PAYLOADS if not is_valid_for(key, p)]
         assert len(bad) >= len(BAD_PAYLOADS) - 1
         expected[key] = len(bad)

@@ -194,6 +194,7 @@ def agent_with(dio: FakeDIO, rt: FakeRuntime) -> MotionAgent:
     agent = MotionAgent.__new__(MotionAgent)
     agent.rt, agent.config = rt, rt.config.motion
     agent.estop, agent.estop_reason = False, ""
+    agent.estop_seq, agent.requested_estop = -1, None
     import queue
 
     agent.commands = queue.Queue(maxsize=agent.config.max_queue)
@@ -350,3 +351,25 @@ def test_valves_without_lifted_feet_do_not_move_the_robot() -> None:
     mech = mechanics(room())
     run_sequence(mech, [((False, True, False, False), 1.2), ((False, False, True, True), 1.2)])
     assert (mech.state.x, mech.state.y, mech.state.theta) == (1.0, 2.0, 0.0)
+
+
+def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
+    """The fast path: an e-stop command closes the valves at once; only a newer latch state
+    from the supervisor can lift it, not a stale periodic 'released'."""
+    from pneurob.blackboard.schemas import EStop, SupervisorCommand
+
+    rt, dio = FakeRuntime(), FakeDIO()
+    agent = agent_with(dio, rt)
+    agent.on_estop(EStop(engaged=False, seq=4))
+    dio.write_valves([True, True, False, False])
+    agent.on_command(SupervisorCommand(command="estop"))
+    assert dio.last == [False, False, False, False]
+    assert agent.refusal() and "e-stop" in agent.refusal()
+    agent.on_estop(EStop(engaged=False, seq=4))  # periodic state sent before the request
+    assert agent.estopped()
+    agent.on_estop(EStop(engaged=True, seq=5, reason="operator e-stop"))  # latched
+    assert agent.estopped() and agent.requested_estop is None
+    agent.on_estop(EStop(engaged=False, seq=6))  # released by the supervisor
+    assert not agent.estopped()
+    agent.on_command(SupervisorCommand(command="release"))  # a release request alone does nothing
+    assert not agent.estopped()

@@ -14,7 +14,7 @@ import time
 from pneurob.agents.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult
+from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult, SupervisorCommand
 
 
 class MotionAgent:
@@ -22,6 +22,8 @@ class MotionAgent:
         self.rt = rt
         self.config = rt.config.motion
         self.estop = False
+        self.estop_seq = -1
+        self.requested_estop: int | None = None
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
         self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id)
@@ -34,10 +36,26 @@ class MotionAgent:
     # --- inputs --------------------------------------------------------------------------
 
     def on_estop(self, message: EStop) -> None:
+        if self.requested_estop is not None and message.seq > self.requested_estop:
+            self.requested_estop = None  # the supervisor has latched (or judged) the request
+        self.estop_seq = message.seq
         self.estop = message.engaged
         self.estop_reason = message.reason
         if message.engaged:
             self.executor.safe()
+
+    def on_command(self, command: SupervisorCommand) -> None:
+        """E-stop fast path: obey an e-stop request at once, before the supervisor latches it.
+
+        The request holds until the supervisor publishes an e-stop state newer than the one
+        seen when it arrived; only the supervisor's latch can release it.
+        """
+        if command.command == "estop":
+            self.requested_estop = self.estop_seq
+            self.executor.safe()
+
+    def estopped(self) -> bool:
+        return self.estop or self.rt.estop or self.requested_estop is not None
 
     def on_move(self, command: MoveCommand) -> None:
         reason = self.refusal()
@@ -55,7 +73,7 @@ class MotionAgent:
         return self.rt.heartbeat_age() > self.config.deadman_s
 
     def refusal(self) -> str | None:
-        if self.estop or self.rt.estop:
+        if self.estopped():
             return "e-stop engaged: release it first (pneurob-supervisor release)"
         if self.deadman():
             return "no supervisor heartbeat (dead-man): is the supervisor running?"
@@ -67,7 +85,7 @@ class MotionAgent:
         self.rt.beat()
         if self.rt.stopping:
             return "shutdown"
-        if self.estop or self.rt.estop:
+        if self.estopped():
             return "e-stop"
         if self.deadman():
             return "dead-man: supervisor heartbeat lost"
@@ -100,7 +118,7 @@ class MotionAgent:
     # --- loop ----------------------------------------------------------------------------
 
     def idle_state(self) -> str:
-        if self.estop or self.rt.estop:
+        if self.estopped():
             return "estop"
         if self.deadman():
             return "deadman"
@@ -110,6 +128,7 @@ class MotionAgent:
         rt = self.rt
         self.executor.safe()
         rt.subscribe("supervisor/estop", self.on_estop)
+        rt.subscribe("supervisor/command", self.on_command)
         rt.subscribe("planner/move", self.on_move)
         rt.subscribe("operator/move", self.on_move)
         rt.ready()
