@@ -118,8 +118,11 @@ def test_unknown_key_and_raw_echo_of_invalid_payloads(robot: Robot) -> None:
          "--json", "--timeout", "10", *robot.args()],
         cwd=robot.dir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)  # let echo subscribe
-        robot.bus.put_raw("operator/move", b'{"seq": 1, "move": "jump"}')
+        # keep publishing until echo, however slow to start, has subscribed and printed
+        deadline = time.monotonic() + 15
+        while proc.poll() is None and time.monotonic() < deadline:
+            robot.bus.put_raw("operator/move", b'{"seq": 1, "move": "jump"}')
+            time.sleep(0.2)
         out, err = proc.communicate(timeout=15)
     finally:
         if proc.poll() is None:

@@ -98,7 +98,7 @@ def test_echo_and_keys(robot: Robot) -> None:
         truth = json.loads(line)
         assert {"x", "y", "theta"} <= set(truth["robot"])
         assert all(isinstance(truth["robot"][k], float) for k in ("x", "y", "theta"))
-    keys = robot.pneurob_cli("keys", "--listen", "0.5")
+    keys = robot.pneurob_cli("keys", "--listen", "1.5")
     assert keys.returncode == 0, keys.stderr
     assert "motion" in keys.stdout and "world" in keys.stdout and "supervisor" in keys.stdout
     for key in ("sim/truth", "supervisor/heartbeat", "motion/health", "world/health"):
