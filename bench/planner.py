@@ -248,6 +248,90 @@ def mg_parts(name: str, blocked, goal) -> dict:
                 cycle_ms=ms / max(it, 1), cycles=it, factor=(res / r0) ** (1.0 / max(it, 1)))
 
 
+# --- warm re-solve limited to a window around the robot (measured, not used) ------------------
+
+FOCUS_AHEAD = (25, 40, 60)  # cells along the descent path where the new obstacle lands
+FOCUS_MARGINS = (30, 60)  # window margin (cells) around the focus and the new obstacle
+
+
+def _disc(shape, c, r: float) -> np.ndarray:
+    yy, xx = np.ogrid[: shape[0], : shape[1]]
+    return (yy - c[0]) ** 2 + (xx - c[1]) ** 2 <= r * r
+
+
+def window_resolve(phi, blocked, goal, cells: np.ndarray, margin: int) -> tuple[int, float]:
+    """Re-solve only the bounding box of ``cells`` plus ``margin``, the old field outside
+    held as Dirichlet data (multigrid-CG, the box rescaled by a power of two so that its
+    data are O(1)). Returns (CG cycles, ms), hierarchy setup of the box included."""
+    from pneurob.agents.planner.multigrid import pcg
+
+    t0 = time.perf_counter()
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    g = goal & ~b
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    free = reach & ~g
+    phi[~reach] = 0.0
+    phi[g] = 1.0
+    H, W = phi.shape
+    sl = (slice(max(0, cells[:, 0].min() - margin), min(H, cells[:, 0].max() + margin + 1)),
+          slice(max(0, cells[:, 1].min() - margin), min(W, cells[:, 1].max() + margin + 1)))
+    sub = free[sl].copy()
+    sub[0, :] = sub[-1, :] = sub[:, 0] = sub[:, -1] = False
+    sub = np.ascontiguousarray(sub)
+    work = phi[sl].copy()
+    top = float(work[~sub].max()) if (~sub).any() else 1.0
+    scale = 2.0 ** round(-math.log2(max(top, 1e-300)))
+    work *= scale
+    it, _ = pcg(work, sub, 1e-13, 60)
+    phi[sl][sub] = work[sub] / scale
+    return it, (time.perf_counter() - t0) * 1e3
+
+
+def _choice(value, blocked, cell, heading: float, res: float):
+    """The planner's move choice (PlannerConfig's candidate sequences) at a cell."""
+    from pneurob.agents.planner.config import PlannerConfig
+    from pneurob.agents.planner.moves import MoveEvaluator, candidate_sequences
+    from pneurob.blackboard.robot import RobotGeometry
+
+    cfg = PlannerConfig()
+    ev = MoveEvaluator(blocked, lambda x, y: (y / res, x / res), value, res, RobotGeometry())
+    pose = ((cell[1] + 0.5) * res, (cell[0] + 0.5) * res, heading)
+    best, _ = ev.best(pose, candidate_sequences(cfg.sequence_depth, cfg.max_turns))
+    return None if best is None else best.sequence
+
+
+def focus_rows(name: str, blocked, goal, start) -> list[dict]:
+    """Robot at ``start`` facing a new disc obstacle (radius 5 cells) stamped ``ahead``
+    cells down its descent path; warm re-solve of a window only vs the full re-solve."""
+    res = 0.02
+    phi = np.zeros(blocked.shape)
+    solve(phi, blocked, goal, warm=False)
+    if start is None:  # maze: a reachable cell a third of the way through the free cells
+        cand = np.argwhere((phi > 0) & ~goal)
+        start = tuple(int(v) for v in cand[len(cand) // 3])
+    path, _ = descent_path(phi, blocked, goal, start)
+    rows = []
+    for ahead in FOCUS_AHEAD:
+        oc = path[min(ahead, len(path) - 1)]
+        moved = (blocked | _disc(blocked.shape, oc, 5)) & ~_disc(blocked.shape, start, 3)
+        heading = math.atan2(oc[0] - start[0], oc[1] - start[1])
+        ref = phi.copy()
+        rf = solve(ref, moved, goal, warm=True)
+        focus = _disc(blocked.shape, start, 36) & ~moved & (ref > 0)  # 3 steps of 11.5 cells
+        cells = np.argwhere(focus | _disc(blocked.shape, oc, 6))
+        want = _choice(ref, moved, start, heading, res)
+        for margin in FOCUS_MARGINS:
+            w = phi.copy()
+            it, ms = window_resolve(w, moved, goal, cells, margin)
+            err = float(np.max(np.abs(w[focus] - ref[focus]) / ref[focus]))
+            got = _choice(w, moved, start, heading, res)
+            rows.append(dict(map=name, ahead=ahead, margin=margin, ms=ms, it=it, err=err,
+                             full_ms=rf.solve_ms, same="yes" if got == want else "no",
+                             want=" ".join(want or ()), got=" ".join(got or ())))
+    return rows
+
+
 # --- field quality ---------------------------------------------------------------------------
 
 
