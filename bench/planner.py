@@ -419,9 +419,11 @@ def main() -> int:
             print(f"speed {name} {n}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     parts = []
+    focus: list[dict] = []
     for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
-        blocked, goal, _ = world(250)
+        blocked, goal, start = world(250)
         parts.append(mg_parts(name, blocked, goal))
+        focus.extend(focus_rows(name, blocked, goal, start))
     qual: list[dict] = []
     b, g, s = thesis_room(250)
     qual.append(quality("thesis room", b, g, s))
@@ -455,7 +457,8 @@ def main() -> int:
         rr = next(r for r in ratio_rows if r["map"] == name and r["n"] == 250)
         checks = (
             ("250² cold ≤ 20 ms", o250["cold_ms"], o250["cold_ms"] <= 20, "ms"),
-            ("250² warm ≤ 3 ms", o250["warm_ms"], o250["warm_ms"] <= 3, "ms"),
+            ("250² warm ≤ 3 ms (full convergence)", o250["warm_ms"], o250["warm_ms"] <= 3,
+             "ms"),
             ("1000² cold ≤ 500 ms", o1000["cold_ms"], o1000["cold_ms"] <= 500, "ms"),
             ("≥ 100× thesis mode (250², cold, until still/capped)", rr["vs_thesis"],
              rr["vs_thesis"] >= 100, "×"),
@@ -464,6 +467,14 @@ def main() -> int:
         for goal, value, met, unit in checks:
             goals.append(dict(goal=f"{name}: {goal}", measured=f"{value:.1f} {unit}",
                               met="yes" if met else "no"))
+        fr = [r for r in focus if r["map"] == name]
+        fast = [r for r in fr if r["ms"] <= 3]
+        goals.append(dict(
+            goal=f"{name}: 250² warm ≤ 3 ms (window around the robot, same move)",
+            measured=f"{min(r['ms'] for r in fr):.1f}-{max(r['ms'] for r in fr):.1f} ms, "
+            f"same move {sum(r['same'] == 'yes' for r in fr)}/{len(fr)}, "
+            f"≤ 3 ms {len(fast)}/{len(fr)}",
+            met="no (not safe, not used)"))
     for q in qual:
         goals.append(dict(goal=f"{q['map']}: navigation share 100 %",
                           measured=f"{100 * q['share']:.2f} %",
@@ -538,6 +549,21 @@ updates) and the mean residual reduction per CG cycle from the start to 1e-13:
                ("vcycle_ms", "V-cycle ms", ".3f"), ("cycle_ms", "CG cycle ms", ".3f"),
                ("cycles", "cycles to 1e-13", "d"), ("factor", "reduction / cycle", ".3f")])}
 
+Warm re-solve limited to a window around the robot (`window_resolve` in this benchmark,
+not in the solver): the robot at the thesis room's start / a maze cell, facing a new disc
+obstacle (radius 5 cells) stamped `ahead` cells down its descent path; only the bounding box
+of the decision disc (3 steps = 36 cells around the robot) and the obstacle plus `margin`
+cells is re-solved (multigrid-CG to 1e-13 of the box's scale, box hierarchy built), the old
+field outside held as boundary data. "rel. error" = largest relative error in the decision
+disc against the full warm re-solve; "move" = the planner's best sequence (PlannerConfig's
+candidates, heading toward the obstacle) from the window field / from the full field:
+
+{table(focus, [("map", "map", "s"), ("ahead", "ahead", "d"), ("margin", "margin", "d"),
+               ("ms", "window ms", ".1f"), ("it", "cycles", "d"),
+               ("err", "rel. error", ".1e"), ("full_ms", "full warm ms", ".1f"),
+               ("got", "move (window)", "s"), ("want", "move (full)", "s"),
+               ("same", "same", "s")])}
+
 Goals from the issue, checked against this run:
 
 {table(goals, [("goal", "goal", "s"), ("measured", "measured", "s"), ("met", "met", "s")])}
@@ -609,10 +635,30 @@ field after {THESIS_FIRST} iterations.
   to compare with the warm column) saves its setup but costs extra cycles for the changed
   cells (the same trade on the deeper layers doubled their cycles in a trial: their
   threshold contours move everywhere); the difference is of the order of the machine's
-  noise and goes either way, so it is not the default. Reaching 3 ms would need a hierarchy
-  updated only in the window of the changed cells and a convergence test limited to the
-  robot's neighbourhood (the solver API has no robot position); neither is built. pyamg's
-  figures vary several-fold between runs on this machine, so the pyamg ratios are noisy.
+  noise and goes either way, so it is not the default. pyamg's figures vary several-fold
+  between runs on this machine, so the pyamg ratios are noisy.
+- **A warm re-solve near the robot only is not safe (window table).** The obvious focused
+  mode, re-solving a window around the robot and the new obstacle with the old field as
+  boundary data, is wrong where it matters: the new obstacle changes the field *outside*
+  any such window by O(1) relatively (the region it shadows extends away from the goal,
+  past the robot), so the window's boundary data are wrong and the error inside stays
+  O(1) (up to {max(r["err"] for r in focus):.0e} relative in the table, even with a
+  60-cell margin it is {min(r["err"] for r in focus if r["map"] == "thesis room"
+                              and r["margin"] == 60):.0e} to {max(r["err"] for r in focus
+                              if r["map"] == "thesis room" and r["margin"] == 60):.0e} in the
+  thesis room), and the chosen move differs from the full solve's in
+  {sum(r["same"] == "no" for r in focus)} of the {len(focus)} cases (column "same"). Nor is
+  it fast enough: {sum(r["ms"] <= 3 for r in focus)} of the {len(focus)} window solves took
+  ≤ 3 ms ({min(r["ms"] for r in focus):.1f}-{max(r["ms"] for r in focus):.1f} ms, the box's
+  hierarchy setup included; a new obstacle changes the box's mask, so it cannot be cached).
+  A safe focused mode needs an error *bound* at the candidate cells, not an estimate.
+  One half is free: a new obstacle only lowers the field (maximum principle), so the old
+  field, and the window solve above with the old field as its boundary data, are upper
+  bounds. The other half is not: a lower bound from a window is the window problem with 0
+  on its boundary, which is useless unless the window holds the goal, and a global lower
+  bound to the relative precision the decision needs (the robot starts at 5e-12 in the
+  thesis room, the second magnitude layer) is a global layered solve, the full warm solve. The planner
+  therefore keeps the full relative test on every warm solve; warm ≤ 3 ms stays open.
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
   and its relative test never passes; the SOR path therefore halves the distance of ω to 2
