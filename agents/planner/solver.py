@@ -197,6 +197,7 @@ def solve(
     adapt: bool | None = None,
     method: str = "mg",
     reuse: float = 0.0,
+    focus: np.ndarray | None = None,
 ) -> SolveResult:
     """Solve in place: goal 1, blocked and goal-disconnected cells 0, free cells harmonic.
 
@@ -214,6 +215,14 @@ def solve(
     mask differs from this one in at most that fraction of the cells (the previous map,
     before one new obstacle) instead of building its own: one setup saved for about two
     extra cycles at 250² (docs/planner.md), so it is off by default.
+
+    ``focus`` (an (k, 2) array of cells, mg only): converge only what a decision reading
+    these cells needs. The magnitude layers stop after the first layer whose next threshold
+    lies below every focus cell (those cells and every cell above them are then as exact as
+    in a full solve: a layer's cells do not depend on the layers below it, beyond ~1e-8
+    relative), and the relative test is required on the focus cells only; the cells below
+    are left as the last layer left them (possibly tiny negative noise) for a later full
+    solve. If the focus test does not pass, the full solve runs.
     """
     _check(phi, blocked, goal)
     t0 = time.perf_counter()
@@ -235,7 +244,9 @@ def solve(
         raise SolverError(f"method must be 'mg' or 'sor', got {method!r}")
     adapt = (omega is None) if adapt is None else adapt
     if method == "mg" and free.any():
-        return _solve_mg(phi, free, w, float(tol), int(max_iter), adapt, t0, float(reuse))
+        fmask = None if focus is None else _focus_mask(focus, phi.shape)
+        return _solve_mg(phi, free, w, float(tol), int(max_iter), adapt, t0, float(reuse),
+                         fmask)
     it, res, ok, w = _adaptive_sor(phi, free.view(np.uint8), w, float(tol), int(max_iter),
                                    max(1, int(check_every)), adapt=adapt)
     ms = (time.perf_counter() - t0) * 1e3
@@ -254,7 +265,19 @@ MAX_LAYERS = 60
 CHECK_SWEEPS = 6  # Gauss-Seidel sweeps allowed for the relative check before falling back
 
 
-def _mg_layers(phi: np.ndarray, free: np.ndarray, reuse: float = 0.0) -> tuple[int, int]:
+def _focus_mask(focus: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    cells = np.asarray(focus)
+    if cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer):
+        raise SolverError(f"focus must be a (k, 2) integer array of cells, got {cells.shape}")
+    inside = ((cells[:, 0] >= 0) & (cells[:, 0] < shape[0]) & (cells[:, 1] >= 0)
+              & (cells[:, 1] < shape[1]))
+    m = np.zeros(shape, dtype=bool)
+    m[cells[inside, 0], cells[inside, 1]] = True
+    return m
+
+
+def _mg_layers(phi: np.ndarray, free: np.ndarray, reuse: float = 0.0,
+               focus: np.ndarray | None = None) -> tuple[int, int]:
     """Solve in place by multigrid-CG, layer by layer down the magnitudes (see above).
 
     Why layers: CG's residual is absolute, so one solve resolves values above ~1e-8 only;
@@ -280,6 +303,8 @@ def _mg_layers(phi: np.ndarray, free: np.ndarray, reuse: float = 0.0) -> tuple[i
         layers += 1
         threshold = LAYER_STEP / scale
         region = free & (phi < threshold)
+        if focus is not None and not (region & focus).any():
+            break  # every focus cell is above the next layer: resolved
         scale = 2.0 ** round(-math.log2(threshold))  # exact: no rounding of the data
     return cycles, layers
 
@@ -291,9 +316,23 @@ def _bbox(region: np.ndarray) -> tuple[slice, slice]:
     return (slice(max(0, rows[0] - 1), rows[-1] + 2), slice(max(0, cols[0] - 1), cols[-1] + 2))
 
 
-def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0, reuse=0.0) -> SolveResult:
-    cycles, layers = _mg_layers(phi, free, reuse)
+def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0, reuse=0.0,
+              focus=None) -> SolveResult:
     f8 = free.view(np.uint8)
+    if focus is not None:
+        focus = focus & free
+        cycles, layers = _mg_layers(phi, free, reuse, focus)
+        it, res, ok = _gs_focus_check(phi, f8, focus.view(np.uint8), tol, CHECK_SWEEPS)
+        if ok:
+            ms = (time.perf_counter() - t0) * 1e3
+            return SolveResult(int(cycles + it), float(res), True, ms, int(free.sum()), omega,
+                               "mg-focus", int(cycles), int(layers), int(it))
+        c0, l0, s0 = cycles, layers, it  # not passed: the full solve, from here
+        result = _solve_mg(phi, free, omega, tol, max_iter, adapt, t0, reuse)
+        return SolveResult(result.iterations + c0 + s0, result.residual, result.converged,
+                           result.solve_ms, result.reachable, result.omega, result.method,
+                           result.cycles + c0, result.layers + l0, result.sweeps + s0)
+    cycles, layers = _mg_layers(phi, free, reuse)
     it, res, ok = _sor_sweeps(phi, f8, 1.0, tol, CHECK_SWEEPS, 1)
     sweeps = it
     if not ok:  # robustness first: the SOR path finishes what the layers left
@@ -303,6 +342,34 @@ def _solve_mg(phi, free, omega, tol, max_iter, adapt, t0, reuse=0.0) -> SolveRes
     ms = (time.perf_counter() - t0) * 1e3
     return SolveResult(int(cycles + sweeps), float(res), bool(ok), ms, int(free.sum()), omega,
                        "mg", int(cycles), int(layers), int(sweeps))
+
+
+@njit(cache=True)
+def _gs_focus_check(phi, free, focus, tol, max_sweeps):
+    """Gauss-Seidel sweeps (red-black, ω = 1) over all free cells until no focus cell
+    changes by more than tol of its value: the relative test of ``solve`` on the focus."""
+    H, W = phi.shape
+    worst = np.inf
+    for it in range(1, max_sweeps + 1):
+        worst = 0.0
+        for colour in range(2):
+            for i in range(1, H - 1):
+                start = 1 + ((i + colour + 1) & 1)
+                row, up, down, fr, fo = phi[i], phi[i - 1], phi[i + 1], free[i], focus[i]
+                for j in range(start, W - 1, 2):
+                    if fr[j]:
+                        old = row[j]
+                        new = 0.25 * (up[j] + down[j] + row[j - 1] + row[j + 1])
+                        row[j] = new
+                        if fo[j]:
+                            d = abs(new - old)
+                            if new <= 0.0:
+                                worst = np.inf
+                            elif d > worst * new:
+                                worst = d / new
+        if worst <= tol:
+            return it, worst, True
+    return max_sweeps, worst, False
 
 
 _CHUNK = 128
