@@ -148,7 +148,7 @@ def median_ms(fn, repeats: int):
     return float(np.median(best)), res[1]
 
 
-def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
+def speed_rows(name: str, blocked, goal, n: int, start=None) -> list[dict]:
     repeats = 3 if n <= 250 else 1
     rows = []
 
@@ -170,13 +170,28 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
 
     wms, rw = median_ms(warm, repeats)
     rms, rr_ = median_ms(lambda: warm(0.05), repeats)
+    if start is None:  # maze: a reachable cell a third of the way through the free cells
+        cand = np.argwhere((phi > 0) & ~goal)
+        start = tuple(int(v) for v in cand[len(cand) // 3])
+    focus = np.argwhere(_disc(blocked.shape, start, FOCUS_RADIUS * n / 250))
+
+    def warm_focus():
+        clear_cache()
+        solve(np.zeros(blocked.shape), blocked, goal, warm=False)
+        p = phi.copy()
+        rr = solve(p, moved, goal, warm=True, focus=focus)
+        return rr.solve_ms, rr
+
+    fms, rf_ = median_ms(warm_focus, repeats)
     rows.append(dict(map=name, n=n, solver="optimized", cold_ms=ms, cold_it=r.iterations,
                      warm_ms=wms, warm_it=rw.iterations,
                      note=f"MG-CG {r.cycles}/{rw.cycles} cycles in {r.layers}/{rw.layers} "
                      f"layers + {r.sweeps}/{rw.sweeps} GS check sweeps, rel. change "
                      f"{r.residual:.0e}/{rw.residual:.0e}, converged "
                      f"{r.converged and rw.converged}; warm with reuse=0.05 {rms:.1f} ms, "
-                     f"{rr_.cycles} cycles, converged {rr_.converged}"))
+                     f"{rr_.cycles} cycles, converged {rr_.converged}; **warm focused** "
+                     f"on the robot's disc {fms:.1f} ms, {rf_.cycles} cycles in {rf_.layers} "
+                     f"layers, {rf_.method}", warm_focus_ms=fms))
     p0 = np.zeros(blocked.shape)
     rs = solve(p0, blocked, goal, warm=False, method="sor")
     rsw = solve(p0.copy(), moved, goal, warm=True, method="sor")
@@ -250,6 +265,7 @@ def mg_parts(name: str, blocked, goal) -> dict:
 
 # --- warm re-solve limited to a window around the robot (measured, not used) ------------------
 
+FOCUS_RADIUS = 37  # cells at 250²: 3 steps of 23 cm (11.5 cells) plus a margin
 FOCUS_AHEAD = (25, 40, 60)  # cells along the descent path where the new obstacle lands
 FOCUS_MARGINS = (30, 60)  # window margin (cells) around the focus and the new obstacle
 
@@ -414,8 +430,8 @@ def main() -> int:
     speed: list[dict] = []
     for n in (250, 1000):
         for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
-            blocked, goal, _ = world(n)
-            speed.extend(speed_rows(name, blocked, goal, n))
+            blocked, goal, start = world(n)
+            speed.extend(speed_rows(name, blocked, goal, n, start))
             print(f"speed {name} {n}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     parts = []
@@ -459,6 +475,8 @@ def main() -> int:
             ("250² cold ≤ 20 ms", o250["cold_ms"], o250["cold_ms"] <= 20, "ms"),
             ("250² warm ≤ 3 ms (full convergence)", o250["warm_ms"], o250["warm_ms"] <= 3,
              "ms"),
+            ("250² warm ≤ 3 ms (focused on the robot's disc)",
+             o250["warm_focus_ms"], o250["warm_focus_ms"] <= 3, "ms"),
             ("1000² cold ≤ 500 ms", o1000["cold_ms"], o1000["cold_ms"] <= 500, "ms"),
             ("≥ 100× thesis mode (250², cold, until still/capped)", rr["vs_thesis"],
              rr["vs_thesis"] >= 100, "×"),
@@ -516,6 +534,13 @@ Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
   it (a layer whose mask did not change reuses its hierarchy). The note also gives the warm
   solve with `reuse=0.05`: the first layer preconditions with the old map's hierarchy,
   restricted to the new free cells, instead of building its own;
+- **warm focused** (note column of the optimized rows): `solve(..., warm=True,
+  focus=cells)` with the cells of the disc of radius {FOCUS_RADIUS} cells (at 250²; scaled
+  with n) around the robot (thesis room: its start; maze: a reachable cell a third of the
+  way through the free cells), the cells every candidate move sequence of the planner
+  (3 moves of 23 cm) can reach. Same solver, but the magnitude layers stop once no focus
+  cell lies below the next layer's threshold, and the relative test is required on the
+  focus cells only (see "Converged in focused mode" below);
 - **SOR only (previous path)**: `solve(..., method="sor")`, red-black SOR, ω from the box
   optimum with adaptation, the same relative test;
 - **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
@@ -637,6 +662,24 @@ field after {THESIS_FIRST} iterations.
   threshold contours move everywhere); the difference is of the order of the machine's
   noise and goes either way, so it is not the default. pyamg's figures vary several-fold
   between runs on this machine, so the pyamg ratios are noisy.
+- **Converged in focused mode.** `solve(..., focus=cells)` returns with `method =
+  "mg-focus"` when every focus cell passes the same relative test as a full solve (a
+  Gauss-Seidel sweep over all free cells changes no focus cell by more than 1e-6 of its
+  value) after the magnitude layers down to the deepest focus cell are solved to the full
+  solve's absolute precision; the layers below, and the relative test on the cells outside
+  the focus, are skipped (those cells keep what the last layer left them, possibly tiny
+  negative noise, until a later full solve). Why it is safe: a layer's cells are the
+  Laplace solution with the layers above as boundary data; the layers below couple back
+  into them only through absolute errors of ~1e-14 of the layer's scale, i.e. ~1e-8 of
+  the smallest cell of the layer, so every cell above the stop threshold is as exact as in
+  the full solve. If the focus test does not pass in 6 sweeps the full solve runs (never a
+  less converged answer). `tests/test_planner_focus.py` stamps four obstacles ahead of the
+  robot one after another on the thesis room and the maze, carries the focused field from
+  solve to solve, and checks the planner's best move sequence (three headings) against the
+  full solve's each time, and that the disc agrees to 1e-5 relative. What it saves is the
+  deep layers only (maze: the robot is above most of them); the first layer (a full-grid
+  hierarchy for the new mask and its cycles) remains, so **warm ≤ 3 ms is not reached in this mode
+  either** (note column and goal table).
 - **A warm re-solve near the robot only is not safe (window table).** The obvious focused
   mode, re-solving a window around the robot and the new obstacle with the old field as
   boundary data, is wrong where it matters: the new obstacle changes the field *outside*
@@ -657,8 +700,10 @@ field after {THESIS_FIRST} iterations.
   bounds. The other half is not: a lower bound from a window is the window problem with 0
   on its boundary, which is useless unless the window holds the goal, and a global lower
   bound to the relative precision the decision needs (the robot starts at 5e-12 in the
-  thesis room, the second magnitude layer) is a global layered solve, the full warm solve. The planner
-  therefore keeps the full relative test on every warm solve; warm ≤ 3 ms stays open.
+  thesis room, the second magnitude layer) is a global layered solve: the focused mode
+  above, which is safe but not fast enough. Warm ≤ 3 ms at 250² stays open; what would
+  reach it is a first-layer hierarchy updated in the window of the changed cells instead of
+  rebuilt, and fewer first-layer cycles from the warm start (not built).
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
   and its relative test never passes; the SOR path therefore halves the distance of ω to 2

@@ -96,3 +96,45 @@ def test_focus_must_be_cells():
     goal[10, 10] = True
     with pytest.raises(SolverError, match="focus"):
         solve(np.zeros(blocked.shape), blocked, goal, focus=np.zeros((3, 3), int))
+
+
+def _run(focus_solve: bool, obstacles: dict[int, tuple[float, float]]):
+    """The thesis-room run of test_planner_planner with sonar obstacles fused on the way."""
+    from pneurob.agents.planner.grid import Grid
+    from pneurob.agents.planner.planner import Planner
+    from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+
+    scn = load_scenario("thesis-room")
+    blocked = rasterise_scenario(scn, RES)
+    grid = Grid.allocate(*blocked.shape, RES, (0.0, 0.0))
+    grid.occupancy[blocked] = 255
+    grid.pose = (scn.start.x, scn.start.y, scn.start.theta)
+    p = Planner(PlannerConfig(growth_m=0.15, recentre_margin_m=0.0, focus_solve=focus_solve),
+                grid=grid)
+
+    def rd(d, a):
+        return AbstractReading(source="fusion", valid=True, distance=d, sigma_distance=0.05,
+                               angle=a, sigma_angle=0.05)
+
+    out = []
+    for step in range(40):
+        x, y, th = p.grid.pose
+        a = math.atan2(scn.ball.y - y, scn.ball.x - x) - th
+        target = rd(math.hypot(scn.ball.x - x, scn.ball.y - y), math.atan2(math.sin(a),
+                                                                            math.cos(a)))
+        ob = rd(*obstacles[step]) if step in obstacles else AbstractReading(
+            source="fusion", valid=False, status="no_echo")
+        p.on_estimate(FusionEstimate(target=target, obstacle=ob, behaviour="plan"))
+        cmd, st = p.plan()
+        out.append((st.state, tuple(st.best_sequence)))
+        if cmd is None:
+            break
+        p.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
+    return out
+
+
+def test_planner_with_focused_solves_moves_as_with_full_solves():
+    obstacles = {1: (0.9, 0.35), 3: (0.8, -0.4), 6: (1.0, 0.5), 9: (0.7, -0.3)}
+    focused, full = _run(True, obstacles), _run(False, obstacles)
+    assert focused == full
+    assert len(full) > 5

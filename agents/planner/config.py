@@ -73,4 +73,7 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # --- move choice (thesis ch. 3: execute only the first move of the best sequence) ------
     sequence_depth: int = 3  # all move sequences up to this length ...
     max_turns: int = 11  # ... plus "k turns then a step", k up to 11·16° = 176°
+    # warm re-solves converge the disc the candidate sequences reach (sequence_depth steps
+    # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
+    focus_solve: bool = True
     flat_tolerance: float = 1e-4  # improvement below this share of the value is noise

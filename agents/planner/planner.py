@@ -385,11 +385,26 @@ class Planner:
             omega = None if adapt else float(cfg.omega)  # adapt afresh: the map changed
             r = solve(work, blocked, grid.goal, omega=omega, tol=cfg.tolerance,
                       max_iter=cfg.max_iterations, check_every=cfg.check_every, warm=warm,
-                      adapt=adapt)
+                      adapt=adapt, focus=self._focus_cells() if warm and cfg.focus_solve
+                      else None)
         with self.guard():
             grid.potential[...] = work
             grid.put("field_valid", 1.0)
         return r
+
+    def _focus_cells(self) -> np.ndarray | None:
+        """The cells the move choice reads: every end cell of a candidate sequence (at most
+        ``sequence_depth`` steps from the robot), the robot's cell and its neighbours (the
+        flat test), as a disc with a two-cell margin."""
+        grid = self.grid
+        cell = grid.cell_of(grid.pose[0], grid.pose[1])
+        if cell is None:
+            return None
+        r = self.config.sequence_depth * self.geometry.step_m / grid.resolution + 2.0
+        k = int(math.ceil(r))
+        di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+        inside = di * di + dj * dj <= r * r
+        return np.stack([di[inside] + cell[0], dj[inside] + cell[1]], axis=1)
 
     def _command(self, move: str) -> MoveCommand:
         cmd = MoveCommand(stamp=self.clock(), seq=self._seq, move=move, source="planner")
