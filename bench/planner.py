@@ -148,7 +148,7 @@ def median_ms(fn, repeats: int):
     return float(np.median(best)), res[1]
 
 
-def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
+def speed_rows(name: str, blocked, goal, n: int, start=None) -> list[dict]:
     repeats = 3 if n <= 250 else 1
     rows = []
 
@@ -170,13 +170,28 @@ def speed_rows(name: str, blocked, goal, n: int) -> list[dict]:
 
     wms, rw = median_ms(warm, repeats)
     rms, rr_ = median_ms(lambda: warm(0.05), repeats)
+    if start is None:  # maze: a reachable cell a third of the way through the free cells
+        cand = np.argwhere((phi > 0) & ~goal)
+        start = tuple(int(v) for v in cand[len(cand) // 3])
+    focus = np.argwhere(_disc(blocked.shape, start, FOCUS_RADIUS * n / 250))
+
+    def warm_focus():
+        clear_cache()
+        solve(np.zeros(blocked.shape), blocked, goal, warm=False)
+        p = phi.copy()
+        rr = solve(p, moved, goal, warm=True, focus=focus)
+        return rr.solve_ms, rr
+
+    fms, rf_ = median_ms(warm_focus, repeats)
     rows.append(dict(map=name, n=n, solver="optimized", cold_ms=ms, cold_it=r.iterations,
                      warm_ms=wms, warm_it=rw.iterations,
                      note=f"MG-CG {r.cycles}/{rw.cycles} cycles in {r.layers}/{rw.layers} "
                      f"layers + {r.sweeps}/{rw.sweeps} GS check sweeps, rel. change "
                      f"{r.residual:.0e}/{rw.residual:.0e}, converged "
                      f"{r.converged and rw.converged}; warm with reuse=0.05 {rms:.1f} ms, "
-                     f"{rr_.cycles} cycles, converged {rr_.converged}"))
+                     f"{rr_.cycles} cycles, converged {rr_.converged}; **warm focused** "
+                     f"on the robot's disc {fms:.1f} ms, {rf_.cycles} cycles in {rf_.layers} "
+                     f"layers, {rf_.method}", warm_focus_ms=fms))
     p0 = np.zeros(blocked.shape)
     rs = solve(p0, blocked, goal, warm=False, method="sor")
     rsw = solve(p0.copy(), moved, goal, warm=True, method="sor")
@@ -246,6 +261,91 @@ def mg_parts(name: str, blocked, goal) -> dict:
     ms, it, res, r0 = min(runs)
     return dict(map=name, n=b.shape[0], levels=h.depth, setup_ms=setup, vcycle_ms=vc,
                 cycle_ms=ms / max(it, 1), cycles=it, factor=(res / r0) ** (1.0 / max(it, 1)))
+
+
+# --- warm re-solve limited to a window around the robot (measured, not used) ------------------
+
+FOCUS_RADIUS = 37  # cells at 250²: 3 steps of 23 cm (11.5 cells) plus a margin
+FOCUS_AHEAD = (25, 40, 60)  # cells along the descent path where the new obstacle lands
+FOCUS_MARGINS = (30, 60)  # window margin (cells) around the focus and the new obstacle
+
+
+def _disc(shape, c, r: float) -> np.ndarray:
+    yy, xx = np.ogrid[: shape[0], : shape[1]]
+    return (yy - c[0]) ** 2 + (xx - c[1]) ** 2 <= r * r
+
+
+def window_resolve(phi, blocked, goal, cells: np.ndarray, margin: int) -> tuple[int, float]:
+    """Re-solve only the bounding box of ``cells`` plus ``margin``, the old field outside
+    held as Dirichlet data (multigrid-CG, the box rescaled by a power of two so that its
+    data are O(1)). Returns (CG cycles, ms), hierarchy setup of the box included."""
+    from pneurob.agents.planner.multigrid import pcg
+
+    t0 = time.perf_counter()
+    b = blocked.copy()
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    g = goal & ~b
+    reach = flood_from_goal(b.view(np.uint8), g.view(np.uint8)).astype(bool)
+    free = reach & ~g
+    phi[~reach] = 0.0
+    phi[g] = 1.0
+    H, W = phi.shape
+    sl = (slice(max(0, cells[:, 0].min() - margin), min(H, cells[:, 0].max() + margin + 1)),
+          slice(max(0, cells[:, 1].min() - margin), min(W, cells[:, 1].max() + margin + 1)))
+    sub = free[sl].copy()
+    sub[0, :] = sub[-1, :] = sub[:, 0] = sub[:, -1] = False
+    sub = np.ascontiguousarray(sub)
+    work = phi[sl].copy()
+    top = float(work[~sub].max()) if (~sub).any() else 1.0
+    scale = 2.0 ** round(-math.log2(max(top, 1e-300)))
+    work *= scale
+    it, _ = pcg(work, sub, 1e-13, 60)
+    phi[sl][sub] = work[sub] / scale
+    return it, (time.perf_counter() - t0) * 1e3
+
+
+def _choice(value, blocked, cell, heading: float, res: float):
+    """The planner's move choice (PlannerConfig's candidate sequences) at a cell."""
+    from pneurob.agents.planner.config import PlannerConfig
+    from pneurob.agents.planner.moves import MoveEvaluator, candidate_sequences
+    from pneurob.blackboard.robot import RobotGeometry
+
+    cfg = PlannerConfig()
+    ev = MoveEvaluator(blocked, lambda x, y: (y / res, x / res), value, res, RobotGeometry())
+    pose = ((cell[1] + 0.5) * res, (cell[0] + 0.5) * res, heading)
+    best, _ = ev.best(pose, candidate_sequences(cfg.sequence_depth, cfg.max_turns))
+    return None if best is None else best.sequence
+
+
+def focus_rows(name: str, blocked, goal, start) -> list[dict]:
+    """Robot at ``start`` facing a new disc obstacle (radius 5 cells) stamped ``ahead``
+    cells down its descent path; warm re-solve of a window only vs the full re-solve."""
+    res = 0.02
+    phi = np.zeros(blocked.shape)
+    solve(phi, blocked, goal, warm=False)
+    if start is None:  # maze: a reachable cell a third of the way through the free cells
+        cand = np.argwhere((phi > 0) & ~goal)
+        start = tuple(int(v) for v in cand[len(cand) // 3])
+    path, _ = descent_path(phi, blocked, goal, start)
+    rows = []
+    for ahead in FOCUS_AHEAD:
+        oc = path[min(ahead, len(path) - 1)]
+        moved = (blocked | _disc(blocked.shape, oc, 5)) & ~_disc(blocked.shape, start, 3)
+        heading = math.atan2(oc[0] - start[0], oc[1] - start[1])
+        ref = phi.copy()
+        rf = solve(ref, moved, goal, warm=True)
+        focus = _disc(blocked.shape, start, 36) & ~moved & (ref > 0)  # 3 steps of 11.5 cells
+        cells = np.argwhere(focus | _disc(blocked.shape, oc, 6))
+        want = _choice(ref, moved, start, heading, res)
+        for margin in FOCUS_MARGINS:
+            w = phi.copy()
+            it, ms = window_resolve(w, moved, goal, cells, margin)
+            err = float(np.max(np.abs(w[focus] - ref[focus]) / ref[focus]))
+            got = _choice(w, moved, start, heading, res)
+            rows.append(dict(map=name, ahead=ahead, margin=margin, ms=ms, it=it, err=err,
+                             full_ms=rf.solve_ms, same="yes" if got == want else "no",
+                             want=" ".join(want or ()), got=" ".join(got or ())))
+    return rows
 
 
 # --- field quality ---------------------------------------------------------------------------
@@ -330,14 +430,16 @@ def main() -> int:
     speed: list[dict] = []
     for n in (250, 1000):
         for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
-            blocked, goal, _ = world(n)
-            speed.extend(speed_rows(name, blocked, goal, n))
+            blocked, goal, start = world(n)
+            speed.extend(speed_rows(name, blocked, goal, n, start))
             print(f"speed {name} {n}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     parts = []
+    focus: list[dict] = []
     for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
-        blocked, goal, _ = world(250)
+        blocked, goal, start = world(250)
         parts.append(mg_parts(name, blocked, goal))
+        focus.extend(focus_rows(name, blocked, goal, start))
     qual: list[dict] = []
     b, g, s = thesis_room(250)
     qual.append(quality("thesis room", b, g, s))
@@ -371,7 +473,10 @@ def main() -> int:
         rr = next(r for r in ratio_rows if r["map"] == name and r["n"] == 250)
         checks = (
             ("250² cold ≤ 20 ms", o250["cold_ms"], o250["cold_ms"] <= 20, "ms"),
-            ("250² warm ≤ 3 ms", o250["warm_ms"], o250["warm_ms"] <= 3, "ms"),
+            ("250² warm ≤ 3 ms (full convergence)", o250["warm_ms"], o250["warm_ms"] <= 3,
+             "ms"),
+            ("250² warm ≤ 3 ms (focused on the robot's disc)",
+             o250["warm_focus_ms"], o250["warm_focus_ms"] <= 3, "ms"),
             ("1000² cold ≤ 500 ms", o1000["cold_ms"], o1000["cold_ms"] <= 500, "ms"),
             ("≥ 100× thesis mode (250², cold, until still/capped)", rr["vs_thesis"],
              rr["vs_thesis"] >= 100, "×"),
@@ -380,6 +485,14 @@ def main() -> int:
         for goal, value, met, unit in checks:
             goals.append(dict(goal=f"{name}: {goal}", measured=f"{value:.1f} {unit}",
                               met="yes" if met else "no"))
+        fr = [r for r in focus if r["map"] == name]
+        fast = [r for r in fr if r["ms"] <= 3]
+        goals.append(dict(
+            goal=f"{name}: 250² warm ≤ 3 ms (window around the robot, same move)",
+            measured=f"{min(r['ms'] for r in fr):.1f}-{max(r['ms'] for r in fr):.1f} ms, "
+            f"same move {sum(r['same'] == 'yes' for r in fr)}/{len(fr)}, "
+            f"≤ 3 ms {len(fast)}/{len(fr)}",
+            met="no (not safe, not used)"))
     for q in qual:
         goals.append(dict(goal=f"{q['map']}: navigation share 100 %",
                           measured=f"{100 * q['share']:.2f} %",
@@ -421,6 +534,13 @@ Solvers, all on the same linear system (5-point Laplacian, goal 1, obstacles 0):
   it (a layer whose mask did not change reuses its hierarchy). The note also gives the warm
   solve with `reuse=0.05`: the first layer preconditions with the old map's hierarchy,
   restricted to the new free cells, instead of building its own;
+- **warm focused** (note column of the optimized rows): `solve(..., warm=True,
+  focus=cells)` with the cells of the disc of radius {FOCUS_RADIUS} cells (at 250²; scaled
+  with n) around the robot (thesis room: its start; maze: a reachable cell a third of the
+  way through the free cells), the cells every candidate move sequence of the planner
+  (3 moves of 23 cm) can reach. Same solver, but the magnitude layers stop once no focus
+  cell lies below the next layer's threshold, and the relative test is required on the
+  focus cells only (see "Converged in focused mode" below);
 - **SOR only (previous path)**: `solve(..., method="sor")`, red-black SOR, ω from the box
   optimum with adaptation, the same relative test;
 - **thesis, fixed counts**: lexicographic Gauss-Seidel, ω = 1.3, values rounded to short
@@ -453,6 +573,21 @@ updates) and the mean residual reduction per CG cycle from the start to 1e-13:
 {table(parts, [("map", "map", "s"), ("levels", "levels", "d"), ("setup_ms", "setup ms", ".2f"),
                ("vcycle_ms", "V-cycle ms", ".3f"), ("cycle_ms", "CG cycle ms", ".3f"),
                ("cycles", "cycles to 1e-13", "d"), ("factor", "reduction / cycle", ".3f")])}
+
+Warm re-solve limited to a window around the robot (`window_resolve` in this benchmark,
+not in the solver): the robot at the thesis room's start / a maze cell, facing a new disc
+obstacle (radius 5 cells) stamped `ahead` cells down its descent path; only the bounding box
+of the decision disc (3 steps = 36 cells around the robot) and the obstacle plus `margin`
+cells is re-solved (multigrid-CG to 1e-13 of the box's scale, box hierarchy built), the old
+field outside held as boundary data. "rel. error" = largest relative error in the decision
+disc against the full warm re-solve; "move" = the planner's best sequence (PlannerConfig's
+candidates, heading toward the obstacle) from the window field / from the full field:
+
+{table(focus, [("map", "map", "s"), ("ahead", "ahead", "d"), ("margin", "margin", "d"),
+               ("ms", "window ms", ".1f"), ("it", "cycles", "d"),
+               ("err", "rel. error", ".1e"), ("full_ms", "full warm ms", ".1f"),
+               ("got", "move (window)", "s"), ("want", "move (full)", "s"),
+               ("same", "same", "s")])}
 
 Goals from the issue, checked against this run:
 
@@ -525,10 +660,50 @@ field after {THESIS_FIRST} iterations.
   to compare with the warm column) saves its setup but costs extra cycles for the changed
   cells (the same trade on the deeper layers doubled their cycles in a trial: their
   threshold contours move everywhere); the difference is of the order of the machine's
-  noise and goes either way, so it is not the default. Reaching 3 ms would need a hierarchy
-  updated only in the window of the changed cells and a convergence test limited to the
-  robot's neighbourhood (the solver API has no robot position); neither is built. pyamg's
-  figures vary several-fold between runs on this machine, so the pyamg ratios are noisy.
+  noise and goes either way, so it is not the default. pyamg's figures vary several-fold
+  between runs on this machine, so the pyamg ratios are noisy.
+- **Converged in focused mode.** `solve(..., focus=cells)` returns with `method =
+  "mg-focus"` when every focus cell passes the same relative test as a full solve (a
+  Gauss-Seidel sweep over all free cells changes no focus cell by more than 1e-6 of its
+  value) after the magnitude layers down to the deepest focus cell are solved to the full
+  solve's absolute precision; the layers below, and the relative test on the cells outside
+  the focus, are skipped (those cells keep what the last layer left them, possibly tiny
+  negative noise, until a later full solve). Why it is safe: a layer's cells are the
+  Laplace solution with the layers above as boundary data; the layers below couple back
+  into them only through absolute errors of ~1e-14 of the layer's scale, i.e. ~1e-8 of
+  the smallest cell of the layer, so every cell above the stop threshold is as exact as in
+  the full solve. If the focus test does not pass in 6 sweeps the full solve runs (never a
+  less converged answer). `tests/test_planner_focus.py` stamps four obstacles ahead of the
+  robot one after another on the thesis room and the maze, carries the focused field from
+  solve to solve, and checks the planner's best move sequence (three headings) against the
+  full solve's each time, and that the disc agrees to 1e-5 relative. What it saves is the
+  deep layers only (maze: the robot is above most of them); the first layer (a full-grid
+  hierarchy for the new mask and its cycles) remains, so **warm ≤ 3 ms is not reached in this mode
+  either** (note column and goal table).
+- **A warm re-solve near the robot only is not safe (window table).** The obvious focused
+  mode, re-solving a window around the robot and the new obstacle with the old field as
+  boundary data, is wrong where it matters: the new obstacle changes the field *outside*
+  any such window by O(1) relatively (the region it shadows extends away from the goal,
+  past the robot), so the window's boundary data are wrong and the error inside stays
+  O(1) (up to {max(r["err"] for r in focus):.0e} relative in the table, even with a
+  60-cell margin it is {min(r["err"] for r in focus if r["map"] == "thesis room"
+                              and r["margin"] == 60):.0e} to {max(r["err"] for r in focus
+                              if r["map"] == "thesis room" and r["margin"] == 60):.0e} in the
+  thesis room), and the chosen move differs from the full solve's in
+  {sum(r["same"] == "no" for r in focus)} of the {len(focus)} cases (column "same"). Nor is
+  it fast enough: {sum(r["ms"] <= 3 for r in focus)} of the {len(focus)} window solves took
+  ≤ 3 ms ({min(r["ms"] for r in focus):.1f}-{max(r["ms"] for r in focus):.1f} ms, the box's
+  hierarchy setup included; a new obstacle changes the box's mask, so it cannot be cached).
+  A safe focused mode needs an error *bound* at the candidate cells, not an estimate.
+  One half is free: a new obstacle only lowers the field (maximum principle), so the old
+  field, and the window solve above with the old field as its boundary data, are upper
+  bounds. The other half is not: a lower bound from a window is the window problem with 0
+  on its boundary, which is useless unless the window holds the goal, and a global lower
+  bound to the relative precision the decision needs (the robot starts at 5e-12 in the
+  thesis room, the second magnitude layer) is a global layered solve: the focused mode
+  above, which is safe but not fast enough. Warm ≤ 3 ms at 250² stays open; what would
+  reach it is a first-layer hierarchy updated in the window of the changed cells instead of
+  rebuilt, and fewer first-layer cycles from the warm start (not built).
 - **ω near 2 amplifies round-off** (SOR path). With the box optimum ω ≈ 1.975 (250²) SOR
   reaches an absolute noise floor of ~1e-15 that swamps the 1e-19 values behind the doorway,
   and its relative test never passes; the SOR path therefore halves the distance of ω to 2
