@@ -33,6 +33,9 @@ def zenoh_config(bus: BusConfig, mode: str) -> zenoh.Config:
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", "false")
+    # zenoh's own shared-memory transport is on by default and leaves files in /dev/shm
+    # when a process is SIGKILLed; our payloads are small, so it buys nothing here
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
     if mode == "router":
         cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
         cfg.insert_json5("connect/endpoints", "[]")

@@ -48,10 +48,19 @@ class AgentSpec(_Table):
     enabled: bool = True
     # OTP restart types: permanent always, transient after an abnormal exit, temporary never
     restart: Literal["permanent", "transient", "temporary"] = "permanent"
+    # Scheduling priority (nice, -20..19) the supervisor gives the process, best effort: a
+    # negative value needs root or CAP_SYS_NICE and is skipped with a warning otherwise.
+    nice: int = 0
+
+
+# The bumper reflex and the e-stop must not wait behind the camera's image processing on a
+# loaded PC; the simulated world stands in for hardware, so it comes next.
+_NICE = {"motion": -10, "world": -5}
 
 
 def _default_agents() -> dict[str, AgentSpec]:
-    return {name: AgentSpec() for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
+    return {name: AgentSpec(nice=_NICE.get(name, 0))
+            for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}
 
 
 class SupervisorConfig(_Table):
@@ -65,6 +74,7 @@ class SupervisorConfig(_Table):
     backoff_max_s: float = 0.4
     grace_s: float = 3.0  # SIGTERM grace before SIGKILL on shutdown
     cycle_period_s: float = 0.0  # >0: publish supervisor/cycle ticks at this nominal period
+    nice: int = -5  # the supervisor's own priority: it carries the router (best effort)
     agents: dict[str, AgentSpec] = msgspec.field(default_factory=_default_agents)
 
 
@@ -274,9 +284,13 @@ def validate(config: Config, source: str) -> None:
             raise bad(f"supervisor.{key}", f"must be > 0, got {value}")
     if sup.hang_timeout_s <= 2 * sup.heartbeat_period_s:
         raise bad("supervisor.hang_timeout_s", "must exceed two heartbeat periods")
-    for name in sup.agents:
+    for name, spec in sup.agents.items():
         if name not in ("world", "motion", "sonar", "camera", "fusion", "planner"):
             raise bad(f"supervisor.agents.{name}", "unknown agent")
+        if not -20 <= spec.nice <= 19:
+            raise bad(f"supervisor.agents.{name}.nice", f"must be -20..19, got {spec.nice}")
+    if not -20 <= sup.nice <= 19:
+        raise bad("supervisor.nice", f"must be -20..19, got {sup.nice}")
     if len(config.daq.valve_lines) != 4:
         raise bad("daq.valve_lines", "expected four lines, V1-V4")
     if config.motion.poll_hz < 100:
