@@ -136,9 +136,10 @@ def cmd_measure(args: argparse.Namespace) -> int:
             return 2
         if reading is not None:
             return _print_reading(reading, args.json)
-        print("no robot running: measuring in the simulated room alone", file=sys.stderr)
     try:
         config = _config(args)
+        if not args.standalone and config.backend == "sim":
+            print("no robot running: measuring in the simulated room alone", file=sys.stderr)
         now, sleep = _clock(args, config)
         scenario = None
         if config.backend == "sim":
