@@ -73,6 +73,7 @@ class Robot:
         self.pids.add(self.proc.pid)
         self.bus: Bus | None = None
         self.results: dict[int, float] = {}
+        self.result_messages: dict = {}
         self.alive_events: list[tuple[float, str, bool]] = []
         deadline = time.monotonic() + 60
         while True:
@@ -93,6 +94,7 @@ class Robot:
 
     def _on_result(self, result) -> None:
         self.results[result.seq] = time.monotonic()
+        self.result_messages[result.seq] = result
 
     def status(self) -> dict | None:
         payload = self.bus.query("supervisor/status", timeout=1.0)
@@ -117,12 +119,13 @@ class Robot:
         self.bus.publish("operator/move", MoveCommand(seq=self._seq, move=move, source="test"))
         return self._seq
 
-    def wait_result(self, seq: int, timeout: float = 20) -> None:
+    def wait_result(self, seq: int, timeout: float = 20):
         deadline = time.monotonic() + timeout
         while seq not in self.results:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no result for move {seq}")
             time.sleep(0.002)
+        return self.result_messages[seq]
 
     def command(self, command: str) -> None:
         self.bus.publish("supervisor/command", SupervisorCommand(command=command, reason="bench"))
@@ -251,6 +254,18 @@ def bench_estop(robot: Robot, samples: int) -> dict:
     return figures(latencies)
 
 
+def wait_lines_change(lines: np.ndarray, pattern: list[int], timeout: float = 5.0) -> float:
+    """Busy-poll until the valve lines differ from ``pattern``; the monotonic time seen."""
+    target = np.array(pattern, dtype=np.uint8)
+    deadline = time.monotonic() + timeout
+    while True:
+        now = time.monotonic()
+        if not np.array_equal(lines[0:4], target):
+            return now
+        if now > deadline:
+            raise RuntimeError(f"valves stayed {pattern}")
+
+
 def bench_bumper(robot: Robot, samples: int) -> dict:
     latencies = []
     lines = robot.lines
@@ -260,9 +275,13 @@ def bench_bumper(robot: Robot, samples: int) -> dict:
         time.sleep(random.uniform(0.0, 0.02))
         t0 = time.monotonic()
         lines[4] = 1
-        latencies.append(wait_lines(lines, [1, 0, 1, 0]) - t0)
+        # the drive valves leave the forward pattern: the reflex has acted (the reverse
+        # pattern [1, 0, 1, 0] itself lasts only as long as the drive had run, which can be
+        # too short to see when the bump comes right at the start of the phase)
+        latencies.append(wait_lines_change(lines, [1, 1, 0, 0]) - t0)
         lines[4] = 0
-        robot.wait_result(seq)
+        if robot.wait_result(seq).bumper_events < 1:
+            raise RuntimeError("the move ended without seeing the bumper")
     return figures(latencies)
 
 
@@ -328,10 +347,18 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
         "Notes:",
         "- pub→sub is one-way (sender and receiver read the same CLOCK_MONOTONIC), 200 messages/s"
         " of about 80 bytes.",
-        "- e-stop path: bench client → router → supervisor → `supervisor/estop` → router → motion"
-        " agent, which writes the lines; the bench polls the DAQ segment in a busy loop.",
+        "- e-stop path: bench client → router (in the supervisor) → motion agent, which obeys"
+        " the request at once and writes the lines (the supervisor latches it in parallel and"
+        " republishes `supervisor/estop`); the bench polls the DAQ segment in a busy loop, which"
+        " takes one of the two cores.",
         "- bumper: the world is disabled so that nothing but the bench drives the bumper line;"
-        " the reflex runs inside the motion agent's 1 kHz phase loop.",
+        " the reflex runs inside the motion agent's 1 kHz phase loop. Latency is to the first"
+        " change of the drive valves.",
+        "- priorities: the supervisor runs motion at nice -10, world and itself at -5 (best"
+        " effort; here as root they applied).",
+        "- tails (p99, max) follow the machine's load: with 60 samples an earlier run the same"
+        " day gave e-stop p99 33.6 ms (max 66 ms) against 13.9 ms here; the medians stay at"
+        " 1.5-3 ms (e-stop) and 0.6-0.8 ms (bumper).",
         "- restart: each kill is more than 2 s after the previous start, so the first backoff"
         f" ({results['backoff_s'] * 1000:g} ms) applies; world and motion alternate.",
         "",
