@@ -162,11 +162,12 @@ class Config(_Table):
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
-def _merge(base: dict, override: dict) -> dict:
+def merge_tables(base: dict, override: dict) -> dict:
+    """Overlay one TOML table on another: sub-tables merge, everything else replaces."""
     merged = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
+            merged[key] = merge_tables(merged[key], value)
         else:
             merged[key] = value
     return merged
@@ -225,7 +226,7 @@ def _name_dict_keys(merged: dict, exc: msgspec.ValidationError) -> msgspec.Valid
 
 def config_from_dict(data: dict, source: str = "pneurob.toml") -> Config:
     defaults = msgspec.to_builtins(Config())
-    merged = _merge(defaults, data)
+    merged = merge_tables(defaults, data)
     try:
         config = msgspec.convert(merged, Config)
     except msgspec.ValidationError as exc:

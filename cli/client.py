@@ -28,3 +28,20 @@ def connect(config: Config, timeout_s: float = 2.0) -> Bus:
 def fail(message: str, code: int = 1) -> int:
     print(message, file=sys.stderr)
     return code
+
+
+def run_handler(prog: str, handler, args) -> int:
+    """Run a command handler with the tools' shared exit codes and one-line errors."""
+    from pneurob.blackboard.config import ConfigError
+
+    try:
+        return int(handler(args) or 0)
+    except ConfigError as exc:
+        return fail(f"{prog}: {exc}", 2)
+    except NoSupervisorError as exc:
+        return fail(f"{prog}: {exc}", 1)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # e.g. `status | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0

@@ -6,8 +6,7 @@ import argparse
 import importlib
 import sys
 
-from pneurob.blackboard.config import ConfigError
-from pneurob.cli.client import NoSupervisorError, fail
+from pneurob.cli.client import run_handler
 from pneurob.cli.operator import register as register_operator
 from pneurob.cli.recording import register as register_recording
 
@@ -33,18 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        handler = getattr(args, "handler", None) or args.func
-        return int(handler(args) or 0)
-    except ConfigError as exc:
-        return fail(f"pneurob: {exc}", 2)
-    except NoSupervisorError as exc:
-        return fail(f"pneurob: {exc}", 1)
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:  # e.g. `status | head`: the reader left, nothing to report
-        sys.stderr.close()
-        return 0
+    handler = getattr(args, "handler", None) or args.func
+    return run_handler("pneurob", handler, args)
 
 
 if __name__ == "__main__":

@@ -10,10 +10,9 @@ import time
 import msgspec
 
 from pneurob.blackboard.agent import common_arguments, config_from_args
-from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.log import setup_logging
 from pneurob.blackboard.schemas import SupervisorCommand
-from pneurob.cli.client import NoSupervisorError, connect, fail
+from pneurob.cli.client import NoSupervisorError, connect, fail, run_handler
 from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
 
 
@@ -148,17 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
                 "down": cmd_down, "run": cmd_run}
-    try:
-        return handlers[args.command](args)
-    except ConfigError as exc:
-        return fail(f"pneurob-supervisor: {exc}", 2)
-    except NoSupervisorError as exc:
-        return fail(f"pneurob-supervisor: {exc}", 1)
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:  # e.g. `status | head`: the reader left, nothing to report
-        sys.stderr.close()
-        return 0
+    return run_handler("pneurob-supervisor", handlers[args.command], args)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import tomli_w
 
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config, load_config
+from pneurob.blackboard.config import Config, load_config, merge_tables
 from pneurob.blackboard.schemas import MoveCommand, MoveResult, Truth
 from pneurob.cli.client import connect
 
@@ -52,14 +52,7 @@ FOUNDATION_AGENTS = {"supervisor": {"agents": {
 FULL_STACK: dict = {}  # marker overlay: keep the default agent set
 
 
-def _deep_merge(base: dict, override: dict) -> dict:
-    merged = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _deep_merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
+_deep_merge = merge_tables
 
 
 def write_config(directory: Path, overlay: dict, name: str = "pneurob.toml",
