@@ -12,7 +12,6 @@ import copy
 import math
 import re
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -185,10 +184,6 @@ def _phrase(exc: msgspec.ValidationError, source: str) -> str:
         key = f"{path}.{unknown.group('f')}" if path else unknown.group("f")
         return f"{source}: unknown key {key!r}"
     return f"{source}: {path or '(top level)'}: {msg}"
-
-
-def default_config_text() -> str:
-    return (resources.files("pneurob.blackboard") / "pneurob.toml").read_text()
 
 
 def _name_dict_keys(merged: dict, exc: msgspec.ValidationError) -> msgspec.ValidationError:

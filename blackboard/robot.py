@@ -14,6 +14,8 @@ from typing import overload
 import msgspec
 import numpy as np
 
+from pneurob.blackboard.schemas import MoveResult
+
 
 class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     step_m: float = 0.23  # one step forward/back (thesis ch. 2)
@@ -48,19 +50,25 @@ class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError(f"unknown move {move!r}; expected one of {sorted(table)}") from None
 
 
-def equivalent_moves(move: str, outcome: str, forward_m: float, step_m: float) -> list[str]:
+def completed_moves(result: MoveResult, step_m: float) -> list[MoveResult]:
     """The complete moves a motion result amounts to, for dead reckoning.
 
     A completed or recovered move is itself; a reversed one (real collision, thesis ch. 3)
-    undid the move and then stepped back, as many steps as its net displacement says;
-    aborted and refused moves (and an aborted recovery's partial steps) are reported in
-    the result's displacement, which counts whole steps only.
+    undid the move and then stepped back, as many steps as its net displacement says (an
+    aborted recovery reports its whole steps the same way); otherwise nothing moved. The
+    first replica keeps the result's seq and source; the extra steps are seq -1, source
+    "recovery", so a consumer that deduplicates planner seqs counts each step once.
     """
-    if outcome in ("completed", "recovered"):
-        return [move]
-    if forward_m < 0 and step_m > 0:
-        return ["backward"] * int(round(-forward_m / step_m))
-    return []
+    if result.outcome in ("completed", "recovered"):
+        moves = [result.move]
+    elif result.dx < 0 and step_m > 0:
+        moves = ["backward"] * int(round(-result.dx / step_m))
+    else:
+        return []
+    return [msgspec.structs.replace(result, move=move, outcome="completed",
+                                    seq=result.seq if i == 0 else -1,
+                                    source=result.source if i == 0 else "recovery")
+            for i, move in enumerate(moves)]
 
 
 @overload

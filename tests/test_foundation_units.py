@@ -422,3 +422,18 @@ def test_wrap_angle_is_half_open_and_keeps_in_range_values() -> None:
     assert isinstance(w, np.ndarray) and ((w >= -math.pi) & (w < math.pi)).all()
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+
+
+def test_completed_moves_counts_a_reversal_as_the_steps_taken_back() -> None:
+    from pneurob.blackboard.robot import completed_moves
+    from pneurob.blackboard.schemas import MoveResult
+
+    done = MoveResult(seq=7, move="left", outcome="completed", source="planner")
+    assert [(m.move, m.seq) for m in completed_moves(done, 0.23)] == [("left", 7)]
+    back = MoveResult(seq=8, move="forward", outcome="reversed", source="planner", dx=-0.69)
+    moves = completed_moves(back, 0.23)
+    assert [m.move for m in moves] == ["backward"] * 3
+    assert [(m.seq, m.source) for m in moves] == [(8, "planner"), (-1, "recovery"), (-1, "recovery")]
+    assert all(m.outcome == "completed" for m in moves)
+    refused = MoveResult(seq=9, move="forward", outcome="refused", source="operator")
+    assert completed_moves(refused, 0.23) == []

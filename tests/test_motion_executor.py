@@ -214,7 +214,7 @@ def test_deadman_stops_a_move_when_heartbeats_stop() -> None:
     rt.config.motion.moves["forward"][1].duration_s = 100.0  # 2 s real drive phase
     dio = FakeDIO()
     agent = agent_with(dio, rt)
-    t0 = time.monotonic()
+    t0 = rt.heartbeat_at = time.monotonic()  # the dead-man counts from the last heartbeat
     agent.execute(MoveCommand(seq=1, move="forward"))  # no heartbeat arrives meanwhile
     took = time.monotonic() - t0
     result = results(rt)[-1]

@@ -18,11 +18,11 @@ import msgspec
 from pneurob.agents.camera.config import CameraConfigError
 from pneurob.agents.camera.loop import CameraRig
 from pneurob.agents.camera.visca import ViscaError
-from pneurob.agents.sonar.process import TruePose
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.schemas import MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
+from pneurob.sim.true_pose import TruePose
 
 
 class TurnAccumulator:

@@ -21,7 +21,7 @@ import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import equivalent_moves
+from pneurob.blackboard.robot import completed_moves
 from pneurob.blackboard.schemas import AbstractReading, MotionState, MoveResult, SonarReading
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
@@ -74,8 +74,7 @@ class FusionAgent:
 
     def on_result(self, result: MoveResult) -> None:
         step = self.rt.config.robot.step_m
-        for move in equivalent_moves(result.move, result.outcome, result.dx, step):
-            done = msgspec.structs.replace(result, move=move, outcome="completed")
+        for done in completed_moves(result, step):
             self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
         stamp = result.stamp if result.stamp > 0 else time.time()
         self._guard("motion/result", lambda: self.fusion.on_motion(False, stamp))

@@ -22,7 +22,7 @@ from pneurob.agents.planner.grid import Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, equivalent_moves
+from pneurob.blackboard.robot import RobotGeometry, completed_moves
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
@@ -99,17 +99,11 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
-        geometry = self.rt.config.robot
-        moves = equivalent_moves(result.move, result.outcome, result.dx, geometry.step_m)
+        moves = completed_moves(result, self.rt.config.robot.step_m)
         with self.lock:
             try:
-                if not moves:
-                    self.planner.on_move_result(result)  # bookkeeping (seq) only
-                for i, move in enumerate(moves):
-                    self.planner.on_move_result(msgspec.structs.replace(
-                        result, move=move, outcome="completed",
-                        seq=result.seq if i == 0 else -1,
-                        source=result.source if i == 0 else "recovery"))
+                for move in moves or [result]:  # no move: the seq bookkeeping only
+                    self.planner.on_move_result(move)
             except PlannerInputError as exc:
                 self.rt.log.warning("move result rejected", reason=str(exc))
             if result.source == "planner" and result.seq == self.outstanding:

@@ -22,19 +22,7 @@ from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
-
-
-class TruePose:
-    """The simulated robot's pose from the world's part of the simulated DAQ segment."""
-
-    def __init__(self, robot_id: str) -> None:
-        self.segment = shm.attach_daq(robot_id)
-
-    def __call__(self) -> tuple[float, float, float]:
-        truth = self.segment.snapshot(("truth",))["truth"]
-        if truth[7] != 1.0:  # the world has not written a pose yet
-            raise RuntimeError("the world process has not published the robot pose yet")
-        return float(truth[0]), float(truth[1]), float(truth[2])
+from pneurob.sim.true_pose import TruePose
 
 
 class SonarAgent:

@@ -1,0 +1,22 @@
+"""The simulated robot's true pose, as the simulated sensors see it.
+
+The world process writes the pose into the simulated DAQ segment; the simulated sonar and
+camera (the hardware stand-ins, not the agents' logic) read it here.
+"""
+
+from __future__ import annotations
+
+from pneurob.blackboard import shm
+
+
+class TruePose:
+    """Callable returning (x, y, theta) from the world's part of the simulated DAQ segment."""
+
+    def __init__(self, robot_id: str) -> None:
+        self.segment = shm.attach_daq(robot_id)
+
+    def __call__(self) -> tuple[float, float, float]:
+        truth = self.segment.snapshot(("truth",))["truth"]
+        if truth[7] != 1.0:  # the world has not written a pose yet
+            raise RuntimeError("the world process has not published the robot pose yet")
+        return float(truth[0]), float(truth[1]), float(truth[2])
