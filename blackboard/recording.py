@@ -4,6 +4,10 @@ Each key becomes an MCAP channel whose schema is the key's msgspec type exported
 Schema, so a recording documents itself. Chunks are kept small: a recorder killed before
 ``finish()`` leaves a file whose summary is missing; ``read_messages`` then falls back to
 ``StreamReader``, which recovers every message up to the last complete chunk (DESIGN.md §3).
+
+Viewer channels (Foxglove's well-known types, written by ``pneurob.viz``) sit beside the bus
+keys in the same file. Their topics start with ``/``, which a relative bus key never does, so
+``read_messages`` (what replay uses) yields the bus keys only unless asked for both.
 """
 
 from __future__ import annotations
@@ -24,6 +28,12 @@ from mcap.writer import CompressionType, Writer
 from pneurob.blackboard.schemas import SCHEMAS
 
 CHUNK_BYTES = 64 * 1024
+VIEWER_PREFIX = "/"
+
+
+def is_bus_key(topic: str) -> bool:
+    """A recorded project key (replayable), not a viewer channel."""
+    return not topic.startswith(VIEWER_PREFIX)
 
 
 class RecordingError(RuntimeError):
@@ -49,7 +59,8 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._lock = threading.Lock()
-        self.count = 0
+        self.count = 0  # bus messages
+        self.viewer_count = 0
 
     def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
@@ -72,21 +83,44 @@ class Recorder:
             self._writer.add_message(channel, log_time_ns, data, log_time_ns)
             self.count += 1
 
+    def add_viewer(self, topic: str, schema_name: str, schema_data: bytes, data: bytes,
+                   log_time_ns: int) -> None:
+        """A JSON message on a viewer channel (topic ``/...``) with its own JSON schema."""
+        if is_bus_key(topic):
+            raise ValueError(f"viewer topic {topic!r} must start with {VIEWER_PREFIX!r}")
+        with self._lock:
+            channel = self._channels.get(topic)
+            if channel is None:
+                schema_id = self._schemas.get(schema_name)
+                if schema_id is None:
+                    schema_id = self._writer.register_schema(schema_name, "jsonschema", schema_data)
+                    self._schemas[schema_name] = schema_id
+                channel = self._writer.register_channel(topic, "json", schema_id)
+                self._channels[topic] = channel
+            self._writer.add_message(channel, log_time_ns, data, log_time_ns)
+            self.viewer_count += 1
+
     def finish(self) -> None:
         with self._lock:
             self._writer.finish()
             self._handle.close()
 
 
-def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None) -> bool:
+def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None,
+             viewer: bool = False) -> bool:
+    if not viewer and not is_bus_key(key):
+        return False
     if patterns and not any(fnmatch.fnmatchcase(key, p) for p in patterns):
         return False
     return not (excludes and any(fnmatch.fnmatchcase(key, p) for p in excludes))
 
 
 def read_messages(path: str | Path, keys: list[str] | None = None,
-                  exclude: list[str] | None = None) -> Iterator[Recorded]:
-    """Messages in log-time order; a truncated file yields what its closed chunks hold."""
+                  exclude: list[str] | None = None, viewer: bool = False) -> Iterator[Recorded]:
+    """Messages in log-time order; a truncated file yields what its closed chunks hold.
+
+    Only bus keys unless ``viewer``: then the viewer channels (``/viz/...``) too.
+    """
     path = Path(path)
     try:
         with open(path, "rb") as handle:
@@ -96,15 +130,16 @@ def read_messages(path: str | Path, keys: list[str] | None = None,
                 raise McapError("no summary")
             items = [Recorded(ch.topic, msg.log_time, msg.data)
                      for _, ch, msg in reader.iter_messages(log_time_order=True)
-                     if _matches(ch.topic, keys, exclude)]
+                     if _matches(ch.topic, keys, exclude, viewer)]
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
     except Exception:
-        items = list(_salvage(path, keys, exclude))
+        items = list(_salvage(path, keys, exclude, viewer))
     yield from items
 
 
-def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> Iterator[Recorded]:
+def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None,
+             viewer: bool) -> Iterator[Recorded]:
     channels: dict[int, str] = {}
     out: list[Recorded] = []
     try:
@@ -114,7 +149,7 @@ def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> I
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
-                    if topic is not None and _matches(topic, keys, exclude):
+                    if topic is not None and _matches(topic, keys, exclude, viewer):
                         out.append(Recorded(topic, record.log_time, record.data))
     except Exception as exc:
         if not out and not channels:

@@ -1,4 +1,5 @@
-"""``pneurob``: the operator's tools (move, echo, keys) and the agents' stand-alone commands."""
+"""``pneurob``: the operator's tools (move, echo, keys, record, view, snapshot) and the agents'
+stand-alone commands."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import sys
 from pneurob.cli.client import run_handler
 from pneurob.cli.operator import register as register_operator
 from pneurob.cli.recording import register as register_recording
+from pneurob.cli.snapshot import register as register_snapshot
+from pneurob.cli.view import register as register_view
 
 # Agent command groups register themselves if their module is present.
 _AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli")
@@ -19,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     register_operator(sub)
     register_recording(sub)
+    register_view(sub)
+    register_snapshot(sub)
     for module_name in _AGENT_CLIS:
         try:
             module = importlib.import_module(module_name)

@@ -1,5 +1,8 @@
 """``pneurob record`` and ``pneurob replay``: run one agent alone against a recorded session.
 
+A recording holds every bus key and, beside them, the viewer channels Foxglove shows as
+video, map and scene (``pneurob.viz``); ``record --convert`` adds those to an older file.
+
 Replay publishes the recorded payloads on the same relative keys, with their original
 spacing (optionally sped up), to any robot id and port. ``--router`` opens a router of its
 own, so an agent can be started against the replay with no supervisor at all.
@@ -14,14 +17,22 @@ import time
 
 from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
+from pneurob.blackboard.recording import RecordingError, read_messages
 from pneurob.cli.client import connect, fail
+
+STATUS_PERIOD_S = 1.0  # the supervisor's agent table is a query: ask this often
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from pneurob.viz.record import ViewerRecorder, translator_for
+
+    if args.convert:
+        return cmd_convert(args)
+    if not args.out:
+        return fail("pneurob record: give an output file (or --convert OLD NEW)", 2)
     config = config_from_args(args)
     bus = connect(config)
-    recorder = Recorder(args.out)
+    recorder = ViewerRecorder(args.out, translator_for(config))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -33,12 +44,33 @@ def cmd_record(args: argparse.Namespace) -> int:
     try:
         for pattern in args.keys or ["**"]:
             bus.subscribe_raw(pattern, on_raw)
-        stop.wait(args.duration if args.duration else None)
+        deadline = time.monotonic() + args.duration if args.duration else None
+        while not stop.is_set():
+            status = bus.query("supervisor/status", timeout=0.5)
+            if status is not None and not stop.is_set():
+                recorder.add_status(status, time.time_ns())
+            wait = STATUS_PERIOD_S if deadline is None else min(STATUS_PERIOD_S,
+                                                                deadline - time.monotonic())
+            if wait <= 0 or stop.wait(wait):
+                break
     finally:
         stop.set()
         bus.close()
         recorder.finish()
-    print(f"recorded {recorder.count} messages to {args.out}")
+    print(f"recorded {recorder.count} messages (+{recorder.viewer_count} for viewers) to {args.out}")
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from pneurob.viz.record import convert, translator_for
+
+    source, target = args.convert
+    try:
+        out = convert(source, target, translator_for(config_from_args(args)))
+    except RecordingError as exc:
+        return fail(f"pneurob record --convert: {exc}", 2)
+    print(f"converted {out.count} messages from {source}, wrote {out.viewer_count} viewer "
+          f"messages beside them to {target}")
     return 0
 
 
@@ -71,9 +103,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     record = sub.add_parser("record", help="record keys of a running robot to an MCAP file")
-    record.add_argument("out", help="output .mcap file")
+    record.add_argument("out", nargs="?", help="output .mcap file")
     record.add_argument("--keys", nargs="*", help="key expressions (default: everything)")
     record.add_argument("--duration", type=float, default=None, help="seconds (default: until ^C)")
+    record.add_argument("--convert", nargs=2, metavar=("OLD", "NEW"),
+                        help="no robot: copy OLD's bus messages to NEW with the viewer channels")
     record.set_defaults(handler=cmd_record)
     replay = sub.add_parser("replay", help="publish a recording again, whole or filtered")
     replay.add_argument("file")
