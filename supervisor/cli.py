@@ -28,10 +28,16 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    viewer = None
     try:
         sup.start()
         print(f"pneurob up: robot {config.bus.robot_id}, {len(sup.children)} agents, "
               f"bus tcp/{config.bus.host}:{config.bus.port}", flush=True)
+        if args.view is not None:  # the Foxglove view, a process of its own (cli/view.py)
+            from pneurob.cli.view import start_view
+
+            viewer = start_view(args, config, args.view)
+            print(f"pneurob up: Foxglove view on ws://127.0.0.1:{args.view}", flush=True)
         sup.watch()
         return 0
     except EscalationError as exc:
@@ -41,6 +47,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         print(f"pneurob-supervisor: {exc}", file=sys.stderr)
         return 2
     finally:
+        if viewer is not None:
+            from pneurob.cli.view import stop_view
+
+            stop_view(viewer)
         sup.shutdown()
 
 
@@ -128,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Start, watch and stop the pneurob agents.")
     sub = parser.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="start every configured agent and supervise them")
+    up.add_argument("--view", type=int, nargs="?", const=8765, default=None, metavar="LISTEN",
+                    help="also serve the live Foxglove view on 127.0.0.1:LISTEN (default 8765)")
     status = sub.add_parser("status", help="each agent's pid, state, restarts, last error")
     status.add_argument("--json", action="store_true", help="one JSON object")
     estop = sub.add_parser("estop", help="engage the latched emergency stop")
