@@ -53,8 +53,10 @@ class Recorder:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._handle = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        # zstd chunks: JSON with base64 images and grids shrinks several times, and a cut
+        # file still salvages chunk by chunk (zstandard comes with the mcap package)
         self._writer = Writer(self._handle, chunk_size=CHUNK_BYTES,
-                              compression=CompressionType.NONE)
+                              compression=CompressionType.ZSTD)
         self._writer.start(profile="pneurob", library="pneurob")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}

@@ -176,6 +176,9 @@ def test_viewer_messages_carry_the_picture_map_and_frames(session):
     assert math.isclose(last_robot["translation"]["x"], 5 * step, abs_tol=1e-9)
     trail = [e for u in by_topic["/viz/scene"] for e in u["entities"] if e["id"] == "trail"][-1]
     assert len(trail["lines"][0]["points"]) == 6  # the start and five steps
+    obstacles = [e for u in by_topic["/viz/scene"] for e in u["entities"] if e["id"] == "obstacles"][-1]
+    widths = sorted(round(c["size"]["x"], 6) for c in obstacles["cubes"])
+    assert widths == [0.1] + [0.3] * 10  # one cube per row of the wall, one for the lone cell
     fused = by_topic["/viz/fused"]
     assert len(fused) == SECONDS and fused[-1]["target_sigma_distance"] == pytest.approx(0.135)
 

@@ -429,15 +429,20 @@ class Translator:
                 fx.entity(now, ODOM, "obstacle_belief", cubes=obstacle, cylinders=obstacle_spread)]
 
     def _obstacle_entity(self, now: float, m: PlannerMap) -> dict:
+        """Believed obstacle cells (belief at or above the planner's threshold), one cube per
+        run of neighbouring cells in a map row, so a wall is a few cubes, not hundreds."""
         occupancy = np.frombuffer(m.occupancy, np.uint8).reshape(m.height, m.width)
-        rows, cols = np.nonzero(occupancy >= self.threshold)
-        if rows.size > OBSTACLE_CUBES_MAX:
-            keep = np.argsort(occupancy[rows, cols])[-OBSTACLE_CUBES_MAX:]
-            rows, cols = rows[keep], cols[keep]
         res = m.resolution
-        cubes = [fx.cube(m.origin_x + (c + 0.5) * res, m.origin_y + (r + 0.5) * res, 0.1, 0.0,
-                         (res, res, 0.2), fx.color(0.15, 0.15, 0.15, 0.8))
-                 for r, c in zip(rows.tolist(), cols.tolist(), strict=True)]
+        cubes: list[dict] = []
+        for r, row in enumerate(occupancy >= self.threshold):
+            padded = np.concatenate([[False], row, [False]])
+            edges = np.flatnonzero(padded[1:] != padded[:-1])
+            for start, stop in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+                cubes.append(fx.cube(m.origin_x + (start + stop) / 2 * res,
+                                     m.origin_y + (r + 0.5) * res, 0.1, 0.0,
+                                     ((stop - start) * res, res, 0.2), fx.color(0.15, 0.15, 0.15, 0.8)))
+                if len(cubes) >= OBSTACLE_CUBES_MAX:
+                    return fx.entity(now, ODOM, "obstacles", cubes=cubes)
         return fx.entity(now, ODOM, "obstacles", cubes=cubes)
 
     def _truth_ball_entity(self, now: float, m: Truth) -> dict:
