@@ -22,7 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from pneurob.blackboard.bus import encode
-from pneurob.blackboard.recording import Recorder, read_messages
+from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import (
     AbstractReading,
@@ -224,6 +224,19 @@ def test_agent_table_is_recorded_as_a_viewer_channel(tmp_path):
         "agent": "motion", "pid": 12, "state": "running", "restarts": 2, "health": "running",
         "last_error": ""}
     _validator("pneurob.AgentTable").validate(rows[0])
+    # a conversion cannot derive the table from bus keys: it copies it
+    with pytest.raises(RecordingError, match="no bus messages"):
+        convert(path, tmp_path / "none.mcap", Translator())
+    write_old_session(tmp_path / "bus.mcap")
+    both = ViewerRecorder(tmp_path / "both.mcap", Translator())
+    for m in read_messages(tmp_path / "bus.mcap"):
+        both.add(m.key, m.data, m.log_time_ns)
+    both.add_status(json.dumps(status).encode(), int(T0 * 1e9) + 5)
+    both.finish()
+    convert(tmp_path / "both.mcap", tmp_path / "again.mcap", Translator())
+    copied = [m.data for m in read_messages(tmp_path / "again.mcap", viewer=True) if m.key == "/viz/agents"]
+    assert [json.loads(c) for c in copied] == [json.loads(m.data) for m in read_messages(
+        tmp_path / "both.mcap", viewer=True) if m.key == "/viz/agents"]
 
 
 def test_bad_payload_is_counted_not_translated():

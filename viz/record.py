@@ -11,7 +11,7 @@ import threading
 from pathlib import Path
 
 from pneurob.blackboard.config import Config
-from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
+from pneurob.blackboard.recording import Recorder, RecordingError, is_bus_key, read_messages
 from pneurob.viz.messages import schema_bytes
 from pneurob.viz.translate import VIZ_TOPICS, Translator, VizMessage
 
@@ -69,17 +69,23 @@ def convert(source: str | Path, target: str | Path, translator: Translator) -> V
     """Write ``target``: the bus messages of ``source`` plus freshly derived viewer channels.
 
     Viewer channels already in ``source`` are derived again rather than copied, so converting
-    a converted file gives the same channels.
+    a converted file gives the same channels; only the agent table, which comes from the
+    supervisor's status query and not from a bus key, is copied as it was.
     """
     if Path(source).resolve() == Path(target).resolve():
         raise RecordingError(f"{target}: convert writes a new file; give another name")
-    messages = list(read_messages(source))  # raises RecordingError for a bad file
-    if not messages:
+    messages = list(read_messages(source, viewer=True))  # raises RecordingError for a bad file
+    if not any(is_bus_key(m.key) for m in messages):
         raise RecordingError(f"{source}: no bus messages to convert")
     out = ViewerRecorder(target, translator)
+    agents = "/viz/agents"
     try:
         for m in messages:
-            out.add(m.key, m.data, m.log_time_ns)
+            if is_bus_key(m.key):
+                out.add(m.key, m.data, m.log_time_ns)
+            elif m.key == agents:
+                name = VIZ_TOPICS[agents]
+                out.recorder.add_viewer(agents, name, schema_bytes(name), m.data, m.log_time_ns)
     finally:
         out.finish()
     return out
