@@ -35,11 +35,12 @@ import msgspec
 import numpy as np
 import tomli_w
 
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import load_config
 from pneurob.blackboard.schemas import MoveCommand, SupervisorCommand
 from pneurob.cli.client import connect
+from pneurob.system.config import load_config
 
 DOCS = Path("docs")
 GOALS = {"estop": 0.020, "bumper": 0.005, "restart": 1.0}
@@ -384,8 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     random.seed(1)
     results: dict = {"load": os.getloadavg()}
-    only = {name: {"enabled": name in ("world", "motion")} for name in
-            ("world", "motion", "sonar", "camera", "fusion", "planner")}
+    only = {name: {"enabled": name in ("world", "motion")} for name in registry()}
     robot = Robot("a", {"world": {"scenario": "empty"},
                         "supervisor": {"restart_intensity": 1000, "agents": only}},
                   time_scale=5.0)

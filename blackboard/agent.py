@@ -1,7 +1,10 @@
 """The scaffold every agent process shares: arguments, configuration, bus, presence, health.
 
-An agent's ``process.py`` builds an ``AgentRuntime``, declares its subscriptions, calls
-``ready()`` and then loops, calling ``beat()`` each turn. ``beat()`` answers the
+An agent's ``process.py`` is ``serve(MANIFEST, argv, Agent, errors, load=config_from_args)``:
+the runtime parses the common options, loads the configuration with the composition
+root's loader (passed in: the blackboard knows no agent), opens a client session, then
+``Agent(rt).run()`` declares its subscriptions, calls ``ready()`` and loops, calling
+``beat()`` each turn. The runtime refuses a key the manifest does not declare. ``beat()`` answers the
 supervisor's heartbeat from the agent's *main loop*, so a stopped or stuck loop shows up
 as a missing health reply even while zenoh's own threads keep the liveliness token alive.
 SIGTERM and SIGINT set ``stopping``; the session is always closed on the way out, because
@@ -23,8 +26,9 @@ import msgspec
 
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import Config, ConfigError, load_config
+from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.log import get_logger, setup_logging
+from pneurob.blackboard.manifest import HEARTBEAT_KEY, AgentManifest, health_key
 from pneurob.blackboard.schemas import Health, Heartbeat
 
 
@@ -36,24 +40,27 @@ def common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=float, help="run the simulated robot X times faster")
 
 
-def config_from_args(args: argparse.Namespace) -> Config:
-    return load_config(args.config, robot_id=args.robot_id, port=args.port,
-                       time_scale=args.time_scale)
+Loader = Callable[[argparse.Namespace], Any]  # the common options -> the full configuration
+
+
+class UndeclaredKeyError(KeyError):
+    """An agent used a key its manifest does not declare (a programming error)."""
 
 
 class AgentRuntime:
-    def __init__(self, name: str, argv: Sequence[str] | None = None,
-                 extra_arguments: Callable[[argparse.ArgumentParser], None] | None = None) -> None:
-        parser = argparse.ArgumentParser(prog=f"pneurob-{name}")
+    def __init__(self, manifest: AgentManifest, load: Loader,
+                 argv: Sequence[str] | None = None) -> None:
+        name = manifest.name
+        parser = argparse.ArgumentParser(prog=f"python -m {manifest.entry}",
+                                         description=manifest.summary)
         common_arguments(parser)
-        if extra_arguments:
-            extra_arguments(parser)
         self.args = parser.parse_args(argv)
         try:
-            self.config = config_from_args(self.args)
+            self.config = load(self.args)
         except ConfigError as exc:
             print(f"{name}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
+        self.manifest = manifest
         self.name = name
         setup_logging(name, self.config.log.dir or None, self.config.log.level,
                       self.config.bus.robot_id)
@@ -75,7 +82,7 @@ class AgentRuntime:
         except ConnectionError as exc:
             self.log.error("no bus", error=str(exc))
             raise SystemExit(3) from None
-        self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
+        self.subscribe(HEARTBEAT_KEY, self._on_heartbeat)
 
     @property
     def stopping(self) -> bool:
@@ -96,12 +103,16 @@ class AgentRuntime:
         return time.monotonic() - self.heartbeat_at
 
     def publish(self, key: str, message: msgspec.Struct) -> None:
+        if key not in self.manifest.outputs:
+            raise UndeclaredKeyError(f"{self.name} publishes {key!r}, not among its manifest outputs")
         try:
             self.bus.publish(key, message)
         except Exception as exc:  # a failing publish must not take the agent down
             self.log.error("publish failed", key=key, error=repr(exc))
 
     def subscribe(self, key: str, callback: Callable[[Any], None]) -> None:
+        if key not in self.manifest.inputs:
+            raise UndeclaredKeyError(f"{self.name} subscribes {key!r}, not among its manifest inputs")
         self.bus.subscribe(key, callback)
 
     def ready(self, state: str = "running") -> None:
@@ -125,7 +136,7 @@ class AgentRuntime:
             return
         self._last_health_seq = self.heartbeat_seq
         self._last_health_at = now
-        self.publish(f"{self.name}/health", Health(
+        self.publish(health_key(self.name), Health(
             agent=self.name, pid=os.getpid(), seq=self.heartbeat_seq, state=self.state,
             detail=self.detail[:500], rejected=self.bus.rejected, stamp=time.time()))
 
@@ -169,14 +180,15 @@ def give_up(rt: AgentRuntime, exc: BaseException) -> NoReturn:
     raise SystemExit(EXIT_UNAVAILABLE)
 
 
-def serve(name: str, argv: Sequence[str] | None, build: Callable[[AgentRuntime], Any],
-          errors: tuple[type[BaseException], ...] = ()) -> int:
+def serve(manifest: AgentManifest, argv: Sequence[str] | None,
+          build: Callable[[AgentRuntime], Any], errors: tuple[type[BaseException], ...] = (),
+          *, load: Loader) -> int:
     """The whole life of an agent process: runtime, ``build(rt)``, ``run()``, ``close()``.
 
     An exception of ``errors`` raised while building is a clear one-line exit; the agent's
     optional ``close()`` runs however ``run()`` ends.
     """
-    rt = AgentRuntime(name, argv)
+    rt = AgentRuntime(manifest, load, argv)
 
     def body(rt: AgentRuntime) -> None:
         try:

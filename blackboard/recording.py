@@ -3,7 +3,7 @@
 Each key becomes an MCAP channel whose schema is the key's msgspec type exported as JSON
 Schema, so a recording documents itself. Chunks are kept small: a recorder killed before
 ``finish()`` leaves a file whose summary is missing; ``read_messages`` then falls back to
-``StreamReader``, which recovers every message up to the last complete chunk (DESIGN.md §3).
+``StreamReader``, which recovers every message up to the last complete chunk (ARCHITECTURE.md, "Decisions").
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from pneurob.blackboard.schemas import SCHEMAS
+from pneurob.blackboard.schemas import has_schema, schema_for
 
 CHUNK_BYTES = 64 * 1024
 
@@ -55,7 +55,7 @@ class Recorder:
         channel = self._channels.get(key)
         if channel is not None:
             return channel
-        schema_type = SCHEMAS.get(key)
+        schema_type = schema_for(key) if has_schema(key) else None
         name = schema_type.__name__ if schema_type else "raw"
         schema_id = self._schemas.get(name)
         if schema_id is None:

@@ -14,40 +14,40 @@ from typing import overload
 import msgspec
 import numpy as np
 
-from pneurob.blackboard.schemas import MoveResult
+from pneurob.blackboard.config import Positive, Table
+from pneurob.blackboard.schemas import MOVES, STEPS, TURNS, MoveResult
 
 
-class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    step_m: float = 0.23  # one step forward/back (thesis ch. 2)
-    turn_deg: float = 16.0  # one turn (thesis ch. 2)
-    move_time_s: float = 2.0  # valve time of one move (thesis ch. 6, "Programming issues")
-    sonar_offset_m: float = 0.30  # front panel ahead of the reference (front feet ~30 cm, ch. 6)
-    sonar_baseline_m: float = 0.16  # the two Polaroid sensors 16 cm apart (ch. 4)
-    sonar_height_m: float = 0.15
-    camera_height_m: float = 0.45  # robot body plus the ~20 cm camera stand (ch. 2)
-    bumper_offset_m: float = 0.36  # bumpers extended in front of the sonar board (ch. 2)
-    body_front_m: float = 0.36
-    body_rear_m: float = 0.15
-    body_width_m: float = 0.34
-    diameter_m: float = 0.30  # "robot diameter" used to grow obstacles (ch. 6)
-    security_m: float = 0.15  # security distance to obstacles (ch. 6)
+class RobotGeometry(Table):
+    step_m: Positive = 0.23  # one step forward/back (thesis ch. 2)
+    turn_deg: Positive = 16.0  # one turn (thesis ch. 2)
+    move_time_s: Positive = 2.0  # valve time of one move (thesis ch. 6, "Programming issues")
+    sonar_offset_m: Positive = 0.30  # front panel ahead of the reference (front feet ~30 cm, ch. 6)
+    sonar_baseline_m: Positive = 0.16  # the two Polaroid sensors 16 cm apart (ch. 4)
+    sonar_height_m: Positive = 0.15
+    camera_height_m: Positive = 0.45  # robot body plus the ~20 cm camera stand (ch. 2)
+    bumper_offset_m: Positive = 0.36  # bumpers extended in front of the sonar board (ch. 2)
+    body_front_m: Positive = 0.36
+    body_rear_m: Positive = 0.15
+    body_width_m: Positive = 0.34
+    diameter_m: Positive = 0.30  # "robot diameter" used to grow obstacles (ch. 6)
+    security_m: Positive = 0.15  # security distance to obstacles (ch. 6)
 
     @property
     def turn_rad(self) -> float:
         return math.radians(self.turn_deg)
 
     def move_delta(self, move: str) -> tuple[float, float, float]:
-        """Nominal (forward, left, dtheta) displacement of one complete move in the robot frame."""
-        table = {
-            "forward": (self.step_m, 0.0, 0.0),
-            "backward": (-self.step_m, 0.0, 0.0),
-            "left": (0.0, 0.0, self.turn_rad),
-            "right": (0.0, 0.0, -self.turn_rad),
-        }
-        try:
-            return table[move]
-        except KeyError:
-            raise ValueError(f"unknown move {move!r}; expected one of {sorted(table)}") from None
+        """Nominal (forward, left, dtheta) displacement of one complete move in the robot frame.
+
+        The one place a move's displacement is defined; planner, fusion and camera all read
+        it from here (or from a motion result's dx, dy, dtheta, which motion fills from it).
+        """
+        if move in STEPS:
+            return (self.step_m if move == STEPS[0] else -self.step_m), 0.0, 0.0
+        if move in TURNS:
+            return 0.0, 0.0, (self.turn_rad if move == TURNS[0] else -self.turn_rad)
+        raise ValueError(f"unknown move {move!r}; expected one of {', '.join(MOVES)}")
 
 
 def completed_moves(result: MoveResult, step_m: float) -> list[MoveResult]:

@@ -13,12 +13,16 @@ DESIGN.md §3). Distances are metres from the robot's reference point (its rotat
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 import msgspec
 
+# The four discrete moves (thesis ch. 2), written here only; everything else reads these.
 Move = Literal["forward", "backward", "left", "right"]
-MOVES: tuple[str, ...] = ("forward", "backward", "left", "right")
+MOVES: tuple[str, ...] = get_args(Move)
+STEPS: tuple[str, ...] = MOVES[:2]  # 23 cm along the robot's axis, ahead and back
+TURNS: tuple[str, ...] = MOVES[2:]  # 16 degrees on the spot, to the left and right
+INVERSE: dict[str, str] = {a: b for pair in (STEPS, TURNS) for a, b in (pair, pair[::-1])}
 
 
 def _check_finite(struct: msgspec.Struct) -> None:
@@ -291,8 +295,6 @@ class Truth(Message, kw_only=True):
 
 # --- registry --------------------------------------------------------------------------------
 
-AGENT_NAMES: tuple[str, ...] = ("world", "motion", "sonar", "camera", "fusion", "planner")
-
 SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "supervisor/heartbeat": Heartbeat,
     "supervisor/estop": EStop,
@@ -311,13 +313,24 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "motion/result": MoveResult,
     "motion/state": MotionState,
     "sim/truth": Truth,
-    **{f"{agent}/health": Health for agent in AGENT_NAMES},
 }
+HEALTH_SUFFIX = "/health"  # every agent answers the heartbeat on "<agent>/health" (Health)
 
 
 def schema_for(key: str) -> type[msgspec.Struct]:
     """The schema of a relative key, or KeyError naming it."""
+    schema = SCHEMAS.get(key)
+    if schema is not None:
+        return schema
+    agent, _, rest = key.partition("/")
+    if agent and rest == HEALTH_SUFFIX[1:]:
+        return Health
+    raise KeyError(f"no schema registered for key {key!r}")
+
+
+def has_schema(key: str) -> bool:
     try:
-        return SCHEMAS[key]
+        schema_for(key)
     except KeyError:
-        raise KeyError(f"no schema registered for key {key!r}") from None
+        return False
+    return True

@@ -56,15 +56,23 @@ GRID_ARRAYS = (
 )
 
 VALVE_EVENTS = 256
+# The simulated board's lines: what a DAQ card's digital port holds (thesis Fig. 3).
+VALVE_LINES = 4  # lines 0-3: valves V1-V4
+BUMPER_LINE = 4  # line 4: the bumper switch BS
 DAQ_ARRAYS = (
     ArraySpec("lines", "<u1", False, 16),  # 0-3 valves V1-V4, 4 bumper
-    ArraySpec("truth", "<f8", False, 8),  # world-written: x, y, theta, sim time, ...
+    ArraySpec("truth", "<f8", False, 8),  # world-written, indices TRUTH_* below
     # Every valve write as (monotonic time, bit mask), a ring the world replays in order,
     # so the simulated mechanics see each phase for its true length however late the world
     # process gets the CPU. "event_head" counts writes.
     ArraySpec("valve_events", "<f8", False, 2 * VALVE_EVENTS),
     ArraySpec("event_head", "<u8", False, 1),
 )
+
+
+# The "truth" array of the simulated board: the world's pose and its simulated time.
+TRUTH_X, TRUTH_Y, TRUTH_THETA, TRUTH_TIME = 0, 1, 2, 3
+TRUTH_VALID = 7  # 1.0 once the world has written a pose
 
 
 def segment_name(robot_id: str, what: str) -> str:

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import msgspec
 
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config
+from pneurob.blackboard.config import ConfigError
 
 
 class NoSupervisorError(RuntimeError):
     """Nothing is listening on the configured port."""
 
 
-def connect(config: Config, timeout_s: float = 2.0) -> Bus:
+def connect(config: Any, timeout_s: float = 2.0) -> Bus:
     bus_config = msgspec.structs.replace(config.bus, connect_timeout_s=timeout_s)
     try:
         return Bus(bus_config, mode="client")
@@ -32,8 +33,6 @@ def fail(message: str, code: int = 1) -> int:
 
 def run_handler(prog: str, handler, args) -> int:
     """Run a command handler with the tools' shared exit codes and one-line errors."""
-    from pneurob.blackboard.config import ConfigError
-
     try:
         return int(handler(args) or 0)
     except ConfigError as exc:

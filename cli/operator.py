@@ -15,10 +15,11 @@ import time
 
 import msgspec
 
-from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.bus import decode
-from pneurob.blackboard.schemas import MOVES, SCHEMAS, MoveCommand, MoveResult
+from pneurob.blackboard.schemas import MOVES, MoveCommand, MoveResult, has_schema
 from pneurob.cli.client import connect, fail
+from pneurob.system.config import config_from_args
 
 
 def cmd_move(args: argparse.Namespace) -> int:
@@ -68,8 +69,7 @@ def cmd_move(args: argparse.Namespace) -> int:
 
 
 def _render(key: str, payload: bytes, as_json: bool) -> str | None:
-    schema = SCHEMAS.get(key)
-    if schema is None:
+    if not has_schema(key):
         return json.dumps({"key": key, "raw": payload[:200].decode(errors="replace")}) \
             if as_json else f"{key}: <{len(payload)} bytes, no schema>"
     try:
@@ -86,9 +86,11 @@ def _render(key: str, payload: bytes, as_json: bool) -> str | None:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
-    if not any(ch in args.key for ch in "*$") and args.key not in SCHEMAS:
+    if not any(ch in args.key for ch in "*$") and not has_schema(args.key):
+        from pneurob.agents.registry import published_keys
+
         print(f"pneurob echo: warning: no schema is registered for {args.key!r}; known keys: "
-              f"{', '.join(sorted(SCHEMAS))}", file=sys.stderr)
+              f"{', '.join(sorted(published_keys()))}", file=sys.stderr)
     config = config_from_args(args)
     bus = connect(config)
     lines: queue.Queue[str] = queue.Queue()
@@ -118,6 +120,9 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
+    """Every key the registry declares, with its publisher and the rate heard; then strays."""
+    from pneurob.agents.registry import published_keys
+
     config = config_from_args(args)
     bus = connect(config)
     seen: dict[str, int] = {}
@@ -133,10 +138,13 @@ def cmd_keys(args: argparse.Namespace) -> int:
         time.sleep(args.listen)
     finally:
         bus.close()
+    declared = published_keys()
     print("agents: " + (", ".join(agents) if agents else "(none)"))
-    print(f"keys seen in {args.listen:g} s:")
-    for key in sorted(seen):
-        print(f"  {key:<24} {seen[key] / args.listen:7.1f} /s")
+    print(f"keys heard in {args.listen:g} s:")
+    for key, publisher in declared.items():
+        print(f"  {key:<24} {publisher:<10} {seen.get(key, 0) / args.listen:7.1f} /s")
+    for key in sorted(set(seen) - set(declared)):
+        print(f"  {key:<24} {'(undeclared)':<10} {seen[key] / args.listen:7.1f} /s")
     return 0
 
 
@@ -151,7 +159,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     echo.add_argument("--json", action="store_true", help="one JSON object per line")
     echo.add_argument("--timeout", type=float, default=None, help="give up after this many s")
     echo.set_defaults(handler=cmd_echo)
-    keys = sub.add_parser("keys", help="list live agents and the keys being published")
+    keys = sub.add_parser("keys", help="live agents and every declared key with its rate")
     keys.add_argument("--listen", type=float, default=1.0)
     keys.set_defaults(handler=cmd_keys)
     for p in (move, echo, keys):

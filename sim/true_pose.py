@@ -7,6 +7,7 @@ camera (the hardware stand-ins, not the agents' logic) read it here.
 from __future__ import annotations
 
 from pneurob.blackboard import shm
+from pneurob.sim.scenario import Scenario, load_scenario
 
 
 class TruePose:
@@ -17,6 +18,12 @@ class TruePose:
 
     def __call__(self) -> tuple[float, float, float]:
         truth = self.segment.snapshot(("truth",))["truth"]
-        if truth[7] != 1.0:  # the world has not written a pose yet
+        if truth[shm.TRUTH_VALID] != 1.0:  # the world has not written a pose yet
             raise RuntimeError("the world process has not published the robot pose yet")
-        return float(truth[0]), float(truth[1]), float(truth[2])
+        return (float(truth[shm.TRUTH_X]), float(truth[shm.TRUTH_Y]),
+                float(truth[shm.TRUTH_THETA]))
+
+
+def simulated_world(scenario: str, robot_id: str) -> tuple[Scenario, TruePose]:
+    """The room and the true pose a simulated sensor works from (ScenarioError, ShmLayoutError)."""
+    return load_scenario(scenario), TruePose(robot_id)

@@ -13,12 +13,13 @@ import time
 
 import numpy as np
 
-from pneurob.agents.daq import BUMPER_LINE
 from pneurob.blackboard import shm
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import BallTruth, Pose, Truth
+from pneurob.sim.manifest import MANIFEST
 from pneurob.sim.mechanics import Mechanics
 from pneurob.sim.scenario import ScenarioError, load_scenario
+from pneurob.system.config import config_from_args
 
 
 class ValveReplay:
@@ -48,54 +49,60 @@ def drive_time(config) -> float:
     return drives[0] if drives else 1.2
 
 
-def body(rt: AgentRuntime) -> None:
-    cfg = rt.config
-    try:
-        scenario = load_scenario(cfg.world.scenario)
-    except ScenarioError as exc:
-        rt.log.error("bad scenario", error=str(exc))
-        raise SystemExit(5) from None
-    segment = shm.attach_daq(cfg.bus.robot_id)
-    lines, truth = segment["lines"], segment["truth"]
-    mech = Mechanics(scenario, cfg.robot, drive_time(cfg), np.random.default_rng(cfg.world.seed),
-                     cfg.world.slip_sigma_m, math.radians(cfg.world.slip_sigma_deg))
-    if truth[7] == 1.0:  # a restarted world continues from the pose it had written
-        mech.state.x, mech.state.y, mech.state.theta = (float(v) for v in truth[0:3])
-    rt.ready()
-    period = 1.0 / cfg.world.physics_hz
-    truth_period = 1.0 / cfg.world.truth_hz
-    last, last_truth, sim_time = time.monotonic(), 0.0, float(truth[3])
-    replay = ValveReplay(segment)
-    valves = tuple(bool(v) for v in lines[0:4])
-    scale = rt.clock.time_scale
-    while not rt.stopping:
-        rt.beat()
-        now = time.monotonic()
-        for at, new_valves in replay.since():  # each valve phase for its true length
-            at = min(max(at, last), now)
-            mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
-            sim_time += (at - last) * scale
-            last, valves = at, new_valves
-        st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
-        sim_time += (now - last) * scale
-        last = now
-        lines[BUMPER_LINE] = 1 if st.bumper else 0
-        segment.write_begin()
-        truth[0:4] = (st.x, st.y, st.theta, sim_time)
-        truth[7] = 1.0
-        segment.write_end()
-        if now - last_truth >= truth_period:
-            last_truth = now
-            ball = scenario.ball
-            rt.publish("sim/truth", Truth(
-                robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
-                contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),
-                phase="feet up" if st.feet_up else "feet down"))
-        time.sleep(period)
+class World:
+    """The simulated robot's body in its room, integrated against the board's lines."""
+
+    def __init__(self, rt: AgentRuntime) -> None:
+        self.rt = rt
+        cfg = rt.config
+        self.scenario = load_scenario(cfg.world.scenario)
+        self.segment = shm.attach_daq(cfg.bus.robot_id)
+        self.mech = Mechanics(self.scenario, cfg.robot, drive_time(cfg),
+                              np.random.default_rng(cfg.world.seed), cfg.world.slip_sigma_m,
+                              math.radians(cfg.world.slip_sigma_deg))
+        truth = self.segment["truth"]
+        if truth[shm.TRUTH_VALID] == 1.0:  # a restarted world continues from its last pose
+            self.mech.state.x, self.mech.state.y, self.mech.state.theta = (
+                float(v) for v in truth[shm.TRUTH_X:shm.TRUTH_THETA + 1])
+
+    def run(self) -> None:
+        rt, cfg, mech, segment = self.rt, self.rt.config, self.mech, self.segment
+        lines, truth = segment["lines"], segment["truth"]
+        rt.ready()
+        period = 1.0 / cfg.world.physics_hz
+        truth_period = 1.0 / cfg.world.truth_hz
+        last, last_truth, sim_time = time.monotonic(), 0.0, float(truth[shm.TRUTH_TIME])
+        replay = ValveReplay(segment)
+        valves = tuple(bool(v) for v in lines[0:shm.VALVE_LINES])
+        scale = rt.clock.time_scale
+        while not rt.stopping:
+            rt.beat()
+            now = time.monotonic()
+            for at, new_valves in replay.since():  # each valve phase for its true length
+                at = min(max(at, last), now)
+                mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
+                sim_time += (at - last) * scale
+                last, valves = at, new_valves
+            st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
+            sim_time += (now - last) * scale
+            last = now
+            lines[shm.BUMPER_LINE] = 1 if st.bumper else 0
+            segment.write_begin()
+            truth[shm.TRUTH_X:shm.TRUTH_TIME + 1] = (st.x, st.y, st.theta, sim_time)
+            truth[shm.TRUTH_VALID] = 1.0
+            segment.write_end()
+            if now - last_truth >= truth_period:
+                last_truth = now
+                ball = self.scenario.ball
+                rt.publish("sim/truth", Truth(
+                    robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
+                    contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),
+                    phase="feet up" if st.feet_up else "feet down"))
+            time.sleep(period)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_agent(AgentRuntime("world", argv), body)
+    return serve(MANIFEST, argv, World, (ScenarioError, shm.ShmLayoutError), load=config_from_args)
 
 
 if __name__ == "__main__":

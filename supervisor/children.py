@@ -15,16 +15,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-AGENT_MODULES = {
-    "world": "pneurob.sim.world_process",
-    "motion": "pneurob.agents.motion.process",
-    "sonar": "pneurob.agents.sonar.process",
-    "camera": "pneurob.agents.camera.process",
-    "fusion": "pneurob.agents.fusion.process",
-    "planner": "pneurob.agents.planner.process",
-}
-START_ORDER = ("world", "motion", "sonar", "camera", "fusion", "planner")
-
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
     try:
@@ -58,9 +48,9 @@ class Child:
         return self.popen.pid if self.popen else None
 
 
-def spawn(name: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
-    """Start one agent process; its stderr goes to <log_dir>/<name>.stderr."""
-    command = [sys.executable, "-m", AGENT_MODULES[name], *args]
+def spawn(name: str, entry: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
+    """Start one agent process (``python -m entry``); its stderr goes to <log_dir>/<name>.stderr."""
+    command = [sys.executable, "-m", entry, *args]
     stderr = subprocess.DEVNULL
     if log_dir:
         Path(log_dir).mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""``pneurob-supervisor``: up, status, estop, release, down, and run (the demo job)."""
+"""``pneurob-supervisor``: up, status, estop, release, down, agents, and run (the demo job)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ import time
 
 import msgspec
 
-from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.log import setup_logging
 from pneurob.blackboard.schemas import SupervisorCommand
 from pneurob.cli.client import NoSupervisorError, connect, fail, run_handler
 from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
+from pneurob.system.config import config_from_args
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -117,6 +118,23 @@ def cmd_down(args: argparse.Namespace) -> int:
     return fail("the supervisor did not go down in time")
 
 
+def cmd_agents(args: argparse.Namespace) -> int:
+    """The registry: every agent with its inputs, outputs, table, backends and entry."""
+    import json
+
+    from pneurob.agents.registry import registry
+
+    manifests = registry()
+    if args.json:
+        print(json.dumps({"agents": {name: m.describe() for name, m in manifests.items()}}))
+        return 0
+    print(f"{'agent':<8} {'config':<8} {'backends':<14} inputs -> outputs")
+    for name, m in manifests.items():
+        print(f"{name:<8} {m.config or '-':<8} {','.join(m.backends) or '-':<14} "
+              f"{', '.join(m.inputs)} -> {', '.join(m.outputs)}")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from pneurob.supervisor.demo import run_demo
 
@@ -138,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="up, walk the simulated robot to the ball, report, down")
     run.add_argument("--max-moves", type=int, default=80)
     run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
+    agents = sub.add_parser("agents", help="the registry: each agent's keys, table, backends")
+    agents.add_argument("--json", action="store_true", help="one JSON object")
     for p in (up, status, estop, release, down, run):
         common_arguments(p)
     return parser
@@ -146,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
-                "down": cmd_down, "run": cmd_run}
+                "down": cmd_down, "run": cmd_run, "agents": cmd_agents}
     return run_handler("pneurob-supervisor", handlers[args.command], args)
 
 

@@ -15,9 +15,9 @@ import time
 
 import msgspec
 
-from pneurob.blackboard.agent import config_from_args
 from pneurob.blackboard.schemas import MoveCommand, MoveResult, PlannerState, Truth
 from pneurob.cli.client import connect
+from pneurob.system.config import config_from_args
 
 DEFAULT_TIME_SCALE = 5.0  # make run: five times real time, a walk takes a minute or two
 TERMINAL = ("reached", "unreachable", "boxed_in")

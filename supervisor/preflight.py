@@ -8,13 +8,13 @@ error of ``pneurob-supervisor up``, naming the key.
 
 from __future__ import annotations
 
-from pneurob.blackboard.config import Config
+from typing import Any
 
 
-def preflight(config: Config, agents: set[str]) -> str | None:
+def preflight(config: Any, agents: set[str]) -> str | None:
     """The first configuration problem of an enabled agent, or None."""
-    # sonar and camera ranges are already checked when the configuration loads
-    checks = {"fusion": lambda: _fusion(config)}
+    checks = {"fusion": lambda: _fusion(config), "sonar": config.sonar.validate,
+              "camera": config.camera.validate}
     for name, check in checks.items():
         if name not in agents:
             continue
@@ -26,7 +26,7 @@ def preflight(config: Config, agents: set[str]) -> str | None:
     return None
 
 
-def _fusion(config: Config) -> None:
+def _fusion(config: Any) -> None:
     from pneurob.agents.fusion.fusion import Fusion
 
     Fusion(config.fusion)  # loads and validates the four rule bases

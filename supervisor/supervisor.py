@@ -15,17 +15,18 @@ import importlib.util
 import os
 import threading
 import time
+from typing import Any
 
 import msgspec
 
-from pneurob.agents.daq import DaqError, drive_valves_safe
+from pneurob.agents.motion.daq import DaqError, drive_valves_safe
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config
 from pneurob.blackboard.log import get_logger
+from pneurob.blackboard.manifest import health_key
 from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
-from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.children import Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 
@@ -64,14 +65,15 @@ class EscalationError(RuntimeError):
 
 
 class Supervisor:
-    def __init__(self, config: Config, config_path: str | None = None) -> None:
+    def __init__(self, config: Any, config_path: str | None = None) -> None:
         self.config = config
         self.config_path = config_path
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
         self.children: dict[str, Child] = {}
-        for name in START_ORDER:
+        self.manifests = registry()
+        for name in self.manifests:  # the registry's order is the start order
             spec = config.supervisor.agents.get(name)
             if spec is not None and spec.enabled:
                 self.children[name] = Child(name=name, restart=spec.restart)
@@ -93,11 +95,14 @@ class Supervisor:
 
     def _check_modules(self) -> None:
         for name in self.children:
-            if importlib.util.find_spec(AGENT_MODULES[name]) is None:
-                raise RuntimeError(f"agent {name!r} has no process module {AGENT_MODULES[name]}")
+            entry = self.manifests[name].entry
+            if importlib.util.find_spec(entry) is None:
+                raise RuntimeError(f"agent {name!r} has no process module {entry}")
         if "world" in self.children:
-            # A bad scenario would only show as "world exited with code 5" and a log line:
+            # A bad scenario would only show as "world exited with code 4" and a log line:
             # check it here so that `up` fails with one line naming the problem.
+            from pneurob.sim.scenario import ScenarioError, load_scenario
+
             try:
                 load_scenario(self.config.world.scenario)
             except ScenarioError as exc:
@@ -131,7 +136,7 @@ class Supervisor:
                   -planner.rows * res * planner.start_fraction_y)
         shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
-        if self.config.daq.backend == "sim":
+        if self.config.motion.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
 
@@ -152,7 +157,7 @@ class Supervisor:
         bus = self.bus
         bus.watch_alive(self._on_alive)
         for name in self.children:
-            bus.subscribe(f"{name}/health", self._on_health)
+            bus.subscribe(health_key(name), self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
         bus.declare_token("supervisor")
@@ -188,7 +193,8 @@ class Supervisor:
             self.log.warning("priority not set", child=who, nice=nice, error=exc.strerror)
 
     def _start_child(self, child: Child) -> None:
-        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None)
+        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(),
+                            self.config.log.dir or None)
         spec = self.config.supervisor.agents.get(child.name)
         if spec is not None:
             self._set_priority(child.popen.pid, spec.nice, child.name)
@@ -373,7 +379,7 @@ class Supervisor:
 
     def _valves_safe(self) -> None:
         try:
-            drive_valves_safe(self.config.daq, self.robot_id)
+            drive_valves_safe(self.config.motion.daq, self.robot_id)
             self.log.warning("motion down: valve lines driven safe by the supervisor")
         except DaqError as exc:
             self.log.critical("could not drive the valves safe", error=str(exc))

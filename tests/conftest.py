@@ -23,11 +23,13 @@ import msgspec
 import pytest
 import tomli_w
 
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config, load_config, merge_tables
+from pneurob.blackboard.config import merge_tables
 from pneurob.blackboard.schemas import MoveCommand, MoveResult, Truth
 from pneurob.cli.client import connect
+from pneurob.system.config import Config, load_config
 
 TIME_SCALE = 20.0
 _ids = itertools.count()
@@ -47,8 +49,7 @@ def unique_robot_id() -> str:
 # The foundation's tests run the foundation's agents only; other agents have their own tests
 # (and ``FULL_STACK`` below runs whatever the default configuration enables).
 FOUNDATION_AGENTS = {"supervisor": {"agents": {
-    name: {"enabled": name in ("world", "motion")}
-    for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}}}
+    name: {"enabled": name in ("world", "motion")} for name in registry()}}}
 FULL_STACK: dict = {}  # marker overlay: keep the default agent set
 
 

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import pytest
 
-from pneurob.agents.camera import process
 from pneurob.agents.camera.config import CameraConfig, CameraConfigError
 
 
@@ -36,11 +34,3 @@ def test_impossible_value_names_the_key(key: str, value) -> None:
         cfg.validate()
     assert "\n" not in str(info.value)
     assert isinstance(info.value, ValueError)
-
-
-def test_agent_refuses_to_start_on_a_bad_camera_table(capsys) -> None:
-    rt = SimpleNamespace(config=SimpleNamespace(camera=CameraConfig(hfov_deg=-5.0)))
-    with pytest.raises(SystemExit) as info:
-        process.body(rt)
-    assert info.value.code == 4
-    assert "[camera].hfov_deg: must be within (0, 180)" in capsys.readouterr().err

@@ -101,8 +101,11 @@ def test_echo_and_keys(robot: Robot) -> None:
     keys = robot.pneurob_cli("keys", "--listen", "1.5")
     assert keys.returncode == 0, keys.stderr
     assert "motion" in keys.stdout and "world" in keys.stdout and "supervisor" in keys.stdout
+    rates = {line.split()[0]: float(line.split()[-2]) for line in keys.stdout.splitlines()
+             if line.endswith("/s")}
     for key in ("sim/truth", "supervisor/heartbeat", "motion/health", "world/health"):
-        assert key in keys.stdout
+        assert rates[key] > 0, keys.stdout  # heard, not only declared
+    assert rates["planner/move"] == 0.0  # declared by the registry, silent without a planner
 
 
 def test_unknown_move_name_refused_by_cli(robot: Robot) -> None:

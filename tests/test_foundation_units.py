@@ -17,8 +17,6 @@ import pytest
 
 from pneurob.blackboard import shm
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import Config, ConfigError, config_from_dict, load_config
-from pneurob.blackboard.defaults import render
 from pneurob.blackboard.schemas import (
     SCHEMAS,
     AbstractReading,
@@ -31,13 +29,15 @@ from pneurob.blackboard.schemas import (
     schema_for,
 )
 from pneurob.sim.scenario import ScenarioError, load_scenario, parse_scenario
+from pneurob.system.config import Config, ConfigError, config_from_dict, load_config
+from pneurob.system.defaults import render
 
 # --- configuration --------------------------------------------------------------------------
 
 
 def test_default_config_loads_and_runs_the_simulated_robot() -> None:
     config = load_config()
-    assert config.daq.backend == "sim"
+    assert config.motion.daq.backend == "sim"
     enabled = {n for n, a in config.supervisor.agents.items() if a.enabled}
     assert {"world", "motion"} <= enabled
     assert config.bus.host == "127.0.0.1"
@@ -46,8 +46,8 @@ def test_default_config_loads_and_runs_the_simulated_robot() -> None:
 def test_shipped_default_toml_is_the_generated_one() -> None:
     from importlib import resources
 
-    shipped = (resources.files("pneurob.blackboard") / "pneurob.toml").read_text()
-    assert shipped == render(), "run `python -m pneurob.blackboard.defaults --write` to regenerate"
+    shipped = (resources.files("pneurob.system") / "pneurob.toml").read_text()
+    assert shipped == render(), "run `python -m pneurob.system.defaults --write` to regenerate"
 
 
 def test_overrides_from_the_command_line(tmp_path) -> None:
@@ -74,7 +74,7 @@ def test_overrides_from_the_command_line(tmp_path) -> None:
      "motion.moves.forward[0].valves"),
     ("[[motion.moves.forward]]\nname = \"x\"\nvalves = [1]\nduration_s = 0.0\n",
      "motion.moves.forward[0].duration_s"),
-    ("[daq]\nvalve_lines = [\"a\"]\n", "daq.valve_lines"),
+    ("[motion.daq]\nvalve_lines = [\"a\"]\n", "motion.daq.valve_lines"),
     ("[robot]\nstep_m = -0.23\n", "robot.step_m"),
     ("[supervisor]\nhang_timeout_s = 0.1\n", "supervisor.hang_timeout_s"),
 ])
@@ -132,11 +132,16 @@ def test_clock_rejects_bad_scale(scale) -> None:
 # --- schemas --------------------------------------------------------------------------------
 
 
-def test_every_key_has_one_schema() -> None:
-    for key in ("supervisor/heartbeat", "supervisor/estop", "supervisor/command", "planner/move",
-                "operator/move", "motion/result", "motion/state", "sim/truth", "motion/health",
-                "world/health"):
-        assert key in SCHEMAS
+def test_every_key_has_one_schema_and_one_publisher() -> None:
+    from pneurob.agents.registry import peers, published_keys, registry
+
+    publishers = published_keys()
+    for key in SCHEMAS:  # every schema'd key is some declared part's output
+        assert key in publishers, f"{key} has a schema but nobody declares publishing it"
+    for manifest in (*registry().values(), *peers().values()):
+        for key in (*manifest.inputs, *manifest.outputs):
+            schema_for(key)
+    assert schema_for("motion/health") is Health
     with pytest.raises(KeyError, match="no schema registered for key 'nope/x'"):
         schema_for("nope/x")
 

@@ -126,7 +126,7 @@ def test_bad_config_values():
 
 
 def test_wrong_aggregation_is_refused_when_the_configuration_loads():
-    from pneurob.blackboard.config import ConfigError, config_from_dict
+    from pneurob.system.config import ConfigError, config_from_dict
 
     with pytest.raises(msgspec.ValidationError, match="aggregation"):
         msgspec.convert({"aggregation": "mean"}, FusionConfig)

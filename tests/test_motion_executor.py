@@ -10,15 +10,16 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from pneurob.agents.daq import SAFE_VALVES
+from pneurob.agents.motion.config import MotionConfig
+from pneurob.agents.motion.daq import SAFE_VALVES
 from pneurob.agents.motion.executor import MotionError, MoveExecutor
 from pneurob.agents.motion.process import MotionAgent
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import Config, MotionConfig
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import EStop, MoveCommand
 from pneurob.sim.mechanics import Mechanics
 from pneurob.sim.scenario import Ball, Scenario, StartPose, Wall
+from pneurob.system.config import Config
 
 SCALE = 50.0  # a move takes 40 ms
 GEOM = RobotGeometry()

@@ -12,8 +12,8 @@ import tomllib
 import pytest
 from conftest import Robot, robot_running, shm_segments
 
-from pneurob.blackboard.config import Config
 from pneurob.supervisor.supervisor import Supervisor, process_state
+from pneurob.system.config import Config
 
 
 @pytest.fixture

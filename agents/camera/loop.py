@@ -338,8 +338,6 @@ class CameraRig:
         return self
 
     def _open(self) -> None:
-        from pneurob.sim.camera_render import CameraRenderer, Intrinsics
-
         cfg = self.cfg
         url = cfg.serial_url
         if url == "embedded":
@@ -352,6 +350,8 @@ class CameraRig:
                                   completion_timeout=cfg.completion_timeout_s,
                                   inquiry_timeout=cfg.inquiry_timeout_s, now=self.io_now)
         if cfg.frame_source == "sim":
+            from pneurob.sim.camera_render import CameraRenderer, Intrinsics
+
             if self.emulator is None or self._scenario is None or self._pose is None:
                 raise ValueError("frame_source 'sim' needs the embedded emulator, a scenario "
                                  "and a pose callable")

@@ -4,7 +4,8 @@ This is the thesis's one blackboard process (ch. 3 "Used architecture"): the cam
 the ball centred while the robot moves, senses or thinks, and publishes the abstract
 reading on ``camera/reading``, its state on ``camera/state`` and a low-rate annotated JPEG
 on ``camera/frame``. The robot's own turns (from ``motion/result``) are fed to the tracker
-so that they are not taken for target motion.
+so that they are not taken for target motion. The simulator (room, true pose, renderer,
+VISCA emulator) is imported only when the configuration chooses the simulated backend.
 """
 
 from __future__ import annotations
@@ -15,14 +16,13 @@ import time
 
 import msgspec
 
-from pneurob.agents.camera.config import CameraConfigError
 from pneurob.agents.camera.loop import CameraRig
+from pneurob.agents.camera.manifest import MANIFEST
 from pneurob.agents.camera.visca import ViscaError
 from pneurob.blackboard import shm
-from pneurob.blackboard.agent import AgentRuntime, run_agent
+from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import MoveResult
-from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.sim.true_pose import TruePose
+from pneurob.system.config import config_from_args
 
 
 class TurnAccumulator:
@@ -42,41 +42,47 @@ class TurnAccumulator:
         return turn
 
 
-def body(rt: AgentRuntime) -> None:
-    cfg = rt.config
-    camera_cfg = cfg.camera
+class CameraStartError(RuntimeError):
+    """The camera cannot start: bad table, no VISCA link, no frames, no simulated world."""
+
+
+def simulated_world(rt: AgentRuntime) -> tuple[object, object]:
+    """The room and the true pose the simulated frames are rendered from (sim only)."""
+    from pneurob.sim.scenario import ScenarioError
+    from pneurob.sim.true_pose import simulated_world as world
+
     try:
-        camera_cfg.validate()
-    except CameraConfigError as exc:
-        print(f"camera: {exc}", file=sys.stderr)
-        raise SystemExit(4) from None
-    scale = rt.clock.time_scale
+        return world(rt.config.world.scenario, rt.config.bus.robot_id)
+    except (ScenarioError, shm.ShmLayoutError) as exc:
+        raise CameraStartError(str(exc)) from None
 
-    def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
-        return time.monotonic() * scale
 
-    scenario, pose = None, None
-    if camera_cfg.frame_source == "sim":
+class CameraAgent:
+    def __init__(self, rt: AgentRuntime) -> None:
+        self.rt = rt
+        self.config = rt.config.camera
+        scale = rt.clock.time_scale
+
+        def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
+            return time.monotonic() * scale
+
+        scenario, pose = simulated_world(rt) if self.config.frame_source == "sim" else (None, None)
+        self.turns = TurnAccumulator()
         try:
-            scenario = load_scenario(cfg.world.scenario)
-            pose = TruePose(cfg.bus.robot_id)
-        except (ScenarioError, shm.ShmLayoutError) as exc:
-            print(f"camera: {exc}", file=sys.stderr)
-            raise SystemExit(4) from None
-    turns = TurnAccumulator()
-    rt.subscribe("motion/result", turns.on_result)
-    try:
-        # driver time-outs guard real serial I/O: real time, whatever the time scale
-        rig = CameraRig(camera_cfg, scenario=scenario, pose=pose, now=now,
-                        io_now=time.monotonic).__enter__()
-    except (ViscaError, OSError, ValueError) as exc:
-        print(f"camera: {exc}", file=sys.stderr)
-        raise SystemExit(4) from None
-    try:
-        loop = rig.loop(robot_turn=turns)
+            # driver time-outs guard real serial I/O: real time, whatever the time scale
+            self.rig = CameraRig(self.config, scenario=scenario, pose=pose, now=now,
+                                 io_now=time.monotonic).__enter__()
+        except (ViscaError, OSError, ValueError) as exc:
+            raise CameraStartError(str(exc)) from None
+        self.loop = None
+
+    def run(self) -> None:
+        rt, camera_cfg = self.rt, self.config
+        rt.subscribe("motion/result", self.turns.on_result)
+        loop = self.loop = self.rig.loop(robot_turn=self.turns)
         loop.start()
         rt.ready()
-        period = 1.0 / camera_cfg.loop_hz / scale
+        period = 1.0 / camera_cfg.loop_hz / rt.clock.time_scale
         last_state = ""
         last_frame = 0.0
         frame_period = 1.0 / max(camera_cfg.frame_publish_hz, 1e-3)
@@ -99,15 +105,16 @@ def body(rt: AgentRuntime) -> None:
                     rt.publish("camera/frame", msgspec.structs.replace(frame, stamp=stamp))
             spare = period - (time.monotonic() - started)
             rt.wait(max(spare, 0.001))
-        loop.close()
-    finally:
-        rig.close()
+
+    def close(self) -> None:
+        if self.loop is not None:
+            self.loop.close()
+        self.rig.close()
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_agent(AgentRuntime("camera", argv), body)
+    return serve(MANIFEST, argv, CameraAgent, (CameraStartError,), load=config_from_args)
 
 
 if __name__ == "__main__":
     sys.exit(main())
-

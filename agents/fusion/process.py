@@ -20,9 +20,11 @@ import time
 import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
+from pneurob.agents.fusion.manifest import MANIFEST
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.robot import completed_moves
 from pneurob.blackboard.schemas import AbstractReading, MotionState, MoveResult, SonarReading
+from pneurob.system.config import config_from_args
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
 MOVING_STATES = ("moving", "reflex", "recovering")
@@ -111,7 +113,7 @@ class FusionAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("fusion", argv, FusionAgent, (FusionError,))
+    return serve(MANIFEST, argv, FusionAgent, (FusionError,), load=config_from_args)
 
 
 if __name__ == "__main__":

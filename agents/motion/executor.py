@@ -15,9 +15,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from pneurob.agents.daq import SAFE_VALVES, DigitalIO
+from pneurob.agents.motion.config import MotionConfig, ValvePhase
+from pneurob.agents.motion.daq import SAFE_VALVES, DigitalIO
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import MotionConfig, ValvePhase
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import MOVES
 

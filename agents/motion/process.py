@@ -11,10 +11,12 @@ import queue
 import sys
 import time
 
-from pneurob.agents.daq import DaqError, open_digital_io
+from pneurob.agents.motion.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
+from pneurob.agents.motion.manifest import MANIFEST
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult, SupervisorCommand
+from pneurob.system.config import config_from_args
 
 
 class MotionAgent:
@@ -26,7 +28,7 @@ class MotionAgent:
         self.requested_estop: int | None = None
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
-        self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id)
+        self.dio = open_digital_io(rt.config.motion.daq, rt.config.bus.robot_id)
         self.executor = MoveExecutor(self.dio, self.config, rt.config.robot, rt.clock,
                                      self.stop_reason, on_phase=self._on_phase)
         self.state = "idle"
@@ -179,7 +181,7 @@ class MotionAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("motion", argv, MotionAgent, (DaqError,))
+    return serve(MANIFEST, argv, MotionAgent, (DaqError,), load=config_from_args)
 
 
 if __name__ == "__main__":

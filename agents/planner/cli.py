@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from pneurob.blackboard.robot import RobotGeometry
-from pneurob.blackboard.schemas import MoveResult
+from pneurob.blackboard.schemas import STEPS, MoveResult
 
 from .config import PlannerConfig
 from .grid import Grid
@@ -160,7 +160,7 @@ def plan_on_map(args: argparse.Namespace) -> dict:
                 break
             moves.append(cmd.move)
             planner.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
-            if cmd.move in ("forward", "backward"):
+            if cmd.move in STEPS:
                 drawn.append(grid.to_cell(*grid.pose[:2]))
         else:
             detail = f"no arrival within {args.max_moves} moves"

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
+from pneurob.blackboard.schemas import INVERSE, MOVES, STEPS, TURNS
 
-_INVERSE = {"forward": "backward", "backward": "forward", "left": "right", "right": "left"}
 Pose = tuple[float, float, float]
 
 
@@ -31,15 +31,14 @@ def candidate_sequences(depth: int, max_turns: int) -> list[tuple[str, ...]]:
     if depth < 1:
         raise ValueError(f"sequence depth must be >= 1, got {depth}")
     seqs: list[tuple[str, ...]] = []
-    moves = ("forward", "backward", "left", "right")
     for n in range(1, depth + 1):
-        for seq in itertools.product(moves, repeat=n):
-            if any(_INVERSE[a] == b for a, b in itertools.pairwise(seq)):
+        for seq in itertools.product(MOVES, repeat=n):
+            if any(INVERSE[a] == b for a, b in itertools.pairwise(seq)):
                 continue
             seqs.append(seq)
     for k in range(1, max_turns + 1):
-        for turn in ("left", "right"):
-            for step in ("forward", "backward"):
+        for turn in TURNS:
+            for step in STEPS:
                 seqs.append((turn,) * k + (step,))
     return list(dict.fromkeys(seqs))
 
@@ -119,7 +118,7 @@ class MoveEvaluator:
         seq = tuple(sequence)
         for move in seq:
             nxt = apply_move(pose, move, self.geometry)
-            if move in ("forward", "backward"):
+            if move in STEPS:
                 if not self.segment_free(pose, nxt, start_blocked and not moved):
                     return None
                 moved = True

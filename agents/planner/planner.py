@@ -28,6 +28,7 @@ import numpy as np
 
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import (
+    MOVES,
     AbstractReading,
     FusionEstimate,
     MoveCommand,
@@ -170,7 +171,7 @@ class Planner:
     def on_move_result(self, result: MoveResult) -> None:
         """Dead reckoning: completed and recovered moves displace the pose by their nominal
         delta (RobotGeometry.move_delta); reversed, aborted and refused ones do not."""
-        if result.move not in ("forward", "backward", "left", "right"):
+        if result.move not in MOVES:
             raise PlannerInputError(f"move result for unknown move {result.move!r}")
         with self.guard():
             self._apply_result(result)

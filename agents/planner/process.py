@@ -19,11 +19,13 @@ import msgspec
 
 from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.grid import Grid, GridError
+from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.robot import RobotGeometry, completed_moves
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
+from pneurob.system.config import config_from_args
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
 MAP_PERIOD_S = 1.0  # wall-clock seconds between planner/map snapshots
@@ -173,7 +175,7 @@ class PlannerAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("planner", argv, PlannerAgent, (shm.ShmLayoutError, GridError))
+    return serve(MANIFEST, argv, PlannerAgent, (shm.ShmLayoutError, GridError), load=config_from_args)
 
 
 if __name__ == "__main__":

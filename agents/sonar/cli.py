@@ -92,8 +92,8 @@ def _clock(args: argparse.Namespace, config: SonarConfig):
 
 def _reading_from_robot(args: argparse.Namespace) -> SonarReading | None:
     """The next reading of a running robot's sonar agent, or None when none is running."""
-    from pneurob.blackboard.config import load_config as load_robot_config
     from pneurob.cli.client import NoSupervisorError, connect
+    from pneurob.system.config import load_config as load_robot_config
 
     robot = load_robot_config(args.config if args.config.exists() else None,
                               robot_id=args.robot_id, port=args.port)

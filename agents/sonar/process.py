@@ -4,7 +4,8 @@ It measures with the Fig. 26 procedure (``procedure.py``) and publishes ``sonar/
 and every ping on ``sonar/raw``. By default it measures while the robot stands still and
 drops a reading during which a move started or ended: a reading taken mid-step mixes two
 positions. On the simulated board the echo times come from the world's true pose, read
-from the simulated DAQ segment (the simulated hardware, not the agent's logic, sees it).
+from the simulated DAQ segment (the simulated hardware, not the agent's logic, sees it);
+the simulator is imported only when ``sonar.backend`` is "sim".
 """
 
 from __future__ import annotations
@@ -16,13 +17,24 @@ import time
 import msgspec
 
 from pneurob.agents.sonar.daq import make_daq
-from pneurob.agents.sonar.errors import SonarError
+from pneurob.agents.sonar.errors import SonarDaqError, SonarError
+from pneurob.agents.sonar.manifest import MANIFEST
 from pneurob.agents.sonar.procedure import SonarProcedure
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
-from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.sim.true_pose import TruePose
+from pneurob.system.config import config_from_args
+
+
+def simulated_world(rt: AgentRuntime) -> tuple[object, object]:
+    """The room and the true pose the simulated echoes come from (sim only)."""
+    from pneurob.sim.scenario import ScenarioError
+    from pneurob.sim.true_pose import simulated_world as world
+
+    try:
+        return world(rt.config.world.scenario, rt.config.bus.robot_id)
+    except (ScenarioError, shm.ShmLayoutError) as exc:
+        raise SonarDaqError(f"sonar: simulated backend: {exc}") from None
 
 
 class SonarAgent:
@@ -30,11 +42,7 @@ class SonarAgent:
         self.rt = rt
         cfg = rt.config
         self.config = cfg.sonar
-        self.config.validate()
-        scenario, pose = None, None
-        if self.config.backend == "sim":
-            scenario = load_scenario(cfg.world.scenario)
-            pose = TruePose(cfg.bus.robot_id)
+        scenario, pose = simulated_world(rt) if self.config.backend == "sim" else (None, None)
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
@@ -107,7 +115,7 @@ class SonarAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("sonar", argv, SonarAgent, (SonarError, ScenarioError, shm.ShmLayoutError))
+    return serve(MANIFEST, argv, SonarAgent, (SonarError,), load=config_from_args)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pneurob.blackboard.config import Config, to_toml
+from pneurob.system.config import Config, to_toml
 
 HEADER = (
     "# pneurob default configuration: every key with its default value.\n"
-    "# Generated from blackboard/config.py and agents/*/config.py by\n"
-    "# `python -m pneurob.blackboard.defaults --write`. Copy only the keys you change into your own file.\n\n"
+    "# Generated from the tables the registry composes (system/config.py) by\n"
+    "# `python -m pneurob.system.defaults --write`. Copy only the keys you change into your own file.\n\n"
 )
 
 
@@ -21,9 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     """Print the defaults; ``--write`` regenerates the shipped file in the source tree."""
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m pneurob.blackboard.defaults")
+    parser = argparse.ArgumentParser(prog="python -m pneurob.system.defaults")
     parser.add_argument("--write", action="store_true",
-                        help="rewrite blackboard/pneurob.toml (for developers)")
+                        help="rewrite system/pneurob.toml (for developers)")
     args = parser.parse_args(argv)
     if args.write:
         Path(__file__).with_name("pneurob.toml").write_text(render())

@@ -1,9 +1,12 @@
-"""The digital lines of the DAQ board shared by the motion (valves, bumper) and sonar agents.
+"""Motion's driver: the valve and bumper lines of the DAQ board, behind one interface.
 
-Two backends behind one interface: the simulated board (a shared-memory segment the
-world process reads and writes, with a real card's semantics: a line keeps its last state
-when its writer dies) and the NI board through ``nidaqmx`` (thesis ch. 2: PCI-6025E,
-valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3).
+Two backends and one factory (``open_digital_io``): the simulated board (a shared-memory
+segment the world process reads and writes, with a real card's semantics: a line keeps its
+last state when its writer dies) and the NI board through ``nidaqmx`` (thesis ch. 2:
+PCI-6025E, valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3). Neither
+imports the simulator: the simulated board is only a segment layout (blackboard/shm.py).
+The supervisor uses ``drive_valves_safe`` when motion dies. The sonar's lines and counters
+are its own driver (agents/sonar/daq.py); nothing else shares these lines.
 """
 
 from __future__ import annotations
@@ -12,11 +15,10 @@ import time
 from collections.abc import Sequence
 from typing import Protocol
 
+from pneurob.agents.motion.config import DaqConfig
 from pneurob.blackboard import shm
-from pneurob.blackboard.config import DaqConfig
 
-SAFE_VALVES = (False, False, False, False)  # all valves closed: feet down, slider at rest
-BUMPER_LINE = 4
+SAFE_VALVES = (False,) * shm.VALVE_LINES  # all valves closed: feet down, slider at rest
 
 
 class DaqError(RuntimeError):
@@ -42,10 +44,10 @@ class SimDigitalIO:
         self.head = self.segment["event_head"]
 
     def write_valves(self, states: Sequence[bool]) -> None:
-        if len(states) != 4:
-            raise DaqError(f"expected 4 valve states, got {len(states)}")
+        if len(states) != shm.VALVE_LINES:
+            raise DaqError(f"expected {shm.VALVE_LINES} valve states, got {len(states)}")
         bits = [1 if s else 0 for s in states]
-        self.lines[0:4] = bits
+        self.lines[0:shm.VALVE_LINES] = bits
         head = int(self.head[0])
         slot = head % shm.VALVE_EVENTS
         self.events[2 * slot] = time.monotonic()
@@ -53,7 +55,7 @@ class SimDigitalIO:
         self.head[0] = head + 1  # published last: a reader never sees a half-written event
 
     def read_bumper(self) -> bool:
-        return bool(self.lines[BUMPER_LINE])
+        return bool(self.lines[shm.BUMPER_LINE])
 
     def close(self) -> None:
         pass
@@ -110,6 +112,7 @@ def _describe_nidaq_error(exc: Exception) -> str:
 
 
 def open_digital_io(config: DaqConfig, robot_id: str) -> DigitalIO:
+    """The backend ``config.backend`` chooses (DaqError if it cannot be opened)."""
     if config.backend == "sim":
         return SimDigitalIO(robot_id)
     return NidaqDigitalIO(config)

@@ -1,0 +1,18 @@
+"""Configuration of the simulated world (the [world] table of pneurob.toml).
+
+Settings only: importing this module loads none of the simulator (the composed
+configuration imports it in every process, real hardware included).
+"""
+
+from __future__ import annotations
+
+from pneurob.blackboard.config import Count, NonNegative, Table, between
+
+
+class WorldConfig(Table):
+    scenario: str = "thesis-room"  # a name in sim/scenarios/ or a TOML file
+    seed: Count = 1
+    slip_sigma_m: NonNegative = 0.02  # dead-reckoning slip, about 2 cm sigma (thesis ch. 4)
+    slip_sigma_deg: NonNegative = 0.5
+    physics_hz: between(1.0, 1e5) = 500.0  # real-time integration rate of the mechanics
+    truth_hz: between(0.01, 1e4) = 20.0  # rate of sim/truth

@@ -1,0 +1,20 @@
+"""The simulated world's declaration (blackboard/manifest.py).
+
+The world stands in for the hardware: it reads the valve lines and writes the bumper line
+and the true pose into the simulated board's segment, and publishes the ground truth.
+"""
+
+from pneurob.blackboard.manifest import AgentManifest
+from pneurob.sim.config import WorldConfig
+
+MANIFEST = AgentManifest(
+    name="world",
+    summary="the simulated room and mechanics behind the simulated board",
+    inputs=(),
+    outputs=("sim/truth",),
+    config="world", config_type=WorldConfig,
+    backends=("sim",),
+    segments=("daq",),
+    entry="pneurob.sim.world_process",
+    nice=-5,  # stands in for hardware: comes right after motion
+)
