@@ -15,10 +15,12 @@ import signal
 import threading
 import time
 
-from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.agents.registry import published_keys
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import RecordingError, read_messages
 from pneurob.cli.client import connect, fail
+from pneurob.system.config import config_from_args
 
 STATUS_PERIOD_S = 1.0  # the supervisor's agent table is a query: ask this often
 
@@ -42,7 +44,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             recorder.add(key, payload, time.time_ns())
 
     try:
-        for pattern in args.keys or ["**"]:
+        for pattern in args.keys or list(published_keys()):  # default: every declared key
             bus.subscribe_raw(pattern, on_raw)
         deadline = time.monotonic() + args.duration if args.duration else None
         while not stop.is_set():
@@ -104,7 +106,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     record = sub.add_parser("record", help="record keys of a running robot to an MCAP file")
     record.add_argument("out", nargs="?", help="output .mcap file")
-    record.add_argument("--keys", nargs="*", help="key expressions (default: everything)")
+    record.add_argument("--keys", nargs="*",
+                        help="key expressions (default: every key the registry declares)")
     record.add_argument("--duration", type=float, default=None, help="seconds (default: until ^C)")
     record.add_argument("--convert", nargs=2, metavar=("OLD", "NEW"),
                         help="no robot: copy OLD's bus messages to NEW with the viewer channels")

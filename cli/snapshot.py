@@ -17,9 +17,10 @@ from pathlib import Path
 import cv2
 import msgspec
 
-from pneurob.blackboard.agent import common_arguments, config_from_args
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.recording import RecordingError, read_messages
 from pneurob.cli.client import connect, fail
+from pneurob.system.config import config_from_args
 from pneurob.viz.picture import draw
 from pneurob.viz.record import translator_for
 from pneurob.viz.tables import AgentTable

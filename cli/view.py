@@ -4,8 +4,9 @@ A Foxglove WebSocket server (the ``foxglove-sdk`` package) on 127.0.0.1 bridges 
 the viewer channels of ``pneurob.viz`` (video, map, scene, transforms, tables) and the
 project keys they come from, each JSON with its schema. The view is read-only by
 construction: it opens no publisher on the bus, only the subscriptions in
-``VIEW_SUBSCRIPTIONS`` and the query in ``VIEW_QUERIES``, and its WebSocket server offers
-clients no capability (no client publish, parameters or services).
+``VIEW_SUBSCRIPTIONS`` (the registry's "view" peer) and the query in ``VIEW_QUERIES``, and
+its WebSocket server offers clients no capability (no client publish, parameters or
+services).
 """
 
 from __future__ import annotations
@@ -21,18 +22,20 @@ from pathlib import Path
 import foxglove
 import msgspec
 
-from pneurob.blackboard.agent import common_arguments, config_from_args
-from pneurob.blackboard.config import Config
+from pneurob.agents.registry import peers
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.schemas import SCHEMAS
 from pneurob.cli.client import connect, fail
+from pneurob.system.config import Config, config_from_args
 from pneurob.viz.messages import schema_bytes
 from pneurob.viz.record import translator_for
-from pneurob.viz.translate import INPUT_KEYS, VIZ_TOPICS
+from pneurob.viz.translate import VIZ_TOPICS
 
 VIEW_HOST = "127.0.0.1"  # loopback only, whatever the configuration says
 DEFAULT_LISTEN = 8765  # Foxglove's usual WebSocket port
-# Everything the view reads from the bus: the security ACL of its read-only identity.
-VIEW_SUBSCRIPTIONS: tuple[str, ...] = INPUT_KEYS
+# Everything the view reads from the bus, declared once as the "view" peer in the registry
+# (the access rules of its read-only identity derive from it), plus the one query it makes.
+VIEW_SUBSCRIPTIONS: tuple[str, ...] = peers()["view"].inputs
 VIEW_QUERIES: tuple[str, ...] = ("supervisor/status",)
 STATUS_PERIOD_S = 1.0
 

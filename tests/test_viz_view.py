@@ -114,7 +114,10 @@ def test_view_serves_every_kind_of_channel(full_robot):
 
 def test_view_has_one_declared_read_only_interface():
     """Everything the view reads is declared in one place, and it never writes to the bus."""
-    assert set(view_cli.VIEW_SUBSCRIPTIONS) == set(INPUT_KEYS)
+    from pneurob.agents.registry import peers
+
+    assert set(view_cli.VIEW_SUBSCRIPTIONS) == set(INPUT_KEYS)  # what the translation reads
+    assert peers()["view"].outputs == ()
     assert view_cli.VIEW_QUERIES == ("supervisor/status",)
     source = Path(view_cli.__file__).read_text()
     for writer in (".publish(", ".put_raw(", ".put(", "declare_publisher", "ClientPublish"):

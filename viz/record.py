@@ -10,8 +10,8 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from pneurob.blackboard.config import Config
 from pneurob.blackboard.recording import Recorder, RecordingError, is_bus_key, read_messages
+from pneurob.system.config import Config
 from pneurob.viz.messages import schema_bytes
 from pneurob.viz.translate import VIZ_TOPICS, Translator, VizMessage
 
