@@ -78,7 +78,17 @@ def _camera(img: np.ndarray, s: ViewState) -> None:
 
 
 def _map(img: np.ndarray, s: ViewState) -> None:
-    x, y, w, h = _panel(img, "map", "potential map (log scale) and path")
+    x, y, w, h = _panel(img, "map", "log potential, path")
+    legend = [("ball (belief)", "ring", TARGET), ("robot (true)", "ring", (200, 200, 200)),
+              ("ball (true)", "cross", (60, 60, 255))]
+    lx = x + 178
+    for label, mark, colour in legend:
+        if mark == "ring":
+            cv2.circle(img, (lx, y + 15), 5, colour, 2, cv2.LINE_AA)
+        else:
+            cv2.drawMarker(img, (lx, y + 15), colour, cv2.MARKER_TILTED_CROSS, 11, 2)
+        _put(img, label, lx + 10, y + 20, 0.42, DIM)
+        lx += 20 + cv2.getTextSize(label, FONT, 0.42, 1)[0][0] + 14
     m = s.map
     if m is None:
         _put(img, "no planner map yet", x + 20, y + h // 2, 0.7, DIM)
@@ -95,9 +105,12 @@ def _map(img: np.ndarray, s: ViewState) -> None:
     if len(s.trail) > 1:
         pts = np.array([px(*p) for p in s.trail], np.int32).reshape(-1, 1, 2)
         cv2.polylines(img, [pts], False, (40, 40, 230), 2, cv2.LINE_AA)
-    if s.truth is not None and s.anchor is not None:
-        true_odom = compose(inverse(s.anchor), (s.truth.robot.x, s.truth.robot.y, 0.0))
-        cv2.circle(img, px(true_odom[0], true_odom[1]), 5, (200, 200, 200), 1, cv2.LINE_AA)
+    if s.truth is not None and s.anchor is not None:  # the simulator's truth, for comparison
+        to_odom = inverse(s.anchor)
+        robot = compose(to_odom, (s.truth.robot.x, s.truth.robot.y, 0.0))
+        ball = compose(to_odom, (s.truth.ball.x, s.truth.ball.y, 0.0))
+        cv2.circle(img, px(robot[0], robot[1]), 6, (200, 200, 200), 2, cv2.LINE_AA)
+        cv2.drawMarker(img, px(ball[0], ball[1]), (60, 60, 255), cv2.MARKER_TILTED_CROSS, 14, 2)
     if s.target_odom is not None:
         cv2.circle(img, px(*s.target_odom), 7, TARGET, 2, cv2.LINE_AA)
     rx, ry, rth = s.pose
