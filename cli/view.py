@@ -72,7 +72,10 @@ class View:
     def on_raw(self, key: str, payload: bytes) -> None:
         now = time.time_ns()
         with self.lock:
+            rejected = self.translator.rejected
             derived = self.translator.feed(key, payload, now)
+            if self.translator.rejected != rejected:
+                return  # a bad payload is counted and not passed on to the viewers
             channel = self.channels.get(key)
             if channel is not None:
                 channel.log(payload, log_time=now)

@@ -38,7 +38,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             from pneurob.cli.view import start_view
 
             viewer = start_view(args, config, args.view)
-            print(f"pneurob up: Foxglove view on ws://127.0.0.1:{args.view}", flush=True)
+            print(f"pneurob up: Foxglove view on ws://127.0.0.1:{args.view} (log: view.out)", flush=True)
         sup.watch()
         return 0
     except EscalationError as exc:

@@ -86,7 +86,9 @@ def test_view_serves_every_kind_of_channel(full_robot):
                 assert topics[topic]["encoding"] == "json"
                 assert topics[topic]["schemaEncoding"] == "jsonschema"
             assert topics["/viz/camera"]["schema"] == (DATA / "foxglove.CompressedImage.json").read_text()
-            client.subscribe(sorted(VIZ_TOPICS) + ["fusion/estimate"])
+            client.subscribe(sorted(VIZ_TOPICS) + ["fusion/estimate", "camera/frame"])
+            for garbage in (b"not json", b'{"width": -1}', b"\xff"):  # the view must not die
+                robot.bus.put_raw("camera/frame", garbage)
             # the planner publishes its map once a second, but not while a first solve
             # (numba compile on a loaded machine) holds its worker: allow for that
             client.pump(240, until=lambda c: set(VIZ_TOPICS) | {"fusion/estimate"}
@@ -107,6 +109,8 @@ def test_view_serves_every_kind_of_channel(full_robot):
             assert {a["agent"] for a in agents["agents"]} >= {"world", "motion", "planner"}
             estimate = json.loads(client.received["fusion/estimate"][0][1])
             assert "target" in estimate  # a project key passes through unchanged
+            for _, payload in client.received.get("camera/frame", []):
+                assert json.loads(payload)["jpeg"]  # the garbage was not passed on
         finally:
             client.close()
         assert proc.poll() is None, "the view died while serving"
