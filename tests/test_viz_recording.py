@@ -300,3 +300,27 @@ def test_snapshot_argument_errors(tmp_path):
     for extra in (["--at", "3"], ["--from", str(tmp_path / "missing.mcap")]):
         done = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60)
         assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_frames_without_a_scenario_anchor_odometry_at_the_first_truth():
+    from pneurob.viz.translate import compose, inverse
+
+    translator = Translator()
+    start = Pose(x=1.0, y=2.0, theta=0.5)
+    ball = BallTruth(x=3.0, y=2.0, radius=0.12)
+    out = translator.feed("sim/truth", encode(Truth(stamp=T0, robot=start, ball=ball)), int(T0 * 1e9))
+    anchor = [json.loads(v.data) for v in out if v.topic == "/viz/tf"
+              and json.loads(v.data)["child_frame_id"] == "odom"][0]
+    assert anchor["parent_frame_id"] == "world" and anchor["translation"]["x"] == 1.0
+    assert anchor["rotation"]["z"] == pytest.approx(math.sin(0.25))
+    step = RobotGeometry().step_m
+    translator.feed("motion/result", encode(MoveResult(stamp=T0 + 1, seq=1, move="forward",
+                                                       outcome="completed", dx=step)), int((T0 + 1) * 1e9))
+    assert translator.state.pose == pytest.approx((step, 0.0, 0.0))
+    # a true pose one step ahead along the start heading is the odometry pose: no drift
+    ahead = (1.0 + step * math.cos(0.5), 2.0 + step * math.sin(0.5), 0.5)
+    assert compose(inverse(translator.state.anchor), ahead) == pytest.approx((step, 0.0, 0.0))
+    # a refused move moves nothing
+    translator.feed("motion/result", encode(MoveResult(stamp=T0 + 2, seq=2, move="left",
+                                                       outcome="refused")), int((T0 + 2) * 1e9))
+    assert translator.state.pose == pytest.approx((step, 0.0, 0.0))
