@@ -38,9 +38,10 @@ from pneurob.blackboard.schemas import (
     Truth,
 )
 from pneurob.viz import picture
+from pneurob.viz.mapgrid import map_colours
 from pneurob.viz.messages import schema_bytes
 from pneurob.viz.record import ViewerRecorder, convert
-from pneurob.viz.translate import VIZ_TOPICS, Translator, map_colours
+from pneurob.viz.translate import VIZ_TOPICS, Translator
 
 DATA = Path(__file__).parent / "data" / "foxglove-jsonschema"
 T0 = 1_800_000_000.0
@@ -303,7 +304,7 @@ def test_snapshot_argument_errors(tmp_path):
 
 
 def test_frames_without_a_scenario_anchor_odometry_at_the_first_truth():
-    from pneurob.viz.translate import compose, inverse
+    from pneurob.viz.scene import compose, inverse
 
     translator = Translator()
     start = Pose(x=1.0, y=2.0, theta=0.5)

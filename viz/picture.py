@@ -13,7 +13,9 @@ import math
 import cv2
 import numpy as np
 
-from pneurob.viz.translate import ViewState, compose, inverse, map_colours
+from pneurob.viz.mapgrid import map_colours
+from pneurob.viz.scene import compose, inverse
+from pneurob.viz.translate import ViewState
 
 WIDTH, HEIGHT = 1600, 1000
 # panel name -> (x, y, width, height); the test checks that each one is drawn

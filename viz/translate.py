@@ -3,14 +3,9 @@ conversion of old recordings and the snapshot picture.
 
 The translator is plain state with no bus: ``feed(key, payload, log_time_ns)`` takes a
 recorded or live payload and returns the viewer messages it gives rise to, and keeps what a
-snapshot needs to draw (the newest frame, map, readings, the fused series, the trail).
-
-Frames (ARCHITECTURE.md, "Frames"): ``odom`` is the planner's odometry frame (the robot
-starts at its origin), ``robot`` the robot's reference point in it (dead reckoning of the
-move results, corrected by the planner's own pose when a map arrives), ``camera`` the pan and
-tilt head on the robot. The simulator's truth lives in ``world``: ``robot_truth`` is the true
-pose there, and ``world → odom`` is the start pose, so odometry drift shows as the two robots
-drifting apart.
+snapshot needs to draw (the newest frame, map, readings, the fused series, the trail). The
+robot's pose is dead reckoning of the move results, set to the planner's own pose whenever a
+map arrives. Frames and scene entities: ``viz/scene.py``; the map: ``viz/mapgrid.py``.
 """
 
 from __future__ import annotations
@@ -19,12 +14,10 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import cv2
 import msgspec
-import numpy as np
 
 from pneurob.agents.planner.moves import apply_move
-from pneurob.blackboard.robot import RobotGeometry, completed_moves, wrap_angle
+from pneurob.blackboard.robot import RobotGeometry, completed_moves
 from pneurob.blackboard.schemas import (
     SCHEMAS,
     AbstractReading,
@@ -40,6 +33,9 @@ from pneurob.blackboard.schemas import (
     Truth,
 )
 from pneurob.viz import messages as fx
+from pneurob.viz import scene
+from pneurob.viz.mapgrid import grid_message
+from pneurob.viz.scene import CAMERA, ODOM, ROBOT, ROBOT_TRUTH, WORLD, Pose2, compose, inverse, polar
 from pneurob.viz.tables import (
     AgentRow,
     AgentTable,
@@ -71,38 +67,7 @@ SCENE_PERIOD_S = 1.0  # the whole scene again at most this often (late viewers c
 TRUTH_PERIOD_S = 0.1  # truth transform at most 10 Hz (the world publishes at 20 Hz)
 HEAD_PERIOD_S = 0.2
 TRAIL_MAX = 5000
-OBSTACLE_CUBES_MAX = 4000
 SERIES_MAX = 5000
-
-ODOM, ROBOT, CAMERA, WORLD, ROBOT_TRUTH = "odom", "robot", "camera", "world", "robot_truth"
-BALL_RADIUS_M = 0.12  # thesis ch. 1: a basketball painted red
-
-_RED = fx.color(0.85, 0.1, 0.1)
-_ORANGE = fx.color(1.0, 0.55, 0.0, 0.9)
-_BLUE = fx.color(0.2, 0.45, 1.0, 0.9)
-_GREY = fx.color(0.6, 0.6, 0.6, 0.5)
-_WALL = fx.color(0.3, 0.3, 0.3, 0.9)
-_CYAN = fx.color(0.0, 0.8, 0.9, 0.9)
-_WHITE = fx.color(1.0, 1.0, 1.0, 1.0)
-
-Pose2 = tuple[float, float, float]
-
-
-def compose(a: Pose2, b: Pose2) -> Pose2:
-    """Pose b (given in frame a) expressed in a's parent frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])
-
-
-def inverse(a: Pose2) -> Pose2:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return -c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2])
-
-
-def polar(distance: float, angle: float) -> tuple[float, float]:
-    """A reading (distance, angle positive to the left) as a point in the robot frame."""
-    return distance * math.cos(angle), distance * math.sin(angle)
-
 
 @dataclass(frozen=True)
 class VizMessage:
@@ -220,7 +185,7 @@ class Translator:
     def _on_sonar(self, m: SonarReading, now: float):
         self.state.sonar = m
         yield "/viz/readings", self.readings(now)
-        yield "/viz/scene", fx.scene_update([self._sonar_entity(now)])
+        yield "/viz/scene", fx.scene_update([scene.sonar_entity(now, m, self.geometry)])
 
     def _on_estimate(self, m: FusionEstimate, now: float):
         s = self.state
@@ -240,7 +205,7 @@ class Translator:
         yield "/viz/fused", point
         yield "/viz/readings", self.readings(now)
         yield "/viz/behaviour", self.behaviour(now)
-        yield "/viz/scene", fx.scene_update(self._belief_entities(now))
+        yield "/viz/scene", fx.scene_update(self._beliefs(now))
 
     def _on_map(self, m: PlannerMap, now: float):
         s = self.state
@@ -251,7 +216,7 @@ class Translator:
             s.trail.append(planner_pose[:2])
         elif planner_pose != s.pose:  # the planner's dead reckoning is the authority
             self._move_to(planner_pose)
-        yield "/viz/map", self.grid_message(m, now)
+        yield "/viz/map", grid_message(m, m.stamp or now, ODOM)
         yield "/viz/tf", self._robot_tf(now)
 
     def _on_planner(self, m: PlannerState, now: float):
@@ -271,7 +236,7 @@ class Translator:
         if pose != self.state.pose:
             self._move_to(pose)
             yield "/viz/tf", self._robot_tf(now)
-            yield "/viz/scene", fx.scene_update([self._trail_entity(now)])
+            yield "/viz/scene", fx.scene_update([scene.trail_entity(now, self.state.trail, self.state.pose)])
             yield "/viz/behaviour", self.behaviour(now)
 
     def _on_truth(self, m: Truth, now: float):
@@ -335,16 +300,6 @@ class Translator:
             estop=bool(s.estop and s.estop.engaged), pose_x=x, pose_y=y,
             pose_theta_deg=math.degrees(th))
 
-    def grid_message(self, m: PlannerMap, now: float) -> dict:
-        rgba = map_colours(m)
-        potential = np.frombuffer(m.potential, np.uint8).reshape(m.height, m.width)
-        occupancy = np.frombuffer(m.occupancy, np.uint8).reshape(m.height, m.width)
-        cells = np.dstack([rgba, potential, occupancy]).astype(np.uint8)
-        fields = [("red", fx.UINT8), ("green", fx.UINT8), ("blue", fx.UINT8), ("alpha", fx.UINT8),
-                  ("potential", fx.UINT8), ("occupancy", fx.UINT8)]
-        return fx.grid(m.stamp or now, ODOM, (m.origin_x, m.origin_y), m.resolution, m.width,
-                       fields, cells.tobytes())
-
     # --- transforms ---------------------------------------------------------------------------
 
     def _robot_tf(self, now: float) -> dict:
@@ -365,98 +320,26 @@ class Translator:
     # --- scene --------------------------------------------------------------------------------
 
     def _full_scene(self, now: float) -> list[tuple[str, dict]]:
-        entities = [self._robot_entity(now, ROBOT, "robot", _BLUE), self._trail_entity(now),
-                    self._sonar_entity(now), *self._belief_entities(now)]
-        if self.state.map is not None:
-            entities.append(self._obstacle_entity(now, self.state.map))
-        if self.state.truth is not None:
-            entities += [self._robot_entity(now, ROBOT_TRUTH, "robot_truth", _GREY),
-                         self._truth_ball_entity(now, self.state.truth)]
+        s, g = self.state, self.geometry
+        entities = [scene.robot_entity(now, g, ROBOT, "robot", scene.BLUE),
+                    scene.trail_entity(now, s.trail, s.pose), scene.sonar_entity(now, s.sonar, g),
+                    *self._beliefs(now)]
+        if s.map is not None:
+            entities.append(scene.obstacle_entity(now, s.map, self.threshold))
+        if s.truth is not None:
+            entities += [scene.robot_entity(now, g, ROBOT_TRUTH, "robot_truth", scene.GREY),
+                         scene.truth_ball_entity(now, s.truth)]
             if self.scenario is not None:
-                entities.append(self._room_entity(now))
+                entities.append(scene.room_entity(now, self.scenario))
         out: list[tuple[str, dict]] = [("/viz/scene", fx.scene_update(entities)),
                                        ("/viz/tf", self._robot_tf(now))]
         if self.state.anchor is not None:
             out.append(("/viz/tf", self._anchor_tf(now)))
         return out
 
-    def _robot_entity(self, now: float, frame: str, entity_id: str, rgba: dict) -> dict:
-        g = self.geometry
-        length = g.body_front_m + g.body_rear_m
-        centre = (g.body_front_m - g.body_rear_m) / 2.0
-        return fx.entity(now, frame, entity_id,
-                         cubes=[fx.cube(centre, 0.0, 0.1, 0.0, (length, g.body_width_m, 0.2), rgba)],
-                         arrows=[fx.arrow(0.0, 0.0, 0.22, 0.0, 0.4, _WHITE)])
-
-    def _trail_entity(self, now: float) -> dict:
-        points = [(x, y, 0.01) for x, y in self.state.trail] or [(*self.state.pose[:2], 0.01)]
-        if len(points) == 1:
-            points.append(points[0])
-        return fx.entity(now, ODOM, "trail", lines=[fx.line(points, _RED, 0.03)])
-
-    def _sonar_entity(self, now: float) -> dict:
-        r = self.state.sonar
-        lines, cylinders = [], []
-        if r is not None and r.valid:
-            x, y = polar(r.distance, r.angle)  # type: ignore[arg-type]
-            z = self.geometry.sonar_height_m
-            lines = [fx.line([(self.geometry.sonar_offset_m, 0.0, z), (x, y, z)], _CYAN, 0.015)]
-            cylinders = [fx.disc(x, y, z, max(r.sigma_distance or 0.0, 0.01), 0.01, _CYAN)]
-        return fx.entity(now, ROBOT, "sonar", lines=lines, cylinders=cylinders)
-
-    def _belief_entities(self, now: float) -> list[dict]:
-        """The believed ball (newest valid fused target, kept when the camera loses it) and
-        obstacle, each with a disc of radius σ_distance."""
+    def _beliefs(self, now: float) -> list[dict]:
         s = self.state
-        ball: list[dict] = []
-        ball_spread: list[dict] = []
-        obstacle: list[dict] = []
-        obstacle_spread: list[dict] = []
-        if s.target_odom is not None:
-            x, y = s.target_odom
-            ball = [fx.sphere(x, y, BALL_RADIUS_M, 2 * BALL_RADIUS_M, _ORANGE)]
-        if s.estimate is not None:
-            t, o = s.estimate.target, s.estimate.obstacle
-            if t.valid and s.target_odom is not None:
-                ball_spread = [fx.disc(*s.target_odom, 0.005, t.sigma_distance, 0.01,
-                                       fx.color(1.0, 0.55, 0.0, 0.3))]
-            if o.valid:
-                ox, oy, _ = compose(s.pose, (*polar(o.distance, o.angle), 0.0))
-                obstacle = [fx.cube(ox, oy, 0.15, 0.0, (0.06, 0.06, 0.3), _CYAN)]
-                obstacle_spread = [fx.disc(ox, oy, 0.005, o.sigma_distance, 0.01,
-                                           fx.color(0.0, 0.8, 0.9, 0.25))]
-        return [fx.entity(now, ODOM, "ball_belief", spheres=ball, cylinders=ball_spread),
-                fx.entity(now, ODOM, "obstacle_belief", cubes=obstacle, cylinders=obstacle_spread)]
-
-    def _obstacle_entity(self, now: float, m: PlannerMap) -> dict:
-        """Believed obstacle cells (belief at or above the planner's threshold), one cube per
-        run of neighbouring cells in a map row, so a wall is a few cubes, not hundreds."""
-        occupancy = np.frombuffer(m.occupancy, np.uint8).reshape(m.height, m.width)
-        res = m.resolution
-        cubes: list[dict] = []
-        for r, row in enumerate(occupancy >= self.threshold):
-            padded = np.concatenate([[False], row, [False]])
-            edges = np.flatnonzero(padded[1:] != padded[:-1])
-            for start, stop in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
-                cubes.append(fx.cube(m.origin_x + (start + stop) / 2 * res,
-                                     m.origin_y + (r + 0.5) * res, 0.1, 0.0,
-                                     ((stop - start) * res, res, 0.2), fx.color(0.15, 0.15, 0.15, 0.8)))
-                if len(cubes) >= OBSTACLE_CUBES_MAX:
-                    return fx.entity(now, ODOM, "obstacles", cubes=cubes)
-        return fx.entity(now, ODOM, "obstacles", cubes=cubes)
-
-    def _truth_ball_entity(self, now: float, m: Truth) -> dict:
-        return fx.entity(now, WORLD, "ball_truth",
-                         spheres=[fx.sphere(m.ball.x, m.ball.y, m.ball.radius, 2 * m.ball.radius, _RED)])
-
-    def _room_entity(self, now: float) -> dict:
-        lines = []
-        for points, _height in self.scenario.solid_polygons():
-            loop = [(x, y, 0.02) for x, y in points] + [(points[0][0], points[0][1], 0.02)]
-            lines.append(fx.line(loop, _WALL, 0.03))
-        cylinders = [fx.disc(c.x, c.y, c.height / 2, c.radius, c.height, _WALL)
-                     for c in self.scenario.circles]
-        return fx.entity(now, WORLD, "room", lines=lines, cylinders=cylinders)
+        return scene.belief_entities(now, s.target_odom, s.estimate, s.pose)
 
 
 def _row(sensor: str, r: AbstractReading | None, now: float) -> ReadingRow:
@@ -469,19 +352,3 @@ def _row(sensor: str, r: AbstractReading | None, now: float) -> ReadingRow:
         row.angle_deg = math.degrees(r.angle)  # type: ignore[arg-type]
         row.sigma_angle_deg = math.degrees(r.sigma_angle)  # type: ignore[arg-type]
     return row
-
-
-def map_colours(m: PlannerMap) -> np.ndarray:
-    """(H, W, 4) RGBA of a planner map: the log-scaled potential through viridis, stretched
-    over the free cells as ``pneurob plan`` draws a field, blocked cells black."""
-    potential = np.frombuffer(m.potential, np.uint8).reshape(m.height, m.width).astype(float)
-    occupancy = np.frombuffer(m.occupancy, np.uint8).reshape(m.height, m.width)
-    blocked = occupancy == 255
-    free = potential[(~blocked) & (potential > 0)]
-    lo = float(free.min()) if free.size else 0.0
-    hi = float(free.max()) if free.size else 255.0
-    norm = np.clip((potential - lo) / max(hi - lo, 1.0), 0.0, 1.0)
-    bgr = cv2.applyColorMap((norm * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
-    rgba = np.dstack([bgr[..., ::-1], np.full(potential.shape, 255, np.uint8)])
-    rgba[blocked] = (0, 0, 0, 255)
-    return rgba
