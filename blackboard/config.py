@@ -9,13 +9,12 @@ registry. Errors are one line naming the key and the rule (``ConfigError``).
 
 from __future__ import annotations
 
-import copy
 import re
 import sys
 import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 import msgspec
 
@@ -31,10 +30,10 @@ Count = Annotated[int, msgspec.Meta(ge=0)]
 AtLeastOne = Annotated[int, msgspec.Meta(ge=1)]
 
 
-def between(low: float, high: float, *, open_low: bool = False) -> Any:
-    """A float within [low, high] (or (low, high] with ``open_low``)."""
-    meta = msgspec.Meta(gt=low, le=high) if open_low else msgspec.Meta(ge=low, le=high)
-    return Annotated[float, meta]
+def between(low: float, high: float, *, open_low: bool = False, open_high: bool = False) -> Any:
+    """A float within [low, high]; ``open_low``/``open_high`` leave that end out."""
+    bounds = {"gt" if open_low else "ge": low, "lt" if open_high else "le": high}
+    return Annotated[float, msgspec.Meta(**bounds)]
 
 
 def int_between(low: int, high: int) -> Any:
@@ -96,8 +95,8 @@ _FINITE = re.compile(r"Expected `float` (?:<=|>=) -?1\.7976931348623157e\+308")
 _RANGE = re.compile(r"Expected `(?:float|int)` (?P<rule>(?:<=|>=|<|>) \S+)")
 
 
-def _phrase(exc: msgspec.ValidationError, source: str) -> str:
-    """Turn msgspec's message into 'source: key.path: problem'."""
+def _phrase(exc: msgspec.ValidationError) -> str:
+    """Turn msgspec's message into 'key.path: problem'."""
     text = str(exc)
     match = re.match(r"(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", text)
     msg, path = (match.group("msg"), match.group("path") or "") if match else (text, "")
@@ -105,7 +104,7 @@ def _phrase(exc: msgspec.ValidationError, source: str) -> str:
     path = path.lstrip(".")
     if unknown:
         key = f"{path}.{unknown.group('f')}" if path else unknown.group("f")
-        return f"{source}: unknown key {key!r}"
+        return f"unknown key {key!r}"
     msg = _FINITE.sub("must be a finite number", msg)  # our float bound stands for "finite"
     msg = _RANGE.sub(lambda m: f"must be {m.group('rule')}", msg)
     # A table's own cross-field check (its __post_init__) says "key: rule"; msgspec's path
@@ -113,40 +112,55 @@ def _phrase(exc: msgspec.ValidationError, source: str) -> str:
     own = re.match(r"^(?P<key>[A-Za-z_][\w.\[\]]*): (?P<rule>.*)$", msg)
     if own and path:
         path, msg = f"{path}.{own.group('key')}", own.group("rule")
-    return f"{source}: {path or '(top level)'}: {msg}"
+    return f"{path or '(top level)'}: {msg}"
 
 
-def _walk(tree: object, head: str) -> object:
-    for part in re.findall(r"\.(\w+)|\[(\d+)\]", head):
-        tree = tree[part[0]] if part[0] else tree[int(part[1])]  # type: ignore[index]
-    return tree
+def _parts(path: str) -> list[str | int]:
+    return [name or int(index) for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", path)]
+
+
+def _bare(kind: Any) -> Any:
+    while get_origin(kind) is Annotated:
+        kind = get_args(kind)[0]
+    return kind
+
+
+def _type_at(root: type, parts: list[str | int]) -> Any:
+    """The declared type at a path of field names and list indices."""
+    kind: Any = root
+    for part in parts:
+        kind = _bare(kind)
+        if isinstance(kind, type) and issubclass(kind, msgspec.Struct):
+            kind = get_type_hints(kind, include_extras=True)[part]
+        else:
+            kind = get_args(kind)[-1]  # list item or dict value
+    return _bare(kind)
 
 
 def _name_dict_keys(merged: dict, exc: msgspec.ValidationError,
                     config_type: type) -> msgspec.ValidationError:
     """msgspec writes a dict key in an error path as ``[...]``: find the key and put it in.
 
-    Each entry of the dict is converted alone; the one that fails names the key. Only runs
-    on the error path, so the cost does not matter.
+    Each entry of the dict is converted alone against the dict's value type; the one that
+    fails names the key. Only runs on the error path, so the cost does not matter.
     """
     match = re.search(r" - at `\$(?P<path>[^`]*)`$", str(exc))
     if not match or "[...]" not in match.group("path"):
         return exc
     head = match.group("path").partition("[...]")[0]
-    parent = _walk(merged, head)
-    if not isinstance(parent, dict):
-        return exc
-    for key in list(parent):
-        trial = copy.deepcopy(merged)
-        target = _walk(trial, head)
-        for other in list(target):  # type: ignore[union-attr]
-            if other != key:
-                del target[other]  # type: ignore[union-attr]
+    parent: Any = merged
+    for part in _parts(head):
+        parent = parent[part]
+    value_type = get_args(_type_at(config_type, _parts(head)))[-1]
+    for key, value in parent.items():
         try:
-            msgspec.convert(trial, config_type)
+            msgspec.convert(value, value_type)
         except msgspec.ValidationError as narrowed:
-            named = str(narrowed).replace(f"{head}[...]", f"{head}.{key}", 1)
-            return _name_dict_keys(trial, msgspec.ValidationError(named), config_type)
+            text = str(narrowed)
+            inner = re.search(r" - at `\$(?P<path>[^`]*)`$", text)
+            where = f"{head}.{key}{inner.group('path') if inner else ''}"
+            message = text[:inner.start()] if inner else text
+            return msgspec.ValidationError(f"{message} - at `${where}`")
     return exc
 
 
@@ -156,7 +170,26 @@ def config_from_dict(data: dict, config_type: type, source: str = "pneurob.toml"
     try:
         return msgspec.convert(merged, config_type)
     except msgspec.ValidationError as exc:
-        raise ConfigError(_phrase(_name_dict_keys(merged, exc, config_type), source)) from None
+        raise ConfigError(f"{source}: {_phrase(_name_dict_keys(merged, exc, config_type))}") from None
+
+
+def check_table(table: msgspec.Struct, key: str) -> Any:
+    """A table built in code (not loaded) checked against its own constraints; the table.
+
+    msgspec checks constraints when it converts, not when a struct is built directly, so a
+    tool or test that builds ``SonarConfig(...)`` passes it through here: the same rules,
+    the same one-line ConfigError naming ``key.field``.
+    """
+    return convert_table(msgspec.to_builtins(table), type(table), key)
+
+
+def convert_table(data: object, kind: type, key: str) -> Any:
+    """One table from plain data (a parsed ``[key]``), or ConfigError naming ``key.field``."""
+    wrapper = msgspec.defstruct("Checked", [(key, kind)])
+    try:
+        return getattr(msgspec.convert({key: data}, wrapper), key)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(_phrase(exc)) from None
 
 
 def read_toml(path: str | Path) -> dict:

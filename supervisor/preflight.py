@@ -13,8 +13,9 @@ from typing import Any
 
 def preflight(config: Any, agents: set[str]) -> str | None:
     """The first configuration problem of an enabled agent, or None."""
-    checks = {"fusion": lambda: _fusion(config), "sonar": config.sonar.validate,
-              "camera": config.camera.validate}
+    # every table's own rules were checked when the configuration loaded; what is left is
+    # what only the agent's code can tell (fusion's rule files)
+    checks = {"fusion": lambda: _fusion(config)}
     for name, check in checks.items():
         if name not in agents:
             continue

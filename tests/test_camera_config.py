@@ -1,4 +1,4 @@
-"""CameraConfig.validate: impossible [camera] values are refused with the key named."""
+"""The [camera] table: impossible values are refused when the configuration loads."""
 
 from __future__ import annotations
 
@@ -6,12 +6,15 @@ import math
 
 import pytest
 
-from pneurob.agents.camera.config import CameraConfig, CameraConfigError
+from pneurob.agents.camera.config import CameraConfig
+from pneurob.blackboard.config import check_table
+from pneurob.system.config import ConfigError, config_from_dict
 
 
 def test_defaults_and_the_test_configs_are_valid() -> None:
-    assert CameraConfig().validate() == CameraConfig()
-    CameraConfig(image_width=320, image_height=240, reconnect_interval_s=0.05).validate()
+    assert check_table(CameraConfig(), "camera") == CameraConfig()
+    check_table(CameraConfig(image_width=320, image_height=240, reconnect_interval_s=0.05),
+                "camera")
 
 
 @pytest.mark.parametrize(("key", "value"), [
@@ -29,8 +32,6 @@ def test_defaults_and_the_test_configs_are_valid() -> None:
     ("search_pan_deg", [0.0, 120.0]), ("search_tilt_deg", -40.0),
 ])
 def test_impossible_value_names_the_key(key: str, value) -> None:
-    cfg = CameraConfig(**{key: value})
-    with pytest.raises(CameraConfigError, match=rf"^\[camera\]\.{key}: ") as info:
-        cfg.validate()
+    with pytest.raises(ConfigError, match=rf"^camera.toml: camera\.{key}: ") as info:
+        config_from_dict({"camera": {key: value}}, "camera.toml")
     assert "\n" not in str(info.value)
-    assert isinstance(info.value, ValueError)

@@ -66,8 +66,8 @@ def test_second_supervisor_with_the_same_robot_id_is_refused(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("overlay, names", [
-    ({"sonar": {"pings_per_series": 0}}, ("[sonar]", "pings_per_series")),
-    ({"camera": {"hfov_deg": -5.0}}, ("[camera]", "hfov_deg")),
+    ({"sonar": {"pings_per_series": 0}}, ("sonar.pings_per_series", "must be >= 1")),
+    ({"camera": {"hfov_deg": -5.0}}, ("camera.hfov_deg", "must be > 0.0")),
     ({"fusion": {"target_distance_rules": "/nonexistent/rules.toml"}}, ("[fusion]", "rules")),
 ])
 def test_agent_configuration_is_checked_before_any_agent_starts(tmp_path, overlay, names) -> None:

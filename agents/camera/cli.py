@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 
 from .calibrate import calibrate_sim
-from .config import CameraConfig, CameraConfigError
+from .config import CameraConfig
 from .frames import FrameSourceError, OpenCVSource
 from .hue import HueModelError
 from .tracking import HueTracker, TrackerError, annotate
@@ -45,11 +45,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not (0 < args.dmin < args.dmax) or args.step <= 0:
         print("camera calibrate: need 0 < --min < --max and --step > 0", file=sys.stderr)
         return 2
-    try:
-        cfg = CameraConfig().validate()
-    except CameraConfigError as exc:
-        print(f"camera calibrate: {exc}", file=sys.stderr)
-        return 2
+    cfg = CameraConfig()
     n = int(round((args.dmax - args.dmin) / args.step)) + 1
     distances = [round(args.dmin + i * args.step, 6) for i in range(n)]
     try:
@@ -68,12 +64,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_track(args: argparse.Namespace) -> int:
-    try:
-        cfg = CameraConfig(constants_file=args.constants,
-                           calibration_file=args.calibration).validate()
-    except CameraConfigError as exc:
-        print(f"camera track: {exc}", file=sys.stderr)
-        return 2
+    cfg = CameraConfig(constants_file=args.constants, calibration_file=args.calibration)
     try:
         source = OpenCVSource(args.source)
         tracker = HueTracker(cfg, fixed=True)

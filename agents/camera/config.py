@@ -2,37 +2,26 @@
 
 from __future__ import annotations
 
-import math
+from typing import Annotated
 
 import msgspec
 
-# Fields that must be finite and > 0 (durations, rates, limits, sizes, noise levels).
-_POSITIVE = (
-    "ack_timeout_s", "completion_timeout_s", "inquiry_timeout_s", "reconnect_interval_s",
-    "pan_limit_deg", "tilt_limit_deg", "pan_max_speed_dps", "tilt_max_speed_dps",
-    "ball_diameter_m", "sigma_distance_floor_m", "sigma_angle_floor_deg", "hue_halfwidth_min",
-    "hue_sigma_k", "max_area_frac", "min_range_m", "window_scale", "kalman_q_dps2",
-    "kalman_r_deg", "rate_control_max_period_s", "kalman_max_dt_s", "frame_publish_hz",
-    "loop_hz",
+from pneurob.blackboard.config import (
+    AtLeastOne,
+    Count,
+    Finite,
+    Fraction,
+    NonNegative,
+    Positive,
+    Table,
+    between,
+    int_between,
 )
-# Fields that must be finite and >= 0 (0 means "derive" or "off").
-_NON_NEGATIVE = (
-    "focal_px", "distance_a", "sigma_distance_rel", "sigma_width_px", "hue_max_shift",
-    "pi_kp", "pi_ki", "pi_deadband_deg", "velocity_feedforward",
-)
-# Integer counts and sizes that must be >= 1.
-_AT_LEAST_ONE = (
-    "baudrate", "image_width", "image_height", "blur_ksize", "morph_ksize", "median_ksize",
-    "min_area_px", "training_frames", "lock_frames", "lost_frames", "search_dwell_frames",
-)
-_FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial")  # in [0, 1]
+
+Byte = int_between(0, 255)
 
 
-class CameraConfigError(ValueError):
-    """A [camera] value the agent cannot run with; the message names the key."""
-
-
-class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+class CameraConfig(Table):
     """Every field has a default; cite the thesis section a constant comes from."""
 
     enabled: bool = True
@@ -42,108 +31,110 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # to it over socket://127.0.0.1:PORT; anything else is a pyserial URL or device name
     # (/dev/ttyUSB0, COM3, socket://host:port, loop://).
     serial_url: str = "embedded"
-    baudrate: int = 9600  # 9600 bps, 8 data bits, no parity, 1 stop bit (appendix C)
-    address: int = 1  # first camera on the daisy chain after AddressSet (appendix C)
-    ack_timeout_s: float = 0.5  # an ACK arrives within a few character times at 9600 bps
-    completion_timeout_s: float = 6.0  # a full ±100° pan at the slowest useful speed
-    inquiry_timeout_s: float = 0.5
-    reconnect_interval_s: float = 1.0  # retry period while the link is down
+    baudrate: AtLeastOne = 9600  # 9600 bps, 8 data bits, no parity, 1 stop bit (appendix C)
+    address: int_between(1, 7) = 1  # first camera on the daisy chain after AddressSet (appendix C)
+    ack_timeout_s: Positive = 0.5  # an ACK arrives within a few character times at 9600 bps
+    completion_timeout_s: Positive = 6.0  # a full ±100° pan at the slowest useful speed
+    inquiry_timeout_s: Positive = 0.5
+    reconnect_interval_s: Positive = 1.0  # retry period while the link is down
 
     # --- pan/tilt head (appendix C "Pan/Tilt", ch. 4 Fig. 11) ----------------------------
-    pan_limit_deg: float = 100.0  # ±100° horizontal (appendix C; VISCA FC90h..0370h)
-    tilt_limit_deg: float = 25.0  # ±25° vertical (appendix C; VISCA FED4h..012Ch)
-    pan_max_speed_dps: float = 80.0  # max pan speed 80°/s (appendix C)
-    tilt_max_speed_dps: float = 50.0  # max tilt speed 50°/s (appendix C)
-    pan_speed_max: int = 0x18  # VISCA pan speed code 01h..18h (appendix C, Pan-tiltDrive)
-    tilt_speed_max: int = 0x14  # VISCA tilt speed code 01h..14h (appendix C, Pan-tiltDrive)
-    search_speed: int = 0x10  # pan speed code used while scanning for the target (ours)
+    pan_limit_deg: Positive = 100.0  # ±100° horizontal (appendix C; VISCA FC90h..0370h)
+    tilt_limit_deg: Positive = 25.0  # ±25° vertical (appendix C; VISCA FED4h..012Ch)
+    pan_max_speed_dps: Positive = 80.0  # max pan speed 80°/s (appendix C)
+    tilt_max_speed_dps: Positive = 50.0  # max tilt speed 50°/s (appendix C)
+    pan_speed_max: int_between(1, 0x18) = 0x18  # VISCA pan speed code 01h..18h (appendix C, Pan-tiltDrive)
+    tilt_speed_max: int_between(1, 0x14) = 0x14  # VISCA tilt speed code 01h..14h (appendix C, Pan-tiltDrive)
+    search_speed: int_between(1, 0x18) = 0x10  # pan speed code used while scanning for the target (ours)
 
     # --- optics (appendix C "Specifications") --------------------------------------------
-    hfov_deg: float = 48.8  # horizontal angle of view at the wide end (appendix C)
-    image_width: int = 640  # capture size; the CCD has 752x585 effective pixels (appendix C)
-    image_height: int = 480
+    # horizontal angle of view at the wide end (appendix C)
+    hfov_deg: between(0.0, 180.0, open_low=True, open_high=True) = 48.8
+    image_width: AtLeastOne = 640  # capture size; the CCD has 752x585 effective pixels (appendix C)
+    image_height: AtLeastOne = 480
     # Focal length in pixels; 0 = derive from hfov_deg and image_width (f = W/2 / tan(HFOV/2)).
-    focal_px: float = 0.0
-    ball_diameter_m: float = 0.24  # basketball painted red (thesis ch. 1; radius 0.12 m)
+    focal_px: NonNegative = 0.0
+    ball_diameter_m: Positive = 0.24  # basketball painted red (thesis ch. 1; radius 0.12 m)
     # Distance model d = distance_a / w_px + distance_b, fitted by `pneurob camera calibrate`
     # (ch. 4 "Experimental results": "this measurement must be carefully calibrated").
     # The file overrides the two coefficients and the σ model below when it exists.
     calibration_file: str = ""
-    distance_a: float = 0.0  # 0 = f·D (the pinhole model)
-    distance_b: float = 0.0
-    sigma_distance_floor_m: float = 0.03  # calibration residual floor (ch. 4, "about 10 cm")
-    sigma_distance_rel: float = 0.02  # grows with range (ch. 4 Fig. 13)
-    sigma_width_px: float = 1.0  # blob width quantisation
+    distance_a: NonNegative = 0.0  # 0 = f·D (the pinhole model)
+    distance_b: Finite = 0.0
+    sigma_distance_floor_m: Positive = 0.03  # calibration residual floor (ch. 4, "about 10 cm")
+    sigma_distance_rel: NonNegative = 0.02  # grows with range (ch. 4 Fig. 13)
+    sigma_width_px: NonNegative = 1.0  # blob width quantisation
     # The ball lies on the floor, so its elevation gives a second distance; when the two
     # disagree beyond their σ, σ_distance is widened to the disagreement (ours).
     ground_check: bool = True
-    sigma_angle_floor_deg: float = 0.5  # pan readback (0.11°/unit) and centroid noise
+    sigma_angle_floor_deg: Positive = 0.5  # pan readback (0.11°/unit) and centroid noise
 
     # --- hue classification (ch. 4 "Colour classification") ------------------------------
     # OpenCV hue is 0..179 (degrees / 2); red wraps around 0/180.
-    hue_center: float = 0.0  # prior for red before any training
-    hue_halfwidth: float = 10.0  # prior half-width, OpenCV hue units
-    hue_halfwidth_min: float = 4.0
-    hue_halfwidth_max: float = 18.0
+    hue_center: between(0.0, 180.0, open_high=True) = 0.0  # prior for red before any training
+    hue_halfwidth: Finite = 10.0  # prior half-width, OpenCV hue units
+    hue_halfwidth_min: Positive = 4.0
+    hue_halfwidth_max: between(0.0, 90.0, open_low=True, open_high=True) = 18.0
     # The learned centre may move this far from the prior: the brown floor sits ~12 units
     # away and must not capture the interval in dim light (ch. 4 "Experimental results").
-    hue_max_shift: float = 8.0
-    hue_adapt_rate: float = 0.05  # per-frame re-estimation weight (ch. 4: "new hue region")
-    hue_sigma_k: float = 2.5  # interval = circular mean ± k·σ of the segmented target hue
-    sat_min: int = 90  # grey/brown floor and white glare have low saturation
-    val_min: int = 35  # reject black pixels whose hue is noise
-    training_frames: int = 10  # learning phase length (ch. 4 "learning phase")
+    hue_max_shift: NonNegative = 8.0
+    hue_adapt_rate: Fraction = 0.05  # per-frame re-estimation weight (ch. 4: "new hue region")
+    hue_sigma_k: Positive = 2.5  # interval = circular mean ± k·σ of the segmented target hue
+    sat_min: Byte = 90  # grey/brown floor and white glare have low saturation
+    val_min: Byte = 35  # reject black pixels whose hue is noise
+    training_frames: AtLeastOne = 10  # learning phase length (ch. 4 "learning phase")
     constants_file: str = ""  # stored "system constants" (ch. 4 "In practice"); "" = none
 
     # --- segmentation (ch. 4 "Shape detection") ------------------------------------------
-    blur_ksize: int = 5  # box pre-filter before the hue conversion: sensor noise scatters hue
-    median_ksize: int = 3  # noise reduction on the mask
-    morph_ksize: int = 3  # opening then closing
-    min_area_px: int = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
-    max_area_frac: float = 0.45  # a blob larger than this is a red wall, not the ball
-    min_fill: float = 0.45  # area / area of the bounding circle: rejects streaks and floors
+    blur_ksize: AtLeastOne = 5  # box pre-filter before the hue conversion: sensor noise scatters hue
+    median_ksize: AtLeastOne = 3  # noise reduction on the mask
+    morph_ksize: AtLeastOne = 3  # opening then closing
+    min_area_px: AtLeastOne = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
+    # a blob larger than this share of the image is a red wall, not the ball
+    max_area_frac: between(0.0, 1.0, open_low=True) = 0.45
+    min_fill: Fraction = 0.45  # area / area of the bounding circle: rejects streaks and floors
     # Nearest possible ball: the robot's front (RobotGeometry.body_front_m); a blob larger
     # than the ball would look from there is not the ball.
-    min_range_m: float = 0.36
-    min_fill_partial: float = 0.2  # a ball cut by the robot body or the image border
+    min_range_m: Positive = 0.36
+    min_fill_partial: Fraction = 0.2  # a ball cut by the robot body or the image border
     # Fit a circle to the visible outline of a cut ball instead of taking its chord: removes
     # most of the thesis's short-range over-estimate (ch. 4 Fig. 13). Ours.
     partial_circle_fit: bool = True
 
     # --- window, Kalman filter and PI controller (ch. 4 "Camera control", "Window") ------
     use_window: bool = True
-    window_scale: float = 3.0  # window side = scale · ball diameter in px + margin
-    window_margin_px: int = 24
-    kalman_q_dps2: float = 60.0  # process noise (angular acceleration, °/s²)
-    kalman_r_deg: float = 0.3  # measurement noise of the pan/tilt bearing
-    pi_kp: float = 4.0  # 1/s: pan/tilt rate per radian of error
-    pi_ki: float = 0.8  # 1/s²
-    pi_deadband_deg: float = 0.5  # no command when centred this well
-    velocity_feedforward: float = 1.0  # use the Kalman target rate (the "adaptive" part)
+    window_scale: Positive = 3.0  # window side = scale · ball diameter in px + margin
+    window_margin_px: Count = 24
+    kalman_q_dps2: Positive = 60.0  # process noise (angular acceleration, °/s²)
+    kalman_r_deg: Positive = 0.3  # measurement noise of the pan/tilt bearing
+    pi_kp: NonNegative = 4.0  # 1/s: pan/tilt rate per radian of error
+    pi_ki: NonNegative = 0.8  # 1/s²
+    pi_deadband_deg: NonNegative = 0.5  # no command when centred this well
+    velocity_feedforward: NonNegative = 1.0  # use the Kalman target rate (the "adaptive" part)
     # Rate control needs a control period well below the head's time constant (1/pi_kp =
     # 0.25 s): a rate held for a whole period overshoots by max_rate × period. Above this
     # nominal period (e.g. the loop at 20 Hz real under --time-scale 20 = 1 s robot time per
     # frame) the loop commands an absolute position at the Kalman-predicted target instead.
     # Ours; the thesis ran the PI loop at video rate.
-    rate_control_max_period_s: float = 0.12
-    kalman_max_dt_s: float = 5.0  # longer gaps than this are predicted over this much only
-    lock_frames: int = 2  # consecutive detections before "tracking"
+    rate_control_max_period_s: Positive = 0.12
+    kalman_max_dt_s: Positive = 5.0  # longer gaps than this are predicted over this much only
+    lock_frames: AtLeastOne = 2  # consecutive detections before "tracking"
     # consecutive missed FRAMES before "lost" (counted in frames, not seconds, so that a long
     # nominal loop period does not shorten the coasting in frames)
-    lost_frames: int = 5
+    lost_frames: AtLeastOne = 5
 
     # --- search procedure (ch. 2 control cycle: "search the target") ---------------------
-    search_pan_deg: list[float] = msgspec.field(
+    search_pan_deg: Annotated[list[Finite], msgspec.Meta(min_length=1)] = msgspec.field(
         default_factory=lambda: [0.0, 35.0, -35.0, 70.0, -70.0, 100.0, -100.0]
     )
-    search_tilt_deg: float = -10.0  # look slightly down: the ball lies on the floor
-    search_dwell_frames: int = 3  # frames examined at each scan position
+    search_tilt_deg: Finite = -10.0  # look slightly down: the ball lies on the floor
+    search_dwell_frames: AtLeastOne = 3  # frames examined at each scan position
 
     # --- frames ---------------------------------------------------------------------------
     frame_source: str = "sim"  # "sim", a device index ("0") or a file path / URL
-    frame_publish_hz: float = 2.0  # annotated JPEG on camera/frame at a low rate
-    jpeg_quality: int = 70
-    loop_hz: float = 25.0  # PAL frame rate (appendix C "Video Signal: PAL")
+    frame_publish_hz: Positive = 2.0  # annotated JPEG on camera/frame at a low rate
+    jpeg_quality: int_between(0, 100) = 70
+    loop_hz: Positive = 25.0  # PAL frame rate (appendix C "Video Signal: PAL")
 
     def focal_length_px(self) -> float:
         """Focal length in pixels, from the configuration or from the field of view."""
@@ -153,54 +144,13 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             return self.focal_px
         return (self.image_width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
 
-    def validate(self) -> CameraConfig:
-        """Check the values msgspec's types cannot (ranges, finiteness); return self."""
-        def bad(key: str, why: str) -> CameraConfigError:
-            return CameraConfigError(f"[camera].{key}: {why}, got {getattr(self, key)!r}")
-
-        floats = [k for k in self.__struct_fields__ if isinstance(getattr(self, k), float)]
-        for key in floats:
-            if not math.isfinite(getattr(self, key)):
-                raise bad(key, "must be a finite number")
-        for key in _POSITIVE:
-            if getattr(self, key) <= 0:
-                raise bad(key, "must be > 0")
-        for key in _NON_NEGATIVE:
-            if getattr(self, key) < 0:
-                raise bad(key, "must be >= 0")
-        for key in _AT_LEAST_ONE:
-            if getattr(self, key) < 1:
-                raise bad(key, "must be >= 1")
-        for key in _FRACTIONS:
-            if not 0 <= getattr(self, key) <= 1:
-                raise bad(key, "must be within [0, 1]")
-        if not 0 < self.hfov_deg < 180:
-            raise bad("hfov_deg", "must be within (0, 180) degrees")
-        if not 1 <= self.address <= 7:
-            raise bad("address", "a VISCA camera address is 1..7")
-        for key, top in (("pan_speed_max", 0x18), ("tilt_speed_max", 0x14),
-                         ("search_speed", 0x18)):
-            if not 1 <= getattr(self, key) <= top:
-                raise bad(key, f"a VISCA speed code is 1..{top:#04x}")
+    def __post_init__(self) -> None:
+        """Rules between fields; each field's own range is written on the field."""
         if self.median_ksize > 1 and self.median_ksize % 2 == 0:
-            raise bad("median_ksize", "a median filter needs an odd size")
+            raise ValueError("median_ksize: a median filter needs an odd size")
         if not self.hue_halfwidth_min <= self.hue_halfwidth <= self.hue_halfwidth_max:
-            raise bad("hue_halfwidth", "must lie within [hue_halfwidth_min, hue_halfwidth_max]")
-        if self.hue_halfwidth_max >= 90:
-            raise bad("hue_halfwidth_max", "must be < 90 (OpenCV hue is 0..179)")
-        if not 0 <= self.hue_center < 180:
-            raise bad("hue_center", "must be within [0, 180) (OpenCV hue)")
-        for key in ("sat_min", "val_min"):
-            if not 0 <= getattr(self, key) <= 255:
-                raise bad(key, "must be within 0..255")
-        if not 0 <= self.jpeg_quality <= 100:
-            raise bad("jpeg_quality", "must be within 0..100")
-        if self.window_margin_px < 0:
-            raise bad("window_margin_px", "must be >= 0")
-        if not self.search_pan_deg:
-            raise bad("search_pan_deg", "must list at least one pan position")
-        if any(not math.isfinite(p) or abs(p) > self.pan_limit_deg for p in self.search_pan_deg):
-            raise bad("search_pan_deg", "every position must be finite and within ±pan_limit_deg")
+            raise ValueError("hue_halfwidth: must lie within [hue_halfwidth_min, hue_halfwidth_max]")
+        if any(abs(p) > self.pan_limit_deg for p in self.search_pan_deg):
+            raise ValueError("search_pan_deg: every position must be within ±pan_limit_deg")
         if abs(self.search_tilt_deg) > self.tilt_limit_deg:
-            raise bad("search_tilt_deg", "must be within ±tilt_limit_deg")
-        return self
+            raise ValueError("search_tilt_deg: must be within ±tilt_limit_deg")

@@ -7,12 +7,13 @@ from typing import Literal
 
 import msgspec
 
+from pneurob.blackboard.config import NonNegative, Positive, Table, int_between
 from pneurob.blackboard.robot import RobotGeometry
 
 RULES_DIR = Path(__file__).with_name("rules")
 
 
-class FusionConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+class FusionConfig(Table):
     """Every field has a default; cite the thesis section a constant comes from."""
 
     enabled: bool = True
@@ -28,31 +29,31 @@ class FusionConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     aggregation: Literal["sum", "max"] = "sum"
     # Points on each output (weight) universe for aggregation and COG; the thesis has a
     # K_Precision parameter (ch. 5 "Programming issues") without a value. 201 → 0.005 steps.
-    resolution: int = 201
+    resolution: int_between(3, 100001) = 201
     # A reading older than this at estimate time is treated as missing (not in the thesis:
     # its loop is synchronous; here the camera publishes on its own clock).
-    max_reading_age_s: float = 3.0
+    max_reading_age_s: Positive = 3.0
     # A sonar reading taken since the last move describes the present frame as long as the
     # robot stands still; it is held this long (nominal s) so the estimates between two sonar
     # series (several seconds of pings, ch. 4 "Sensor control") still carry the echo.
     # Readings taken before or during a move are always dropped.
-    sonar_hold_s: float = 30.0
+    sonar_hold_s: Positive = 30.0
     # Explicit accuracy bounds [x - kσ, x + kσ] (ch. 5 "The benefit of using explicit
     # accuracy bounds": k = 3).
-    gate_sigma_factor: float = 3.0
+    gate_sigma_factor: Positive = 3.0
     # Prediction σ per move (ch. 4 "Mathematical sensors": an overall 2 cm after stifling
     # the turning valves), growing by this much for each further move without a sighting
     # (our choice; the thesis keeps it fixed).
-    prediction_sigma_m: float = 0.02
-    prediction_sigma_growth_m: float = 0.01
+    prediction_sigma_m: Positive = 0.02
+    prediction_sigma_growth_m: NonNegative = 0.01
     # Smallest angular σ a prediction carries (deg): turning slip (our choice, not printed).
-    prediction_sigma_angle_min_deg: float = 0.5
+    prediction_sigma_angle_min_deg: Positive = 0.5
     # A prediction whose distance σ exceeds this is dropped: the memory is worthless.
-    max_prediction_sigma_m: float = 0.5
+    max_prediction_sigma_m: Positive = 0.5
     # The sonar can only see objects within about this bearing (ch. 4 Fig. 31/Fig. 25:
     # readings above 7° must be mistrusted); used to tell whether the sonar could be on the
     # target the camera reports, and whether it should have seen a predicted obstacle.
-    sonar_max_angle_deg: float = 7.0
+    sonar_max_angle_deg: Positive = 7.0
     # Robot moves (step 23 cm, turn 16°, ch. 2) used by the prediction sensors.
     geometry: RobotGeometry = msgspec.field(default_factory=RobotGeometry)
 

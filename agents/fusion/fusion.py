@@ -19,6 +19,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+from pneurob.blackboard.config import ConfigError, check_table
 from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
 
 from .config import FusionConfig
@@ -45,6 +46,14 @@ DISPLACING = ("completed", "recovered")
 
 class FusionError(ValueError):
     """Bad input to the fusion (a reading, a move result, a rule file, the clock)."""
+
+
+def checked(config: FusionConfig) -> FusionConfig:
+    """A table built in code, checked against the rules written on its fields (FusionError)."""
+    try:
+        return check_table(config, "fusion")
+    except ConfigError as exc:
+        raise FusionError(str(exc)) from None
 
 
 def check_reading(r: AbstractReading) -> None:
@@ -154,10 +163,7 @@ class FusionCore:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        if cfg.aggregation not in ("sum", "max"):
-            raise FusionError(f"aggregation must be 'sum' or 'max', got {cfg.aggregation!r}")
-        if not (math.isfinite(cfg.gate_sigma_factor) and cfg.gate_sigma_factor > 0):
-            raise FusionError(f"gate_sigma_factor must be > 0, got {cfg.gate_sigma_factor}")
+        checked(cfg)
         if systems is None:
             systems = {}
             for q in QUANTITIES:
@@ -286,10 +292,7 @@ class Fusion:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        for name in ("max_reading_age_s", "sonar_hold_s"):
-            v = getattr(cfg, name)
-            if not (math.isfinite(v) and v > 0):
-                raise FusionError(f"{name} must be > 0, got {v}")
+        checked(cfg)
         self.core = FusionCore(cfg, systems)
         kw = dict(geometry=cfg.geometry, sigma_m=cfg.prediction_sigma_m,
                   sigma_growth_m=cfg.prediction_sigma_growth_m,

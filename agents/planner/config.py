@@ -13,67 +13,80 @@ from __future__ import annotations
 
 from typing import Literal
 
-import msgspec
+from pneurob.blackboard.config import (
+    AtLeastOne,
+    Finite,
+    NonNegative,
+    Positive,
+    Table,
+    between,
+    int_between,
+)
+
+GridSide = int_between(8, 20000)  # the shared-memory header accepts up to 20000 cells a side
+SorFactor = between(0.0, 2.0, open_low=True, open_high=True)  # over-relaxation converges in (0, 2)
 
 
-class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+class PlannerConfig(Table):
     """Every field has a default; cite the thesis section a constant comes from."""
 
     enabled: bool = True
 
     # --- grid (thesis ch. 6 "Grid parameters": 250 x 250 cells of 2 cm = 5 m x 5 m) ---------
-    rows: int = 250
-    cols: int = 250
-    resolution_m: float = 0.02
+    rows: GridSide = 250
+    cols: GridSide = 250
+    resolution_m: Positive = 0.02
     # Odometry frame: the robot's start pose (0, 0, 0) sits at this fraction of the grid
     # (0.5, 0.5 = centre). Our choice; the thesis map was robot-relative (ch. 6, "Position
     # estimation"), which needs a resampling at every 16° turn (DESIGN.md §6).
-    start_fraction_x: float = 0.5
-    start_fraction_y: float = 0.5
+    start_fraction_x: between(0.0, 1.0) = 0.5
+    start_fraction_y: between(0.0, 1.0) = 0.5
     # Re-centring (our addition): the 5 m map reaches only 2.5 m ahead of the start, less
     # than the 3.4 m to the ball in the thesis room (Fig. 57). When the robot comes this close
     # to the map edge the map is shifted by whole cells to put it back at the centre (exact,
     # no resampling; newly exposed cells start unknown). 0 turns re-centring off (fixed maps);
     # the margin is capped at a quarter of the map's shorter side.
-    recentre_margin_m: float = 1.0
+    recentre_margin_m: NonNegative = 1.0
 
     # --- solver (DESIGN.md §6; thesis ch. 6 "The Gauss-Seidel method") ---------------------
     mode: Literal["optimized", "thesis"] = "optimized"
-    omega: Literal["optimal"] | float = "optimal"  # optimal: 2/(1+sqrt(1-mu^2)) of the grid
-    tolerance: float = 1e-6  # stop when no free cell changes by more than tol * its value
-    max_iterations: int = 20000  # safety cap of the optimized solver
-    check_every: int = 4  # sweeps between convergence tests
+    # SOR factor in (0, 2); "optimal": 2/(1+sqrt(1-mu^2)) of the grid
+    omega: Literal["optimal"] | SorFactor = "optimal"
+    tolerance: Positive = 1e-6  # stop when no free cell changes by more than tol * its value
+    max_iterations: AtLeastOne = 20000  # safety cap of the optimized solver
+    check_every: AtLeastOne = 4  # sweeps between convergence tests
     # Thesis-faithful mode: omega 1.3 "found by trial and error", short integers, obstacles
     # +32767, target -32768, free cells initialised to 25000, fixed iteration counts. The
     # thesis does not print its counts; these are ours.
-    thesis_omega: float = 1.3
-    thesis_first_iterations: int = 1000
-    thesis_update_iterations: int = 200
+    thesis_omega: SorFactor = 1.3
+    thesis_first_iterations: AtLeastOne = 1000
+    thesis_update_iterations: AtLeastOne = 200
 
     # --- obstacles (thesis ch. 6 "Interpretation", "Grid parameters") ----------------------
-    growth_m: float = -1.0  # < 0: (diameter_m + security_m) / 2 = 22.5 cm, see above
-    core_sigmas: float = 1.0  # the Gaussian blob is "solid" inside this many sigmas
-    occupancy_threshold: int = 128  # belief (0..255) at which a cell counts as an obstacle
-    max_sigma_distance_m: float = 0.5  # a vaguer obstacle estimate is not stamped
-    max_sigma_angle_rad: float = 0.35  # about 20°: wider arcs would wall the robot in
-    obstacle_decay: float = 1.0  # belief factor per move; 1.0 keeps obstacles for the run
-    target_is_obstacle_m: float = 0.25  # an obstacle this close to the target is the ball
+    growth_m: Finite = -1.0  # < 0: (diameter_m + security_m) / 2 = 22.5 cm, see above
+    core_sigmas: Positive = 1.0  # the Gaussian blob is "solid" inside this many sigmas
+    occupancy_threshold: int_between(1, 255) = 128  # belief (0..255) at which a cell counts as an obstacle
+    max_sigma_distance_m: Positive = 0.5  # a vaguer obstacle estimate is not stamped
+    max_sigma_angle_rad: Positive = 0.35  # about 20°: wider arcs would wall the robot in
+    # belief factor per move; 1.0 keeps obstacles for the run
+    obstacle_decay: between(0.0, 1.0, open_low=True) = 1.0
+    target_is_obstacle_m: NonNegative = 0.25  # an obstacle this close to the target is the ball
     # --- target -----------------------------------------------------------------------------
-    target_radius_m: float = 0.04  # goal cells stamped around the fused target position
+    target_radius_m: Positive = 0.04  # goal cells stamped around the fused target position
     # Reached when one more 23 cm step would put the bumper (0.36 m ahead, ch. 2) on the
     # ball (radius 0.12 m, ch. 1): 0.36 + 0.12 + 0.23 = 0.71 m from the reference point.
-    goal_reached_m: float = 0.72
+    goal_reached_m: Positive = 0.72
     clamp_target_to_map: bool = True  # a target beyond the map pulls toward the map edge
 
     # --- the robot as an obstacle (thesis ch. 6 "Potential Field Navigation") --------------
     trail_repulsion: bool = True
-    trail_radius_m: float = 0.03  # disk marked repulsive at every past pose
-    trail_clearance_m: float = 0.06  # no trail mark this close to an obstacle: keeps doors open
+    trail_radius_m: NonNegative = 0.03  # disk marked repulsive at every past pose
+    trail_clearance_m: NonNegative = 0.06  # no trail mark this close to an obstacle: keeps doors open
 
     # --- move choice (thesis ch. 3: execute only the first move of the best sequence) ------
-    sequence_depth: int = 3  # all move sequences up to this length ...
-    max_turns: int = 11  # ... plus "k turns then a step", k up to 11·16° = 176°
+    sequence_depth: int_between(1, 6) = 3  # all move sequences up to this length ...
+    max_turns: int_between(0, 22) = 11  # ... plus "k turns then a step", k up to 11·16° = 176°
     # warm re-solves converge the disc the candidate sequences reach (sequence_depth steps
     # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
     focus_solve: bool = True
-    flat_tolerance: float = 1e-4  # improvement below this share of the value is noise
+    flat_tolerance: NonNegative = 1e-4  # improvement below this share of the value is noise

@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+from pneurob.blackboard.config import check_table
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import ReadingStatus, SonarPing, SonarReading
 
@@ -66,7 +67,7 @@ class SonarProcedure:
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        self.config = config.validate()
+        self.config = check_table(config, "sonar")
         self.geometry = geometry or RobotGeometry()
         self._ping = ping
         self._now = now
