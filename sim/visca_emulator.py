@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from pneurob.agents.camera.units import (
+from pneurob.blackboard.visca_units import (
     PAN_MAX_UNITS,
     PAN_MIN_UNITS,
     PAN_SPEED_MAX,

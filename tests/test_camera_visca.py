@@ -8,7 +8,6 @@ import time
 
 import pytest
 
-from pneurob.agents.camera import units
 from pneurob.agents.camera.visca import (
     ERRORS,
     ViscaBufferFullError,
@@ -24,6 +23,7 @@ from pneurob.agents.camera.visca import (
     error_for,
     parse_reply,
 )
+from pneurob.blackboard import visca_units as units
 from pneurob.sim.visca_emulator import ViscaEmulator
 
 

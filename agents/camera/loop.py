@@ -23,7 +23,7 @@ import numpy as np
 from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
 
 from .config import CameraConfig
-from .frames import FrameSource, OpenCVSource, SimSource
+from .frames import FrameSource, FrameSourceError, OpenCVSource, SimSource
 from .tracking import HueTracker, TrackResult, annotate
 from .visca import (
     ViscaCamera,
@@ -262,7 +262,7 @@ class CameraLoop:
         self._pan_rate = 0.0
 
     def _drive(self, pan_rate: float, tilt_rate: float) -> None:
-        from .units import pan_speed_code, tilt_speed_code
+        from pneurob.blackboard.visca_units import pan_speed_code, tilt_speed_code
 
         codes = (int(math.copysign(pan_speed_code(pan_rate), pan_rate)),
                  int(math.copysign(tilt_speed_code(tilt_rate), tilt_rate)))
@@ -379,3 +379,31 @@ class CameraRig:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class RigError(RuntimeError):
+    """The camera rig cannot open: no VISCA link, no frames, or no simulated world."""
+
+
+def open_rig(cfg: CameraConfig, *, robot_id: str, scenario_name: str,
+             now: Callable[[], float], io_now: Callable[[], float]) -> CameraRig:
+    """The one factory: the rig the configuration selects, opened (RigError if it fails).
+
+    ``frame_source = "sim"`` renders the running world's room from its true pose; only then
+    is the simulator imported. ``serial_url = "embedded"`` starts the VISCA emulator, any
+    other URL opens that serial line.
+    """
+    scenario = pose = None
+    if cfg.frame_source == "sim":
+        from pneurob.blackboard.shm import ShmLayoutError
+        from pneurob.sim.scenario import ScenarioError
+        from pneurob.sim.true_pose import simulated_world
+
+        try:
+            scenario, pose = simulated_world(scenario_name, robot_id)
+        except (ScenarioError, ShmLayoutError) as exc:
+            raise RigError(str(exc)) from None
+    try:
+        return CameraRig(cfg, scenario=scenario, pose=pose, now=now, io_now=io_now).__enter__()
+    except (ViscaError, FrameSourceError, OSError, ValueError) as exc:
+        raise RigError(str(exc)) from None

@@ -16,10 +16,8 @@ import time
 
 import msgspec
 
-from pneurob.agents.camera.loop import CameraRig
+from pneurob.agents.camera.loop import RigError, open_rig
 from pneurob.agents.camera.manifest import MANIFEST
-from pneurob.agents.camera.visca import ViscaError
-from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import MoveResult
 from pneurob.system.config import config_from_args
@@ -42,21 +40,6 @@ class TurnAccumulator:
         return turn
 
 
-class CameraStartError(RuntimeError):
-    """The camera cannot start: bad table, no VISCA link, no frames, no simulated world."""
-
-
-def simulated_world(rt: AgentRuntime) -> tuple[object, object]:
-    """The room and the true pose the simulated frames are rendered from (sim only)."""
-    from pneurob.sim.scenario import ScenarioError
-    from pneurob.sim.true_pose import simulated_world as world
-
-    try:
-        return world(rt.config.world.scenario, rt.config.bus.robot_id)
-    except (ScenarioError, shm.ShmLayoutError) as exc:
-        raise CameraStartError(str(exc)) from None
-
-
 class CameraAgent:
     def __init__(self, rt: AgentRuntime) -> None:
         self.rt = rt
@@ -66,14 +49,11 @@ class CameraAgent:
         def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
             return time.monotonic() * scale
 
-        scenario, pose = simulated_world(rt) if self.config.frame_source == "sim" else (None, None)
         self.turns = TurnAccumulator()
-        try:
-            # driver time-outs guard real serial I/O: real time, whatever the time scale
-            self.rig = CameraRig(self.config, scenario=scenario, pose=pose, now=now,
-                                 io_now=time.monotonic).__enter__()
-        except (ViscaError, OSError, ValueError) as exc:
-            raise CameraStartError(str(exc)) from None
+        # driver time-outs guard real serial I/O: real time, whatever the time scale
+        self.rig = open_rig(self.config, robot_id=rt.config.bus.robot_id,
+                            scenario_name=rt.config.world.scenario, now=now,
+                            io_now=time.monotonic)
         self.loop = None
 
     def run(self) -> None:
@@ -113,7 +93,7 @@ class CameraAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve(MANIFEST, argv, CameraAgent, (CameraStartError,), load=config_from_args)
+    return serve(MANIFEST, argv, CameraAgent, (RigError,), load=config_from_args)
 
 
 if __name__ == "__main__":

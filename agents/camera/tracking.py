@@ -21,12 +21,12 @@ import tomli_w
 
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading, CameraState
+from pneurob.blackboard.visca_units import PAN_MAX_RAD_S, TILT_MAX_RAD_S
 
 from .config import CameraConfig
 from .controller import PIAxis
 from .hue import HueModel
 from .kalman import BearingKalman
-from .units import PAN_MAX_RAD_S, TILT_MAX_RAD_S
 
 
 class TrackerError(ValueError):

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import serial
 
-from .units import (
+from pneurob.blackboard.visca_units import (
     PAN_MAX_UNITS,
     PAN_MIN_UNITS,
     PAN_SPEED_MAX,

@@ -106,7 +106,8 @@ class NidaqDigitalIO:
 def _describe_nidaq_error(exc: Exception) -> str:
     name = type(exc).__name__
     if name == "DaqNotFoundError":
-        return "NI-DAQmx driver not found on this machine (install NI-DAQmx or use daq.backend = 'sim')"
+        return ("NI-DAQmx driver not found on this machine (install NI-DAQmx or use "
+                "motion.daq.backend = 'sim')")
     first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else name
     return f"nidaqmx: {first_line}"
 

@@ -199,15 +199,30 @@ def make_daq(
     geometry: RobotGeometry | None = None,
     now: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    *,
+    robot_id: str | None = None,
+    scenario_name: str | None = None,
 ) -> SonarDaq:
-    """The backend the configuration selects (SonarDaqError if it cannot be opened)."""
+    """The one factory: the backend ``config.backend`` selects (SonarDaqError if it fails).
+
+    The simulator is imported only for the simulated backend. Its room is ``scenario`` or
+    the named one (default "empty"); the robot pose is ``pose``, or the running world's true
+    pose when ``robot_id`` is given, else the room's start pose.
+    """
     if config.backend == "nidaqmx":
         return NidaqSonarDaq(config)
-    from pneurob.sim.scenario import load_scenario
+    from pneurob.blackboard.shm import ShmLayoutError
+    from pneurob.sim.scenario import ScenarioError, load_scenario
     from pneurob.sim.sonar_model import SonarWorld
+    from pneurob.sim.true_pose import TruePose
 
-    if scenario is None:
-        scenario = load_scenario("empty")
+    try:
+        if scenario is None:
+            scenario = load_scenario(scenario_name or "empty")
+        if pose is None and robot_id is not None:
+            pose = TruePose(robot_id)
+    except (ScenarioError, ShmLayoutError) as exc:
+        raise SonarDaqError(f"sonar: simulated backend: {exc}") from None
     if pose is None:
         start = scenario.start
         def pose() -> Pose:

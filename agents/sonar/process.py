@@ -17,24 +17,12 @@ import time
 import msgspec
 
 from pneurob.agents.sonar.daq import make_daq
-from pneurob.agents.sonar.errors import SonarDaqError, SonarError
+from pneurob.agents.sonar.errors import SonarError
 from pneurob.agents.sonar.manifest import MANIFEST
 from pneurob.agents.sonar.procedure import SonarProcedure
-from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.system.config import config_from_args
-
-
-def simulated_world(rt: AgentRuntime) -> tuple[object, object]:
-    """The room and the true pose the simulated echoes come from (sim only)."""
-    from pneurob.sim.scenario import ScenarioError
-    from pneurob.sim.true_pose import simulated_world as world
-
-    try:
-        return world(rt.config.world.scenario, rt.config.bus.robot_id)
-    except (ScenarioError, shm.ShmLayoutError) as exc:
-        raise SonarDaqError(f"sonar: simulated backend: {exc}") from None
 
 
 class SonarAgent:
@@ -42,7 +30,6 @@ class SonarAgent:
         self.rt = rt
         cfg = rt.config
         self.config = cfg.sonar
-        scenario, pose = simulated_world(rt) if self.config.backend == "sim" else (None, None)
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
@@ -53,8 +40,8 @@ class SonarAgent:
             rt.beat()
             rt.clock.sleep(nominal)
 
-        self.daq = make_daq(self.config, pose=pose, scenario=scenario, geometry=cfg.robot,
-                            now=now, sleep=sleep)
+        self.daq = make_daq(self.config, geometry=cfg.robot, now=now, sleep=sleep,
+                            robot_id=cfg.bus.robot_id, scenario_name=cfg.world.scenario)
         self.procedure = SonarProcedure.from_daq(self.config, self.daq, cfg.robot, now=now,
                                                  sleep=sleep)
         self.moving = False

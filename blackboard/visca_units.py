@@ -1,8 +1,11 @@
 """VISCA position and speed units <-> radians, in one place.
 
 EVI-D31 (appendix C): pan FC90h..0370h (-880..880) spans ±100°, tilt FED4h..012Ch (-300..300)
-spans ±25°. VISCA pan grows to the camera's right; the robot frame (DESIGN.md §3) has angles
-positive to the LEFT, so the pan sign flips here and nowhere else. Tilt positive is up.
+spans ±25°. VISCA pan grows to the camera's right; the robot frame (ARCHITECTURE.md,
+"Frames") has angles positive to the LEFT, so the pan sign flips here and nowhere else.
+Tilt positive is up. It lives in the base layer because both ends of the serial line use
+it: the camera's driver (agents/camera/visca.py) and the simulator's emulator
+(sim/visca_emulator.py), which must not import the agents.
 """
 
 from __future__ import annotations
