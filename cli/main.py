@@ -10,7 +10,10 @@ from pneurob.cli.client import run_handler
 from pneurob.cli.operator import register as register_operator
 from pneurob.cli.recording import register as register_recording
 
-# Agent command groups register themselves if their module is present.
+# The agents' own tools. One convention for every command of pneurob and pneurob-supervisor:
+# each sub-command sets ``handler`` (args -> exit code) and takes the common options
+# (--config, --robot-id, --port, --time-scale); run_handler turns a ConfigError into one
+# line and exit code 2.
 _AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli")
 
 
@@ -32,8 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = getattr(args, "handler", None) or args.func
-    return run_handler("pneurob", handler, args)
+    return run_handler("pneurob", args.handler, args)
 
 
 if __name__ == "__main__":

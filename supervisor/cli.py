@@ -158,16 +158,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
     agents = sub.add_parser("agents", help="the registry: each agent's keys, table, backends")
     agents.add_argument("--json", action="store_true", help="one JSON object")
-    for p in (up, status, estop, release, down, run):
+    handlers = {up: cmd_up, status: cmd_status, estop: cmd_estop, release: cmd_release,
+                down: cmd_down, run: cmd_run, agents: cmd_agents}
+    for p, handler in handlers.items():
         common_arguments(p)
+        p.set_defaults(handler=handler)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
-                "down": cmd_down, "run": cmd_run, "agents": cmd_agents}
-    return run_handler("pneurob-supervisor", handlers[args.command], args)
+    return run_handler("pneurob-supervisor", args.handler, args)
 
 
 if __name__ == "__main__":

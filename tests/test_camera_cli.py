@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import tomllib
@@ -10,14 +9,11 @@ import tomllib
 import pytest
 from camera_helpers import write_video
 
-from pneurob.agents.camera import cli
+from pneurob.cli.main import main
 
 
 def run(argv, capsys):
-    parser = argparse.ArgumentParser(prog="pneurob")
-    cli.register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    code = args.func(args)
+    code = main(argv)  # the one dispatch of every pneurob command
     return code, capsys.readouterr()
 
 

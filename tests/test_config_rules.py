@@ -146,8 +146,13 @@ def test_rules_between_fields_name_the_key(tmp_path, text, key) -> None:
     ["pneurob.supervisor.cli", "run"],
     ["pneurob.sim.world_process"],
     ["pneurob.agents.motion.process"],
+    ["pneurob.agents.camera.process"],
+    ["pneurob.cli.main", "sonar", "measure", "--standalone"],
+    ["pneurob.cli.main", "camera", "calibrate"],
+    ["pneurob.cli.main", "plan", "x.map", "--start", "1,1", "--goal", "2,2"],
+    ["pneurob.cli.main", "move", "forward"],
 ])
-def test_up_run_and_agents_stop_with_one_line(tmp_path, command) -> None:
+def test_up_run_agents_and_tools_stop_with_one_line(tmp_path, command) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[world]\ntruth_hz = 0.0\n")
     out = subprocess.run([sys.executable, "-m", *command, "--config", str(path),

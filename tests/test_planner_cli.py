@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -10,16 +9,16 @@ import cv2
 import numpy as np
 import pytest
 
-from pneurob.agents.planner import cli
 from pneurob.agents.planner.maps import MapError, load_map, parse_movingai, rasterise_scenario
 from pneurob.agents.planner.paths import astar_length
+from pneurob.cli.main import main
 from pneurob.sim.scenario import load_scenario
 
 MAPS = Path("/work/shared/maps")
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
+    code = main(["plan", *(str(a) for a in argv)])
     out = capsys.readouterr()
     return code, out.out, out.err
 
@@ -104,12 +103,13 @@ def test_movingai_parser_rejects_broken_files():
     assert ok.tolist() == [[False, True, True]]
 
 
-def test_register_adds_the_plan_subcommand():
-    parser = argparse.ArgumentParser(prog="pneurob")
-    sub = parser.add_subparsers()
-    cli.register(sub)
-    args = parser.parse_args(["plan", "x.map", "--start", "1,2", "--goal", "3,4"])
-    assert args.func is cli.run and args.start == (1.0, 2.0)
+def test_pneurob_dispatches_plan_with_the_common_options():
+    from pneurob.agents.planner import cli
+    from pneurob.cli.main import build_parser
+
+    args = build_parser().parse_args(["plan", "x.map", "--start", "1,2", "--goal", "3,4",
+                                      "--config", "c.toml"])
+    assert args.handler is cli.run and args.start == (1.0, 2.0) and args.config == "c.toml"
 
 
 def test_thesis_room_rasterises_with_its_doorway():

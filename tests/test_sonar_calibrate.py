@@ -1,6 +1,5 @@
 """Calibration fit, config/calibration files with bad content, and the CLI handlers."""
 
-import argparse
 import json
 import math
 
@@ -12,10 +11,11 @@ from pneurob.agents.sonar.calibrate import (
     true_range,
     write_calibration,
 )
-from pneurob.agents.sonar.cli import register
-from pneurob.agents.sonar.config import SonarConfig, config_from_table, load_config
+from pneurob.agents.sonar.config import SonarConfig, config_from_table
 from pneurob.agents.sonar.errors import SonarConfigError, SonarError
 from pneurob.blackboard.robot import RobotGeometry
+from pneurob.cli.main import main
+from pneurob.system.config import ConfigError, load_config
 
 
 def test_fit_recovers_factor_and_line_from_a_delay_and_a_wrong_speed():
@@ -46,7 +46,7 @@ def test_write_calibration_keeps_other_tables_and_round_trips(tmp_path):
     path = tmp_path / "pneurob.toml"
     path.write_text('[camera]\nenabled = false\n\n[sonar]\npings_per_series = 5\n')
     write_calibration(path, Calibration(0.995, 1.006, -0.0185, 0.001, ()))
-    config = load_config(path)
+    config = load_config(path).sonar
     assert (config.speed_factor, config.calib_slope, config.calib_offset_m) == (
         0.995, 1.006, -0.0185)
     assert config.pings_per_series == 5
@@ -64,16 +64,16 @@ def test_write_calibration_keeps_other_tables_and_round_trips(tmp_path):
 def test_bad_calibration_or_config_file_is_a_clear_error(tmp_path, body, needle):
     path = tmp_path / "bad.toml"
     path.write_text(f"[sonar]\n{body}\n")
-    with pytest.raises(SonarConfigError, match=needle):
+    with pytest.raises(ConfigError, match=needle):
         load_config(path)
 
 
 def test_unreadable_or_broken_files_are_clear_errors(tmp_path):
-    with pytest.raises(SonarConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="cannot read"):
         load_config(tmp_path / "missing.toml")
     broken = tmp_path / "broken.toml"
     broken.write_text("[sonar\n")
-    with pytest.raises(SonarConfigError, match="not valid TOML"):
+    with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(broken)
     with pytest.raises(SonarConfigError, match="not valid TOML"):
         write_calibration(broken, Calibration(1.0, 1.0, 0.0, 0.0, ()))
@@ -84,10 +84,7 @@ def test_defaults_are_valid():
 
 
 def run_cli(*argv):
-    parser = argparse.ArgumentParser(prog="pneurob")
-    register(parser.add_subparsers(dest="cmd", required=True))
-    args = parser.parse_args(list(argv))
-    return args.func(args)
+    return main(list(argv))  # the one dispatch of every pneurob command
 
 
 def test_simulated_calibration_then_measure_reads_the_ball(tmp_path, capsys):
@@ -108,7 +105,7 @@ def test_measure_with_a_bad_config_prints_one_line_error(tmp_path, capsys):
     path.write_text('[sonar]\ncalib_slope = "x"\n')
     assert run_cli("sonar", "measure", "--config", str(path)) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error:") and "calib_slope" in err and "\n" not in err
+    assert err.startswith("pneurob:") and "sonar.calib_slope" in err and "\n" not in err
 
 
 def test_measure_on_missing_hardware_says_so_in_one_line(tmp_path, capsys):

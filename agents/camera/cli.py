@@ -9,9 +9,12 @@ import sys
 from pathlib import Path
 
 import cv2
+import msgspec
+
+from pneurob.blackboard.agent import common_arguments
+from pneurob.system.config import config_from_args
 
 from .calibrate import calibrate_sim
-from .config import CameraConfig
 from .frames import FrameSourceError, OpenCVSource
 from .hue import HueModelError
 from .tracking import HueTracker, TrackerError, annotate
@@ -28,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     cal.add_argument("--min", dest="dmin", type=float, default=0.8, help="nearest distance, m")
     cal.add_argument("--max", dest="dmax", type=float, default=4.0, help="farthest distance, m")
     cal.add_argument("--step", type=float, default=0.2, help="distance step, m")
-    cal.set_defaults(func=cmd_calibrate)
+    common_arguments(cal)
+    cal.set_defaults(handler=cmd_calibrate)
 
     trk = sub.add_parser("track", help="run the hue tracker on a video or device (no pan/tilt)")
     trk.add_argument("--source", default="0", help="video file, URL or device index")
@@ -37,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     trk.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
     trk.add_argument("--constants", default="", help="hue constants file to load/store")
     trk.add_argument("--calibration", default="", help="distance calibration TOML")
-    trk.set_defaults(func=cmd_track)
+    common_arguments(trk)
+    trk.set_defaults(handler=cmd_track)
     return cam
 
 
@@ -45,7 +50,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not (0 < args.dmin < args.dmax) or args.step <= 0:
         print("camera calibrate: need 0 < --min < --max and --step > 0", file=sys.stderr)
         return 2
-    cfg = CameraConfig()
+    cfg = config_from_args(args).camera
     n = int(round((args.dmax - args.dmin) / args.step)) + 1
     distances = [round(args.dmin + i * args.step, 6) for i in range(n)]
     try:
@@ -64,7 +69,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_track(args: argparse.Namespace) -> int:
-    cfg = CameraConfig(constants_file=args.constants, calibration_file=args.calibration)
+    cfg = config_from_args(args).camera
+    cfg = msgspec.structs.replace(cfg, constants_file=args.constants or cfg.constants_file,
+                                  calibration_file=args.calibration or cfg.calibration_file)
     try:
         source = OpenCVSource(args.source)
         tracker = HueTracker(cfg, fixed=True)
@@ -99,14 +106,3 @@ def cmd_track(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"{i} frames, locked on {locked_frames}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pneurob")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -17,12 +17,13 @@ import time
 from pathlib import Path
 
 import cv2
+import msgspec
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.schemas import STEPS, MoveResult
+from pneurob.system.config import config_from_args
 
-from .config import PlannerConfig
 from .grid import Grid
 from .maps import MapError, load_map, scale_map
 from .paths import descent_path, path_length
@@ -58,12 +59,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="path of grid cells (steepest ascent) instead of discrete robot moves")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--scale", type=int, default=1, help="grid cells per map cell (default 1)")
-    p.add_argument("--resolution", type=float, default=0.02,
+    p.add_argument("--resolution", type=float, default=None,
                    help="metres per grid cell (default 0.02, thesis ch. 6)")
-    p.add_argument("--mode", choices=("optimized", "thesis"), default="optimized")
+    p.add_argument("--mode", choices=("optimized", "thesis"), default=None,
+                   help="solver (default: planner.mode of the configuration)")
     p.add_argument("--grow-m", type=float, default=0.0,
                    help="grow obstacles by this many metres (default 0: the map is final)")
     p.add_argument("--max-moves", type=int, default=2000)
+    common_arguments(p)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -72,7 +75,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(handler=run)
     return p
 
 
@@ -89,6 +92,11 @@ def _map_point(row: float, col: float, k: int) -> list[float]:
 def plan_on_map(args: argparse.Namespace) -> dict:
     if args.scale < 1:
         raise PlanError(f"--scale must be >= 1, got {args.scale}", 2)
+    shared = config_from_args(args)  # the shared configuration's planner and robot tables
+    if args.resolution is None:
+        args.resolution = shared.planner.resolution_m
+    if args.mode is None:
+        args.mode = shared.planner.mode
     if not (math.isfinite(args.resolution) and args.resolution > 0):
         raise PlanError(f"--resolution must be > 0, got {args.resolution}", 2)
     try:
@@ -103,9 +111,10 @@ def plan_on_map(args: argparse.Namespace) -> dict:
             raise PlanError(f"{name} ({x:g}, {y:g}) is in a blocked cell", 2)
     k = args.scale
     blocked_raw = np.pad(scale_map(raw, k), 1, constant_values=True)
-    config = PlannerConfig(
-        rows=blocked_raw.shape[0], cols=blocked_raw.shape[1], resolution_m=args.resolution,
-        mode=args.mode, growth_m=max(0.0, args.grow_m), goal_reached_m=RobotGeometry().step_m,
+    config = msgspec.structs.replace(
+        shared.planner, rows=blocked_raw.shape[0], cols=blocked_raw.shape[1],
+        resolution_m=args.resolution, mode=args.mode, growth_m=max(0.0, args.grow_m),
+        goal_reached_m=shared.robot.step_m,
         target_radius_m=0.5 * args.resolution, clamp_target_to_map=False,
         recentre_margin_m=0.0,  # the map file is the whole world: never shift it
     )
@@ -200,15 +209,3 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m pneurob.agents.planner.cli``) until ``pneurob`` has it."""
-    parser = argparse.ArgumentParser(prog="pneurob plan", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

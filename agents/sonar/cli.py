@@ -17,14 +17,17 @@ from pathlib import Path
 
 import msgspec
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.schemas import SonarReading
+from pneurob.system.config import load_config as load_robot_config
 
 from .calibrate import DEFAULT_DISTANCES, collect_pairs, fit_calibration, write_calibration
-from .config import SonarConfig, load_config
+from .config import SonarConfig
 from .daq import SimulatedSonarDaq, make_daq
 from .errors import SonarError
 from .procedure import SonarProcedure
+
+DEFAULT_FILE = "pneurob.toml"
 
 
 class VirtualClock:
@@ -49,13 +52,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     measure.add_argument("--json", action="store_true", help="print the reading as JSON")
     _common(measure)
     measure.add_argument("--scenario", default="empty", help="simulated scenario (name or path)")
-    measure.add_argument("--robot-id", help="read the sonar agent of this running robot")
-    measure.add_argument("--port", type=int, help="the running robot's supervisor port")
     measure.add_argument("--wait", type=float, default=30.0,
                          help="seconds to wait for the running sonar agent's reading")
     measure.add_argument("--standalone", action="store_true",
                          help="never ask a running robot: measure in the simulated room alone")
-    measure.set_defaults(func=cmd_measure)
+    measure.set_defaults(handler=cmd_measure)
 
     calibrate = sub.add_parser("calibrate", help="fit speed-of-sound factor and correction")
     _common(calibrate)
@@ -65,19 +66,30 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     calibrate.add_argument("--reference", type=float, default=3.0,
                            help="distance where the speed of sound is matched (thesis: 3 m)")
     calibrate.add_argument("--dry-run", action="store_true", help="fit but do not write")
-    calibrate.set_defaults(func=cmd_calibrate)
+    calibrate.set_defaults(handler=cmd_calibrate)
     return sonar
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=Path("pneurob.toml"),
-                        help="configuration file with a [sonar] table")
+    common_arguments(parser)  # --config (default ./pneurob.toml when it exists), --robot-id ...
     parser.add_argument("--realtime", action="store_true", help="simulation in real time")
     parser.add_argument("--seed", type=int, default=None, help="simulation seed")
 
 
+def _config_path(args: argparse.Namespace) -> Path:
+    """The file the tool reads (and calibrate writes): --config, else ./pneurob.toml."""
+    return Path(args.config) if args.config else Path(DEFAULT_FILE)
+
+
+def _robot_config(args: argparse.Namespace):
+    """The shared configuration: the defaults overlaid by the file, if it exists yet."""
+    path = _config_path(args)
+    return load_robot_config(path if path.exists() else None, robot_id=args.robot_id,
+                             port=args.port)
+
+
 def _config(args: argparse.Namespace) -> SonarConfig:
-    config = load_config(args.config) if args.config.exists() else SonarConfig()
+    config = _robot_config(args).sonar
     if args.seed is not None:
         config = msgspec.structs.replace(config, sim_seed=args.seed)
     return config
@@ -93,10 +105,8 @@ def _clock(args: argparse.Namespace, config: SonarConfig):
 def _reading_from_robot(args: argparse.Namespace) -> SonarReading | None:
     """The next reading of a running robot's sonar agent, or None when none is running."""
     from pneurob.cli.client import NoSupervisorError, connect
-    from pneurob.system.config import load_config as load_robot_config
 
-    robot = load_robot_config(args.config if args.config.exists() else None,
-                              robot_id=args.robot_id, port=args.port)
+    robot = _robot_config(args)
     try:
         bus = connect(robot, timeout_s=1.0)
     except NoSupervisorError:
@@ -131,7 +141,7 @@ def cmd_measure(args: argparse.Namespace) -> int:
     if not args.standalone:
         try:
             reading = _reading_from_robot(args)
-        except (SonarError, ValueError) as exc:
+        except SonarError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         if reading is not None:
@@ -141,15 +151,8 @@ def cmd_measure(args: argparse.Namespace) -> int:
         if not args.standalone and config.backend == "sim":
             print("no robot running: measuring in the simulated room alone", file=sys.stderr)
         now, sleep = _clock(args, config)
-        scenario = None
-        if config.backend == "sim":
-            from pneurob.sim.scenario import load_scenario
-            scenario = load_scenario(args.scenario)
-        daq = make_daq(config, scenario=scenario, now=now, sleep=sleep)
+        daq = make_daq(config, now=now, sleep=sleep, scenario_name=args.scenario)
     except SonarError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:  # ScenarioError
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -160,7 +163,7 @@ def cmd_measure(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    geometry = RobotGeometry()
+    geometry = _robot_config(args).robot
     try:
         config = _config(args)
         now, sleep = _clock(args, config)
@@ -188,7 +191,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             daq.close()
         calibration = fit_calibration(pairs, args.reference)
         if not args.dry_run:
-            write_calibration(args.config, calibration)
+            write_calibration(_config_path(args), calibration)
     except SonarError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -198,7 +201,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         "calib_offset_m": calibration.offset_m,
         "rms_residual_m": calibration.rms_residual_m,
         "pairs": len(calibration.pairs),
-        "written": None if args.dry_run else str(args.config),
+        "written": None if args.dry_run else str(_config_path(args)),
     }
     print(json.dumps(summary, indent=2))
     return 0

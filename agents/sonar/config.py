@@ -5,8 +5,6 @@ Sensor index convention (blackboard.schemas.SonarPing): 0 = left, 1 = right.
 
 from __future__ import annotations
 
-import tomllib
-from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
@@ -108,17 +106,3 @@ def config_from_table(table: dict) -> SonarConfig:
         return convert_table(table, SonarConfig, "sonar")
     except ConfigError as exc:
         raise SonarConfigError(str(exc)) from None
-
-
-def load_config(path: str | Path) -> SonarConfig:
-    """Read the ``[sonar]`` table of a TOML file (missing table: all defaults)."""
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except OSError as exc:
-        raise SonarConfigError(f"cannot read {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SonarConfigError(f"{path}: not valid TOML: {exc}") from None
-    table = data.get("sonar", {})
-    if not isinstance(table, dict):
-        raise SonarConfigError(f"{path}: [sonar] must be a table")
-    return config_from_table(table)
