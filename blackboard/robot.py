@@ -71,6 +71,19 @@ def completed_moves(result: MoveResult, step_m: float) -> list[MoveResult]:
             for i, move in enumerate(moves)]
 
 
+def result_delta(result: MoveResult, geometry: RobotGeometry) -> tuple[float, float, float]:
+    """Net nominal (forward, left, dtheta) of a motion result: its completed moves summed.
+
+    With ``completed_moves`` and ``RobotGeometry.move_delta`` this is the one reading of
+    what a move did; planner, fusion and camera all go through it (the camera for turns).
+    """
+    fwd = left = dth = 0.0
+    for move in completed_moves(result, geometry.step_m):
+        f, lt, d = geometry.move_delta(move.move)
+        fwd, left, dth = fwd + f, left + lt, dth + d
+    return fwd, left, dth
+
+
 @overload
 def wrap_angle(a: float) -> float: ...
 @overload

@@ -58,7 +58,14 @@ def _non_finite(value: object) -> float | None:
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """Base of every bus message: strict fields and finite floats."""
+    """Base of every bus message: strict fields and finite floats.
+
+    Clocks, one per field: ``stamp`` is WALL-CLOCK seconds since the epoch
+    (``Clock.stamp()``), set once by the agent that publishes the message, when it
+    publishes. Fields ending in ``_at`` are wall-clock too. Durations ending in ``_s`` are
+    ROBOT (nominal) seconds, the clock that ``clock.time_scale`` divides; they never mix
+    with stamps without ``Clock.seconds``.
+    """
 
     stamp: float = 0.0
 
@@ -149,7 +156,8 @@ class SonarReading(AbstractReading, kw_only=True):
     """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
 
     pings_used: int = 0
-    duration_s: float = 0.0
+    duration_s: float = 0.0  # robot seconds the series took
+    started_at: float = 0.0  # wall clock: when its first ping fired (the sonar sets it)
     different_objects: bool = False
     cycle_seq: int = -1
 
@@ -195,7 +203,7 @@ class FusionEstimate(Message, kw_only=True):
     firing: dict[str, list[float]] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
     gate: dict[str, bool] = {}
-    sensed_at: float = 0.0  # wall-clock start of the newest sonar measurement behind it
+    sensed_at: float = 0.0  # wall clock: SonarReading.started_at of the newest sonar behind it
 
 
 # --- planner (thesis ch. 6) ------------------------------------------------------------------
@@ -245,13 +253,17 @@ Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 
 
 class MoveResult(Message, kw_only=True):
-    """What became of one move: odometry (intended displacement) and bumper history."""
+    """What became of one move: odometry (intended displacement) and bumper history.
+
+    dx, dy, dtheta are the nominal displacement motion applied (robot frame); consumers
+    read a result through ``robot.completed_moves``/``robot.result_delta``, one way.
+    """
 
     seq: int
     move: str
     source: str = "planner"
     outcome: Outcome
-    duration_s: float = 0.0
+    duration_s: float = 0.0  # robot seconds of valve time
     bumper_events: int = 0
     recovery: str = ""
     detail: str = ""

@@ -19,6 +19,7 @@ import msgspec
 from pneurob.agents.camera.loop import RigError, open_rig
 from pneurob.agents.camera.manifest import MANIFEST
 from pneurob.blackboard.agent import AgentRuntime, serve
+from pneurob.blackboard.robot import RobotGeometry, result_delta
 from pneurob.blackboard.schemas import MoveResult
 from pneurob.system.config import config_from_args
 
@@ -26,13 +27,15 @@ from pneurob.system.config import config_from_args
 class TurnAccumulator:
     """Robot rotation reported by motion since the tracker last asked."""
 
-    def __init__(self) -> None:
+    def __init__(self, geometry: RobotGeometry) -> None:
+        self.geometry = geometry
         self.lock = threading.Lock()
         self.pending = 0.0
 
     def on_result(self, result: MoveResult) -> None:
+        turn = result_delta(result, self.geometry)[2]
         with self.lock:
-            self.pending += result.dtheta
+            self.pending += turn
 
     def __call__(self) -> float:
         with self.lock:
@@ -49,7 +52,7 @@ class CameraAgent:
         def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
             return time.monotonic() * scale
 
-        self.turns = TurnAccumulator()
+        self.turns = TurnAccumulator(rt.config.robot)
         # driver time-outs guard real serial I/O: real time, whatever the time scale
         self.rig = open_rig(self.config, robot_id=rt.config.bus.robot_id,
                             scenario_name=rt.config.world.scenario, now=now,

@@ -54,7 +54,7 @@ class FusionAgent:
 
     def on_sonar(self, reading: SonarReading) -> None:
         self.last_sonar_at = time.monotonic()
-        started = reading.stamp - self.rt.clock.seconds(reading.duration_s)
+        started = reading.started_at or reading.stamp  # wall clock, set by the sonar
 
         def act() -> None:
             if self.fusion.on_reading(reading, "sonar", taken_at=started):

@@ -86,15 +86,19 @@ class SonarAgent:
                 rt.wait(0.01)
                 continue
             moves_before = self.moves_seen
+            started_at = time.time()
             result = self.procedure.measure(cycle_seq=self.cycle_seq)
             rt.beat()
             if self.config.mode == "stationary" and (self.moving or self.moves_seen != moves_before):
                 continue  # the robot moved while we measured: the reading mixes two places
-            stamp = time.time()  # the procedure's clock is nominal; the bus wants wall clock
+            # the procedure keeps robot time; the messages are stamped here, at publication,
+            # on the wall clock (schemas.Message)
+            stamp = time.time()
             for ping in result.pings:
                 if ping.sensor in (0, 1):
                     rt.publish("sonar/raw", msgspec.structs.replace(ping, stamp=stamp))
-            rt.publish("sonar/reading", msgspec.structs.replace(result.reading, stamp=stamp))
+            rt.publish("sonar/reading", msgspec.structs.replace(result.reading, stamp=stamp,
+                                                                started_at=started_at))
             if result.error:
                 rt.set_state("degraded", result.error)
             elif rt.state != "running":
