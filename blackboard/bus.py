@@ -1,7 +1,7 @@
 """Zenoh sessions and typed publish/subscribe on the robot's key space.
 
 Topology: the supervisor's session is a zenoh ``router`` listening on one loopback port;
-agents and tools are ``client``s connected to it (DESIGN.md §3: peers do not route for
+agents and tools are ``client``s connected to it (ARCHITECTURE.md, "Decisions": peers do not route for
 each other with gossip off). Multicast scouting is always off and nothing listens or
 connects anywhere but the configured host, loopback by default. The robot id prefixes
 every key, so two robots (or two test runs) on one machine never mix.

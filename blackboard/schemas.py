@@ -7,7 +7,7 @@ JSON encoded with msgspec: strict (unknown fields rejected), fast, and readable 
 bad number never reaches an agent's algorithm.
 
 Angles are radians, positive to the left of the robot's axis (thesis Fig. 28 convention,
-DESIGN.md §3). Distances are metres from the robot's reference point (its rotation centre).
+ARCHITECTURE.md "Frames"). Distances are metres from the robot's reference point (its rotation centre).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Segments are files under ``/dev/shm`` mapped with numpy, not
 ``multiprocessing.shared_memory``: on Python 3.11 a process that merely attaches to the
 latter registers it with the resource tracker, which unlinks it when that process exits
-or is killed (DESIGN.md §3). A plain file mapping has no tracker, so a segment outlives
+or is killed (ARCHITECTURE.md, "Decisions"). A plain file mapping has no tracker, so a segment outlives
 the death of any attacher and only ``unlink`` (the supervisor's ``down``) removes it.
 
 Consistency: the writer makes the header's sequence counter odd while it writes and even
@@ -18,17 +18,33 @@ import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 SHM_DIR = Path(os.environ.get("PNEUROB_SHM_DIR", "/dev/shm"))
 MAGIC = b"PNEUROB\x00"
-LAYOUT_VERSION = 1
-HEADER_BYTES = 256
-# magic, version, kind, seq, height, width, resolution, origin x/y, pose x/y/theta, data offset
-_HEADER = struct.Struct("<8sIIQIIdddddd I")
-_SEQ_OFFSET = 16  # byte offset of the seq field (after magic, version, kind)
-_POSE_OFFSET = 8 + 4 + 4 + 8 + 4 + 4 + 8 * 3
+LAYOUT_VERSION = 2  # 2: the unused header pose and data offset are gone
+HEADER_BYTES = 256  # the arrays start at the first 64-byte boundary after this
+
+
+class Header(NamedTuple):
+    """The fixed header at the start of every segment, in this order."""
+
+    magic: bytes
+    version: int
+    kind: int
+    seq: int  # the seqlock: odd while a writer is inside
+    height: int
+    width: int
+    resolution: float
+    origin_x: float
+    origin_y: float
+
+
+_HEADER = struct.Struct("<8sIIQIIddd")
+_SEQ_OFFSET = _HEADER.size - struct.calcsize("<QIIddd")  # after magic, version, kind
+_ORIGIN_OFFSET = _HEADER.size - struct.calcsize("<dd")
 
 KIND_GRID = 1
 KIND_DAQ = 2
@@ -52,8 +68,10 @@ GRID_ARRAYS = (
     ArraySpec("occupancy", "<u1", True),  # obstacle belief 0..255, not grown
     ArraySpec("visits", "<u1", True),  # the robot's own trail (thesis: robot is an obstacle)
     ArraySpec("state", "<f8", False, 8),  # pose, target, bookkeeping (grid.STATE_FIELDS)
-    ArraySpec("meta", "<f8", False, 8),  # [0]: planner mode the field was solved in (1, 2)
+    ArraySpec("meta", "<f8", False, 8),  # [META_MODE]: planner mode the field was solved in
 )
+
+META_MODE = 0  # index in "meta": the planner mode the potential was solved in (1, 2)
 
 VALVE_EVENTS = 256
 # The simulated board's lines: what a DAQ card's digital port holds (thesis Fig. 3).
@@ -96,10 +114,10 @@ class Segment:
     def __init__(self, path: Path, mm: np.memmap, specs: tuple[ArraySpec, ...]) -> None:
         self.path = path
         self._mm = mm
-        header = _HEADER.unpack_from(mm, 0)
-        self.kind = header[2]
-        self.height, self.width = header[4], header[5]
-        self.resolution, self.origin = header[6], (header[7], header[8])
+        header = Header(*_HEADER.unpack_from(mm, 0))
+        self.kind = header.kind
+        self.height, self.width = header.height, header.width
+        self.resolution, self.origin = header.resolution, (header.origin_x, header.origin_y)
         offsets, _ = _layout(specs, self.height, self.width)
         self.arrays: dict[str, np.ndarray] = {}
         for spec in specs:
@@ -107,8 +125,7 @@ class Segment:
             view = np.ndarray((count,), dtype=spec.dtype, buffer=mm, offset=offset)
             self.arrays[spec.name] = view.reshape(self.height, self.width) if spec.per_cell else view
         self._seq = np.ndarray((1,), dtype="<u8", buffer=mm, offset=_SEQ_OFFSET)
-        self._pose = np.ndarray((3,), dtype="<f8", buffer=mm, offset=_POSE_OFFSET)
-        self._origin_view = np.ndarray((2,), dtype="<f8", buffer=mm, offset=_POSE_OFFSET - 16)
+        self._origin_view = np.ndarray((2,), dtype="<f8", buffer=mm, offset=_ORIGIN_OFFSET)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
@@ -116,10 +133,6 @@ class Segment:
     @property
     def seq(self) -> int:
         return int(self._seq[0])
-
-    @property
-    def pose(self) -> tuple[float, float, float]:
-        return tuple(float(v) for v in self._pose)  # type: ignore[return-value]
 
     def write_begin(self) -> None:
         if self._seq[0] % 2 == 1:  # a writer died mid-write: the data is whatever it left
@@ -147,21 +160,14 @@ class Segment:
         self.origin = (float(x), float(y))
         self.write_end()
 
-    def set_pose(self, x: float, y: float, theta: float) -> None:
-        """Write the robot pose inside a seqlock section of its own."""
-        self.write_begin()
-        self._pose[:] = (x, y, theta)
-        self.write_end()
-
     def snapshot(self, names: tuple[str, ...] | None = None, timeout: float = 1.0) -> dict:
-        """A consistent copy of the arrays (and pose) without locking the writer."""
+        """A consistent copy of the arrays (and origin) without locking the writer."""
         names = names or tuple(self.arrays)
         deadline = time.monotonic() + timeout
         while True:
             before = int(self._seq[0])
             if before % 2 == 0:
                 copy = {name: self.arrays[name].copy() for name in names}
-                copy["pose"] = tuple(float(v) for v in self._pose)
                 copy["origin"] = tuple(float(v) for v in self._origin_view)
                 if int(self._seq[0]) == before:
                     copy["seq"] = before
@@ -196,8 +202,8 @@ def create_segment(
     with open(tmp, "wb") as handle:
         handle.truncate(size)
     mm = np.memmap(tmp, dtype=np.uint8, mode="r+", shape=(size,))
-    _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, kind, 0, height, width, resolution,
-                      origin[0], origin[1], 0.0, 0.0, 0.0, HEADER_BYTES)
+    _HEADER.pack_into(mm, 0, *Header(MAGIC, LAYOUT_VERSION, kind, 0, height, width, resolution,
+                                     origin[0], origin[1]))
     mm.flush()
     os.replace(tmp, path)
     return Segment(path, mm, specs)
@@ -213,7 +219,9 @@ def attach_segment(name: str, kind: int, specs: tuple[ArraySpec, ...]) -> Segmen
     if size < HEADER_BYTES:
         raise ShmLayoutError(f"{name}: {size} bytes is smaller than the header")
     mm = np.memmap(path, dtype=np.uint8, mode="r+", shape=(size,))
-    magic, version, seg_kind, _, height, width, resolution, *_rest = _HEADER.unpack_from(mm, 0)
+    header = Header(*_HEADER.unpack_from(mm, 0))
+    magic, version, seg_kind = header.magic, header.version, header.kind
+    height, width, resolution = header.height, header.width, header.resolution
     if magic != MAGIC:
         raise ShmLayoutError(f"{name}: not a pneurob segment (bad magic)")
     if version != LAYOUT_VERSION:

@@ -12,7 +12,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -34,14 +34,10 @@ class Child:
     last_error: str = ""
     started_at: float = 0.0
     ready: bool = False
-    alive_token: bool = False
     last_health_at: float = 0.0
     health_state: str = ""
-    health_detail: str = ""
-    exit_code: int | None = None
     quick_restarts: int = 0
     restart_at: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     @property
     def pid(self) -> int | None:

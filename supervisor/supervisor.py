@@ -202,7 +202,6 @@ class Supervisor:
         child.ready = False
         child.started_at = time.monotonic()
         child.last_health_at = 0.0
-        child.exit_code = None
         self.log.info("started", child=child.name, child_pid=child.popen.pid)
 
     # --- events from the bus ---------------------------------------------------------------
@@ -212,7 +211,6 @@ class Supervisor:
             child = self.children.get(agent)
             if child is None:
                 return
-            child.alive_token = alive
             if not alive and child.state == "running":
                 self.log.warning("liveliness token lost", child=agent)
 
@@ -225,7 +223,6 @@ class Supervisor:
                 return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
-            child.health_detail = health.detail
             if not child.ready:
                 child.ready = True
                 child.state = "running"
@@ -347,7 +344,6 @@ class Supervisor:
         return None
 
     def _on_exit(self, child: Child, code: int | None, why: str) -> None:
-        child.exit_code = code
         child.last_error = why
         child.ready = False
         self.log.error("agent down", child=child.name, reason=why)

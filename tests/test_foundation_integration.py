@@ -320,6 +320,7 @@ def test_long_move_and_deadman(robot_factory) -> None:
     assert r.move("backward").outcome == "completed"
 
 
+@pytest.mark.slow  # kills and waits for each of the six agents in turn
 def test_full_default_stack_recovers_each_running_agent(tmp_path) -> None:
     """With the shipped agent set (whatever it enables), every agent survives a SIGKILL."""
     overlay = SHARED  # six kills in a row

@@ -217,10 +217,10 @@ def test_create_attach_share_data(seg_name) -> None:
     assert other["potential"].shape == (40, 30) and other["aux"].shape == (64,)
     assert (other.resolution, other.origin) == (0.02, (-1.0, -2.0))
     seg["occupancy"][3, 4] = 0.75
-    seg.set_pose(1.0, 2.0, 0.5)
+    seg.set_origin(1.0, 2.0)
     snap = other.snapshot()
     assert snap["occupancy"][3, 4] == np.float32(0.75)
-    assert snap["pose"] == (1.0, 2.0, 0.5) and snap["seq"] % 2 == 0
+    assert snap["origin"] == (1.0, 2.0) and snap["seq"] % 2 == 0
 
 
 def test_snapshot_is_consistent_under_a_concurrent_writer(seg_name) -> None:

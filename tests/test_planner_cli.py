@@ -14,7 +14,7 @@ from pneurob.agents.planner.paths import astar_length
 from pneurob.cli.main import main
 from pneurob.sim.scenario import load_scenario
 
-MAPS = Path("/work/shared/maps")
+MAPS = Path(__file__).parent / "data" / "maps"  # SOURCE.md there: origin and licence
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

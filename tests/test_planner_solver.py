@@ -20,7 +20,7 @@ from pneurob.agents.planner.solver import (
     solve_thesis,
 )
 
-MAPS = Path("/work/shared/maps")
+MAPS = Path(__file__).parent / "data" / "maps"  # SOURCE.md there: origin and licence
 
 
 def _direct(blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -91,7 +91,7 @@ def test_corridor_decay_is_the_discrete_harmonic_rate():
 
 
 def test_no_flatness_in_a_long_corridor_where_the_thesis_convention_goes_flat():
-    """40 cm corridor of 2 cm cells, 8 m long (DESIGN.md §6)."""
+    """40 cm corridor of 2 cm cells, 8 m long: float64 in the thesis convention goes flat."""
     w, L = 20, 400
     b = np.ones((w + 2, L + 2), bool)
     b[1:-1, 1:-1] = False
@@ -109,7 +109,7 @@ def test_no_flatness_in_a_long_corridor_where_the_thesis_convention_goes_flat():
     assert navigation_share(-thesis_view, free, g) < 0.8
     row = thesis_view[w // 2 + 1, 2:-1]
     flat_from = 2 + int(np.argmax(row == 1.0))
-    assert row[-1] == 1.0 and 3.0 < flat_from * 0.02 < 6.0  # DESIGN.md §6: about 4.6 m
+    assert row[-1] == 1.0 and 3.0 < flat_from * 0.02 < 6.0  # measured: about 4.6 m
     # and the thesis's integer solver is flat much sooner
     th = np.zeros(b.shape)
     solve_thesis(th, b, g, iterations=3000, warm=False, stop_when_still=True)

@@ -25,6 +25,8 @@ from pneurob.blackboard import shm
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # the full walk in the thesis room (minutes)
+
 RUN_TIMEOUT_S = 150.0
 TERMINAL = ("reached", "unreachable", "boxed_in", "flat")
 

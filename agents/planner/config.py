@@ -38,7 +38,7 @@ class PlannerConfig(Table):
     resolution_m: Positive = 0.02
     # Odometry frame: the robot's start pose (0, 0, 0) sits at this fraction of the grid
     # (0.5, 0.5 = centre). Our choice; the thesis map was robot-relative (ch. 6, "Position
-    # estimation"), which needs a resampling at every 16° turn (DESIGN.md §6).
+    # estimation"), which needs a resampling at every 16° turn (docs/planner.md).
     start_fraction_x: between(0.0, 1.0) = 0.5
     start_fraction_y: between(0.0, 1.0) = 0.5
     # Re-centring (our addition): the 5 m map reaches only 2.5 m ahead of the start, less
@@ -48,7 +48,7 @@ class PlannerConfig(Table):
     # the margin is capped at a quarter of the map's shorter side.
     recentre_margin_m: NonNegative = 1.0
 
-    # --- solver (DESIGN.md §6; thesis ch. 6 "The Gauss-Seidel method") ---------------------
+    # --- solver (docs/planner.md; thesis ch. 6 "The Gauss-Seidel method") ---------------------
     mode: Literal["optimized", "thesis"] = "optimized"
     # SOR factor in (0, 2); "optimal": 2/(1+sqrt(1-mu^2)) of the grid
     omega: Literal["optimal"] | SorFactor = "optimal"

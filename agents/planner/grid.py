@@ -3,7 +3,7 @@
 Frame: the odometry frame. The robot's pose comes from dead reckoning of the move results,
 and the grid stays fixed in that frame, so a 16° turn changes three numbers of the pose and
 never resamples the grid (the thesis's robot-relative map had to be re-referenced after
-every move, ch. 6 "Position estimation"; DESIGN.md §6). Cell (i, j) is row i (y) and column
+every move, ch. 6 "Position estimation"; ARCHITECTURE.md, "Frames"). Cell (i, j) is row i (y) and column
 j (x); its centre is ``origin + ((j + 0.5) * res, (i + 0.5) * res)``.
 
 What lives in the buffers, and so survives a planner crash:
@@ -25,7 +25,7 @@ its odometry position exactly (no resampling), and the newly exposed cells start
 The segment header (owned by the supervisor) must carry: layout version, rows, cols,
 resolution (m), origin_x, origin_y (m, odometry-frame corner of cell (0, 0)), the planner
 mode ("optimized"/"thesis": the potential's convention differs) and the seqlock counter. A
-zero-filled segment is a valid fresh map. ``Grid.buffer_spec(rows, cols)`` lists the arrays;
+zero-filled segment is a valid fresh map. blackboard/shm.py's GRID_ARRAYS lists the arrays;
 each should start 8-byte aligned. Writers go through ``Planner(write_guard=...)``.
 """
 
@@ -172,16 +172,6 @@ class Grid:
             resolution,
             origin,
         )
-
-    @staticmethod
-    def buffer_spec(rows: int, cols: int) -> list[tuple[str, str, tuple[int, ...]]]:
-        """The arrays a shared-memory segment must hold: (name, dtype, shape)."""
-        return [
-            ("potential", "float64", (rows, cols)),
-            ("occupancy", "uint8", (rows, cols)),
-            ("visits", "uint8", (rows, cols)),
-            ("state", "float64", (STATE_LEN,)),
-        ]
 
     # --- frame ---------------------------------------------------------------------------------
 

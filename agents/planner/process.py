@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 import msgspec
 
 from pneurob.agents.planner.config import PlannerConfig
-from pneurob.agents.planner.grid import Grid, GridError
+from pneurob.agents.planner.grid import STATE_FIELDS, Grid, GridError
 from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
@@ -46,11 +46,11 @@ def grid_on_segment(segment: shm.Segment, cfg: PlannerConfig) -> Grid:
             f"configuration wants {cfg.rows}x{cfg.cols} at {cfg.resolution_m} m")
     meta = segment["meta"]
     mode = MODE_CODES[cfg.mode]
-    if meta[0] != mode:  # a field solved in the other convention is no warm start
+    if meta[shm.META_MODE] != mode:  # a field solved in the other convention is no warm start
         segment.write_begin()
         segment["potential"][:] = 0.0
-        segment["state"][7] = 0.0  # field_valid
-        meta[0] = mode
+        segment["state"][STATE_FIELDS.index("field_valid")] = 0.0
+        meta[shm.META_MODE] = mode
         segment.write_end()
     return Grid.from_buffers(segment["potential"], segment["occupancy"], segment["visits"],
                              segment["state"], segment.resolution, segment.origin)

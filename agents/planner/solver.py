@@ -3,7 +3,7 @@
 Convention of the optimized solver: the goal is held at 1, obstacles, borders and cells
 that cannot reach the goal at 0. Far from the goal the field decays geometrically toward 0,
 where float64 keeps its *relative* precision (down to 1e-308), instead of creeping toward the
-obstacle level 1.0 where it rounds to exactly 1.0 (the thesis convention, DESIGN.md §6).
+obstacle level 1.0 where it rounds to exactly 1.0 (the thesis convention, ch. 6; docs/planner.md).
 The convergence test is relative too: a sweep is converged when no free cell changed by
 more than ``tol`` times its own value, so the tiny values far down a corridor are resolved
 as well as the large ones near the goal.

@@ -29,7 +29,7 @@ class SonarConfig(Table):
     """Every field has a default; the comment cites the thesis section it comes from."""
 
     enabled: bool = True
-    backend: Literal["sim", "nidaqmx"] = "sim"  # DESIGN.md §4: simulated is the default
+    backend: Literal["sim", "nidaqmx"] = "sim"  # simulated is the default (README.md)
     # When the agent measures: "stationary" = back to back while the robot stands still
     # (readings that overlap a move are dropped; thesis Fig. 8 measures between moves),
     # "cycle" = once per supervisor/cycle tick, "continuous" = back to back always.
@@ -50,7 +50,7 @@ class SonarConfig(Table):
     min_range_m: NonNegative = 0.40  # accepted readings 40 cm ... 10 m (Fig. 26 bullet 1)
     max_range_m: Positive = 10.0
 
-    # --- speed of sound (ch. 4 "Influencing factors"; DESIGN.md §6: gamma = 1.4) ------------
+    # --- speed of sound (ch. 4 "Influencing factors": gamma = 1.4, air) ------------
     temperature_k: Positive = 293.0  # air temperature used for c
     reference_temperature_k: Positive = 293.0  # calibration reference (ch. 4)
     gamma: Positive = 1.4  # ratio of specific heats of air

@@ -16,7 +16,7 @@ LEFT, RIGHT = 0, 1
 
 
 def speed_of_sound(temperature_k: float, gamma: float = 1.4, gas_constant: float = 287.0) -> float:
-    """c = sqrt(gamma R T) (ch. 4 "Influencing factors", with gamma = 1.4, DESIGN.md §6)."""
+    """c = sqrt(gamma R T) (ch. 4 "Influencing factors", with gamma = 1.4 for air)."""
     if not math.isfinite(temperature_k) or temperature_k <= 0:
         raise SonarError(f"temperature must be finite kelvin > 0, got {temperature_k!r}")
     return math.sqrt(gamma * gas_constant * temperature_k)
