@@ -47,3 +47,42 @@ def peers() -> dict[str, AgentManifest]:
 def published_keys() -> dict[str, str]:
     """Every key some agent or peer publishes, with the name of its publisher."""
     return {key: m.name for m in (*_ROSTER, *_PEERS) for key in m.outputs}
+
+
+def markdown() -> str:
+    """The dataflow as Markdown: each agent's row, then each key with its readers.
+
+    ARCHITECTURE.md carries this between its ``registry`` markers; a test keeps the two equal.
+    """
+    agents = registry()
+    lines = ["| agent | reads | publishes | table | backends | entry |",
+             "|---|---|---|---|---|---|"]
+    for m in agents.values():
+        lines.append(f"| {m.name} | {', '.join(f'`{k}`' for k in m.inputs)} | "
+                     f"{', '.join(f'`{k}`' for k in m.outputs)} | {m.config or '-'} | "
+                     f"{', '.join(m.backends) or '-'} | `{m.entry}` |")
+    everyone = (*agents.values(), *peers().values())
+    lines += ["", "| key | published by | read by |", "|---|---|---|"]
+    for key, publisher in published_keys().items():
+        readers = [m.name for m in everyone if key in m.inputs]
+        lines.append(f"| `{key}` | {publisher} | {', '.join(readers) or '(tools, recorder)'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m pneurob.agents.registry",
+                                     description="Print the registry: the agents' dataflow.")
+    parser.add_argument("--markdown", action="store_true", help="the ARCHITECTURE.md tables")
+    args = parser.parse_args(argv)
+    if args.markdown:
+        print(markdown(), end="")
+    else:
+        print(json.dumps({"agents": {n: m.describe() for n, m in registry().items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

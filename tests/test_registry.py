@@ -75,3 +75,13 @@ def test_runtime_refuses_keys_the_manifest_does_not_declare() -> None:
         rt.subscribe("operator/move", print)
     with pytest.raises(UndeclaredKeyError, match="motion/health"):
         rt.publish("motion/health", Health(agent="fusion", pid=1, seq=0))
+
+
+def test_architecture_shows_the_registry_dataflow() -> None:
+    from pathlib import Path
+
+    from pneurob.agents.registry import markdown
+
+    text = (Path(__file__).resolve().parents[1] / "ARCHITECTURE.md").read_text()
+    section = text.split("<!-- registry:begin -->\n", 1)[1].split("<!-- registry:end -->", 1)[0]
+    assert section == markdown(), "run `python -m pneurob.agents.registry --markdown` into ARCHITECTURE.md"
