@@ -138,18 +138,34 @@ class AbstractReading(Message, kw_only=True):
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        values = (self.distance, self.sigma_distance, self.angle, self.sigma_angle)
-        if not self.valid and any(v is not None for v in values):
-            raise ValueError("an invalid reading carries no distance, angle or sigma")
-        if self.valid:
-            if any(v is None for v in values):
-                raise ValueError("a valid reading needs distance, sigma_distance, angle, sigma_angle")
-            if self.distance < 0:  # type: ignore[operator]
-                raise ValueError(f"distance must be >= 0, got {self.distance}")
-            if self.sigma_distance <= 0 or self.sigma_angle <= 0:  # type: ignore[operator]
-                raise ValueError("sigma_distance and sigma_angle must be > 0")
-            if abs(self.angle) > math.pi:  # type: ignore[arg-type]
-                raise ValueError(f"angle must be within [-pi, pi], got {self.angle}")
+        problem = reading_problem(self)
+        if problem:
+            raise ValueError(problem)
+
+
+def reading_problem(r: AbstractReading) -> str | None:
+    """What is wrong with an abstract reading, or None: the one statement of its rules.
+
+    The schema applies it at decode time; fusion and the planner apply it again only to
+    readings handed to them directly in code (fields can be assigned after construction).
+    """
+    values = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
+              "sigma_angle": r.sigma_angle}
+    if not r.valid:
+        if any(v is not None for v in values.values()):
+            return "an invalid reading carries no distance, angle or sigma"
+        return None
+    for key, value in values.items():
+        if not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{key} must be a finite number, got {value!r}"
+    if r.distance < 0:  # type: ignore[operator]
+        return f"distance must be >= 0, got {r.distance}"
+    if r.sigma_distance <= 0 or r.sigma_angle <= 0:  # type: ignore[operator]
+        return (f"sigma must be > 0, got sigma_distance={r.sigma_distance}, "
+                f"sigma_angle={r.sigma_angle}")
+    if abs(r.angle) > math.pi:  # type: ignore[arg-type]
+        return f"angle {r.angle} rad is outside [-pi, pi]"
+    return None
 
 
 class SonarReading(AbstractReading, kw_only=True):

@@ -181,7 +181,7 @@ def test_invalid_reading_carries_no_numbers() -> None:
         (None, None, None, None)
     with pytest.raises(ValueError, match="no distance"):
         AbstractReading(source="sonar", valid=False, status="no_echo", distance=1.0)
-    with pytest.raises(ValueError, match="needs distance"):
+    with pytest.raises(ValueError, match="sigma_distance must be a finite number, got None"):
         AbstractReading(source="sonar", valid=True, distance=1.0)
     with pytest.raises(msgspec.ValidationError):
         msgspec.json.decode(b'{"source":"s","valid":false,"angle":0.1}', type=AbstractReading)

@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from pneurob.blackboard.config import ConfigError, check_table
-from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, reading_problem
 
 from .config import FusionConfig
 from .fuzzy import FuzzyError, FuzzySystem
@@ -57,7 +57,7 @@ def checked(config: FusionConfig) -> FusionConfig:
 
 
 def check_reading(r: AbstractReading) -> None:
-    """Raise FusionError unless a valid reading has finite numbers, σ > 0, |angle| ≤ π, d ≥ 0.
+    """Raise FusionError unless the reading obeys the schema's rules (schemas.reading_problem).
 
     Decoded messages are already checked by the schema; this protects direct API use
     (fields can be assigned after construction).
@@ -66,20 +66,9 @@ def check_reading(r: AbstractReading) -> None:
         raise FusionError(f"expected an AbstractReading, got {type(r).__name__}")
     if not isinstance(r.stamp, int | float) or not math.isfinite(r.stamp):
         raise FusionError(f"{r.source}: stamp must be finite, got {r.stamp!r}")
-    if not r.valid:
-        return
-    vals = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
-            "sigma_angle": r.sigma_angle}
-    for k, v in vals.items():
-        if v is None or not isinstance(v, int | float) or not math.isfinite(v):
-            raise FusionError(f"{r.source}: {k} must be a finite number, got {v!r}")
-    if r.distance < 0:
-        raise FusionError(f"{r.source}: distance must be >= 0, got {r.distance}")
-    if r.sigma_distance <= 0 or r.sigma_angle <= 0:
-        raise FusionError(f"{r.source}: sigma must be > 0, got sigma_distance="
-                          f"{r.sigma_distance}, sigma_angle={r.sigma_angle}")
-    if abs(r.angle) > math.pi:
-        raise FusionError(f"{r.source}: angle {r.angle} rad is outside [-pi, pi]")
+    problem = reading_problem(r)
+    if problem:
+        raise FusionError(f"{r.source}: {problem}")
 
 
 def overlap(a: AbstractReading, b: AbstractReading, k: float, field: str = "distance") -> bool:

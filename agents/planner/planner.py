@@ -35,6 +35,7 @@ from pneurob.blackboard.schemas import (
     MoveResult,
     PlannerMap,
     PlannerState,
+    reading_problem,
 )
 
 from .config import PlannerConfig
@@ -63,16 +64,9 @@ def growth_m(config: PlannerConfig, geometry: RobotGeometry) -> float:
 
 
 def _check_reading(name: str, r: AbstractReading) -> None:
-    if not r.valid:
-        return
-    vals = (r.distance, r.sigma_distance, r.angle, r.sigma_angle)
-    if any(v is None or not math.isfinite(v) for v in vals):
-        raise PlannerInputError(f"{name}: distance/angle and their sigmas must be finite: {vals}")
-    if r.sigma_distance <= 0 or r.sigma_angle <= 0:  # type: ignore[operator]
-        raise PlannerInputError(f"{name}: sigmas must be > 0, got {r.sigma_distance}, "
-                                f"{r.sigma_angle}")
-    if r.distance < 0:  # type: ignore[operator]
-        raise PlannerInputError(f"{name}: distance must be >= 0, got {r.distance}")
+    problem = reading_problem(r)  # the schema's rules, for estimates handed over in code
+    if problem:
+        raise PlannerInputError(f"{name}: {problem}")
 
 
 class Planner:
