@@ -93,7 +93,7 @@ def test_simulated_calibration_then_measure_reads_the_ball(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["calib_slope"] == pytest.approx(1.0, abs=0.02)
     assert summary["calib_offset_m"] < 0  # the module delay over-estimates
-    assert run_cli("sonar", "measure", "--json", "--config", str(path)) == 0
+    assert run_cli("sonar", "measure", "--json", "--standalone", "--config", str(path)) == 0
     reading = json.loads(capsys.readouterr().out)
     # empty scenario: ball centre 3 m ahead of the reference point, radius 0.12
     assert reading["valid"] and reading["distance"] == pytest.approx(2.88, abs=0.02)
@@ -103,7 +103,7 @@ def test_simulated_calibration_then_measure_reads_the_ball(tmp_path, capsys):
 def test_measure_with_a_bad_config_prints_one_line_error(tmp_path, capsys):
     path = tmp_path / "pneurob.toml"
     path.write_text('[sonar]\ncalib_slope = "x"\n')
-    assert run_cli("sonar", "measure", "--config", str(path)) == 2
+    assert run_cli("sonar", "measure", "--standalone", "--config", str(path)) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pneurob:") and "sonar.calib_slope" in err and "\n" not in err
 
@@ -111,6 +111,6 @@ def test_measure_with_a_bad_config_prints_one_line_error(tmp_path, capsys):
 def test_measure_on_missing_hardware_says_so_in_one_line(tmp_path, capsys):
     path = tmp_path / "pneurob.toml"
     path.write_text('[sonar]\nbackend = "nidaqmx"\n')
-    assert run_cli("sonar", "measure", "--config", str(path)) == 2
+    assert run_cli("sonar", "measure", "--standalone", "--config", str(path)) == 2
     err = capsys.readouterr().err.strip()
     assert "NI-DAQmx driver not installed" in err and "\n" not in err
