@@ -19,7 +19,6 @@ import threading
 import time
 from pathlib import Path
 
-import foxglove
 import msgspec
 
 from pneurob.agents.registry import peers
@@ -44,11 +43,14 @@ class View:
     """The bridge: bus samples in, translated and passed-through Foxglove channels out."""
 
     def __init__(self, config: Config, listen: int) -> None:
+        import foxglove  # here, not at the top: every pneurob command builds this module's parser
+
+        self.foxglove = foxglove
         self.config = config
         self.context = foxglove.Context()
         self.translator = translator_for(config)
         self.lock = threading.Lock()
-        self.channels: dict[str, foxglove.Channel] = {}
+        self.channels: dict = {}  # topic -> foxglove.Channel
         for topic, name in VIZ_TOPICS.items():
             self._channel(topic, name, schema_bytes(name))
         for key in VIEW_SUBSCRIPTIONS:
@@ -61,9 +63,10 @@ class View:
         self.messages = 0
 
     def _channel(self, topic: str, schema_name: str, schema_data: bytes) -> None:
-        schema = foxglove.Schema(name=schema_name, encoding="jsonschema", data=schema_data)
-        self.channels[topic] = foxglove.Channel(topic, schema=schema, message_encoding="json",
-                                                context=self.context)
+        fg = self.foxglove
+        schema = fg.Schema(name=schema_name, encoding="jsonschema", data=schema_data)
+        self.channels[topic] = fg.Channel(topic, schema=schema, message_encoding="json",
+                                          context=self.context)
 
     @property
     def port(self) -> int:

@@ -67,6 +67,7 @@ def full_robot(tmp_path_factory):
         yield robot
 
 
+@pytest.mark.slow  # a full-stack robot; waits for the planner's map
 @pytest.mark.timeout(300)
 def test_view_serves_every_kind_of_channel(full_robot):
     robot = full_robot
@@ -138,6 +139,7 @@ def test_view_without_a_robot_is_one_line(tmp_path):
     assert len(lines) == 1 and "no pneurob supervisor" in lines[0], done.stderr
 
 
+@pytest.mark.slow  # the same full-stack robot
 @pytest.mark.timeout(300)
 def test_live_recording_carries_viewer_channels_and_a_live_snapshot_draws(full_robot, tmp_path):
     robot = full_robot

@@ -19,7 +19,8 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+from pneurob.blackboard.config import ConfigError, check_table
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, reading_problem
 
 from .config import FusionConfig
 from .fuzzy import FuzzyError, FuzzySystem
@@ -47,8 +48,16 @@ class FusionError(ValueError):
     """Bad input to the fusion (a reading, a move result, a rule file, the clock)."""
 
 
+def checked(config: FusionConfig) -> FusionConfig:
+    """A table built in code, checked against the rules written on its fields (FusionError)."""
+    try:
+        return check_table(config, "fusion")
+    except ConfigError as exc:
+        raise FusionError(str(exc)) from None
+
+
 def check_reading(r: AbstractReading) -> None:
-    """Raise FusionError unless a valid reading has finite numbers, σ > 0, |angle| ≤ π, d ≥ 0.
+    """Raise FusionError unless the reading obeys the schema's rules (schemas.reading_problem).
 
     Decoded messages are already checked by the schema; this protects direct API use
     (fields can be assigned after construction).
@@ -57,20 +66,9 @@ def check_reading(r: AbstractReading) -> None:
         raise FusionError(f"expected an AbstractReading, got {type(r).__name__}")
     if not isinstance(r.stamp, int | float) or not math.isfinite(r.stamp):
         raise FusionError(f"{r.source}: stamp must be finite, got {r.stamp!r}")
-    if not r.valid:
-        return
-    vals = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
-            "sigma_angle": r.sigma_angle}
-    for k, v in vals.items():
-        if v is None or not isinstance(v, int | float) or not math.isfinite(v):
-            raise FusionError(f"{r.source}: {k} must be a finite number, got {v!r}")
-    if r.distance < 0:
-        raise FusionError(f"{r.source}: distance must be >= 0, got {r.distance}")
-    if r.sigma_distance <= 0 or r.sigma_angle <= 0:
-        raise FusionError(f"{r.source}: sigma must be > 0, got sigma_distance="
-                          f"{r.sigma_distance}, sigma_angle={r.sigma_angle}")
-    if abs(r.angle) > math.pi:
-        raise FusionError(f"{r.source}: angle {r.angle} rad is outside [-pi, pi]")
+    problem = reading_problem(r)
+    if problem:
+        raise FusionError(f"{r.source}: {problem}")
 
 
 def overlap(a: AbstractReading, b: AbstractReading, k: float, field: str = "distance") -> bool:
@@ -154,10 +152,7 @@ class FusionCore:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        if cfg.aggregation not in ("sum", "max"):
-            raise FusionError(f"aggregation must be 'sum' or 'max', got {cfg.aggregation!r}")
-        if not (math.isfinite(cfg.gate_sigma_factor) and cfg.gate_sigma_factor > 0):
-            raise FusionError(f"gate_sigma_factor must be > 0, got {cfg.gate_sigma_factor}")
+        checked(cfg)
         if systems is None:
             systems = {}
             for q in QUANTITIES:
@@ -286,10 +281,7 @@ class Fusion:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        for name in ("max_reading_age_s", "sonar_hold_s"):
-            v = getattr(cfg, name)
-            if not (math.isfinite(v) and v > 0):
-                raise FusionError(f"{name} must be > 0, got {v}")
+        checked(cfg)
         self.core = FusionCore(cfg, systems)
         kw = dict(geometry=cfg.geometry, sigma_m=cfg.prediction_sigma_m,
                   sigma_growth_m=cfg.prediction_sigma_growth_m,
