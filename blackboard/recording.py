@@ -2,13 +2,16 @@
 
 Each key becomes an MCAP channel whose schema is the key's msgspec type exported as JSON
 Schema, so a recording documents itself. Chunks are kept small: a recorder killed before
-``finish()`` leaves a file whose summary is missing; ``read_messages`` then falls back to
-``StreamReader``, which recovers every message up to the last complete chunk (DESIGN.md §3).
+``finish()`` leaves a file whose summary is missing; ``read_recording`` then falls back to
+``StreamReader``, which recovers every message up to the damage and says how many bytes
+were lost. ``pneurob record`` stores the configuration of the run and a summary as MCAP
+metadata, so a replay can use the same configuration by default (docs/replay.md).
 """
 
 from __future__ import annotations
 
 import fnmatch
+import io
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,7 +20,7 @@ from pathlib import Path
 import msgspec
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message
+from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -72,6 +75,11 @@ class Recorder:
             self._writer.add_message(channel, log_time_ns, data, log_time_ns)
             self.count += 1
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A named string table in the file (written at once, so a salvage finds it too)."""
+        with self._lock:
+            self._writer.add_metadata(name, data)
+
     def finish(self) -> None:
         with self._lock:
             self._writer.finish()
@@ -84,11 +92,31 @@ def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None) -
     return not (excludes and any(fnmatch.fnmatchcase(key, p) for p in excludes))
 
 
-def read_messages(path: str | Path, keys: list[str] | None = None,
-                  exclude: list[str] | None = None) -> Iterator[Recorded]:
-    """Messages in log-time order; a truncated file yields what its closed chunks hold."""
+@dataclass
+class Recording:
+    """What could be read of a file: its messages, metadata and how much was lost."""
+
+    messages: list[Recorded]
+    metadata: dict[str, dict[str, str]]
+    complete: bool
+    size_bytes: int
+    lost_bytes: int = 0
+
+    @property
+    def warning(self) -> str | None:
+        if self.complete:
+            return None
+        share = 100.0 * self.lost_bytes / self.size_bytes if self.size_bytes else 0.0
+        return (f"recording is damaged or cut short: salvaged {len(self.messages)} messages, "
+                f"lost the last {self.lost_bytes} of {self.size_bytes} bytes ({share:.1f} %)")
+
+
+def read_recording(path: str | Path, keys: list[str] | None = None,
+                   exclude: list[str] | None = None) -> Recording:
+    """Read a recording whole, or salvage it up to the damage (``complete`` is then False)."""
     path = Path(path)
     try:
+        size = path.stat().st_size
         with open(path, "rb") as handle:
             reader = make_reader(handle)
             summary = reader.get_summary()
@@ -97,27 +125,61 @@ def read_messages(path: str | Path, keys: list[str] | None = None,
             items = [Recorded(ch.topic, msg.log_time, msg.data)
                      for _, ch, msg in reader.iter_messages(log_time_order=True)
                      if _matches(ch.topic, keys, exclude)]
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        return Recording(items, metadata, complete=True, size_bytes=size)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
     except Exception:
-        items = list(_salvage(path, keys, exclude))
-    yield from items
+        return _salvage(path, keys, exclude)
 
 
-def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> Iterator[Recorded]:
+def read_messages(path: str | Path, keys: list[str] | None = None,
+                  exclude: list[str] | None = None) -> Iterator[Recorded]:
+    """Messages in log-time order; a truncated file yields what could be salvaged."""
+    yield from read_recording(path, keys, exclude).messages
+
+
+class _Counting(io.RawIOBase):
+    """A read-only stream that counts the bytes its reader has consumed."""
+
+    def __init__(self, raw: io.BufferedReader) -> None:
+        self.raw = raw
+        self.consumed = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:  # type: ignore[override]
+        n = self.raw.readinto(buffer)
+        self.consumed += n or 0
+        return n or 0
+
+
+def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> Recording:
     channels: dict[int, str] = {}
     out: list[Recorded] = []
+    metadata: dict[str, dict[str, str]] = {}
+    size = path.stat().st_size
+    good = 0  # bytes up to the end of the last record that parsed
+    complete = False
     try:
         with open(path, "rb") as handle:
-            for record in StreamReader(handle).records:
+            counting = _Counting(handle)
+            for record in StreamReader(io.BufferedReader(counting, 1), validate_crcs=True).records:
+                good = counting.consumed
                 if isinstance(record, Channel):
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is not None and _matches(topic, keys, exclude):
                         out.append(Recorded(topic, record.log_time, record.data))
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    complete = True  # the writer finished: a summary-less but whole file
     except Exception as exc:
         if not out and not channels:
             raise RecordingError(f"{path}: not an MCAP recording ({exc})") from None
     out.sort(key=lambda r: r.log_time_ns)
-    yield from out
+    lost = 0 if complete else max(size - good, 1)
+    return Recording(out, metadata, complete=complete, size_bytes=size, lost_bytes=lost)

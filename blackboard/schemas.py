@@ -321,3 +321,28 @@ def schema_for(key: str) -> type[msgspec.Struct]:
         return SCHEMAS[key]
     except KeyError:
         raise KeyError(f"no schema registered for key {key!r}") from None
+
+
+# --- replay comparison (docs/replay.md) ------------------------------------------------------
+#
+# When ``pneurob replay --check`` compares a replayed message with the recorded one, a float
+# field agrees within an absolute tolerance: FLOAT_TOLERANCE unless declared below. Times
+# are on the recording's clock in both, so they agree within the live agent's own latency
+# (TIME_TOLERANCE_S). A measured compute time is not behaviour: ``None`` means not compared.
+
+FLOAT_TOLERANCE = 1e-9
+TIME_TOLERANCE_S = 0.25
+
+TOLERANCES: dict[type, dict[str, float | None]] = {
+    Message: {"stamp": TIME_TOLERANCE_S},
+    PlannerState: {"solve_ms": None},
+}
+
+
+def tolerance_for(schema: type, field_name: str) -> float | None:
+    """The declared tolerance of ``schema.field_name`` (inherited along the class tree)."""
+    for cls in schema.__mro__:
+        declared = TOLERANCES.get(cls)
+        if declared is not None and field_name in declared:
+            return declared[field_name]
+    return FLOAT_TOLERANCE

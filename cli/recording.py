@@ -2,26 +2,37 @@
 
 Replay publishes the recorded payloads on the same relative keys, with their original
 spacing (optionally sped up), to any robot id and port. ``--router`` opens a router of its
-own, so an agent can be started against the replay with no supervisor at all.
+own, so an agent can be started against the replay with no supervisor at all. With
+``--agent NAME`` no bus is used: the agent's own code runs in this process on the
+recording's clock and ``--check`` compares its outputs with the recorded ones
+(cli/replay_agent.py, docs/replay.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
+import sys
 import threading
 import time
 
 from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
+from pneurob.blackboard.config import to_toml
+from pneurob.blackboard.recording import Recorder, RecordingError, read_recording
 from pneurob.cli.client import connect, fail
+from pneurob.cli.replay_agent import CONFIG_METADATA, cmd_replay_agent
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     bus = connect(config)
     recorder = Recorder(args.out)
+    recorder.add_metadata(CONFIG_METADATA, {"toml": to_toml(config),
+                                            "robot_id": config.bus.robot_id})
+    started = time.time()
+    counts: dict[str, int] = {}
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -29,6 +40,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     def on_raw(key: str, payload: bytes) -> None:
         if not stop.is_set():
             recorder.add(key, payload, time.time_ns())
+            counts[key] = counts.get(key, 0) + 1
 
     try:
         for pattern in args.keys or ["**"]:
@@ -37,19 +49,29 @@ def cmd_record(args: argparse.Namespace) -> int:
     finally:
         stop.set()
         bus.close()
+        recorder.add_metadata("pneurob.summary", {
+            "messages": str(recorder.count), "duration_s": f"{time.time() - started:.3f}",
+            "counts": json.dumps(counts, sort_keys=True)})
         recorder.finish()
     print(f"recorded {recorder.count} messages to {args.out}")
     return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    if args.agent or args.info:
+        return cmd_replay_agent(args)
+    if args.check:
+        return fail("pneurob replay: --check needs --agent NAME", 2)
     if args.speed <= 0:
         return fail("pneurob replay: --speed must be > 0", 2)
     config = config_from_args(args)
     try:
-        messages = list(read_messages(args.file, args.keys, args.exclude))
+        recording = read_recording(args.file, args.keys, args.exclude)
     except RecordingError as exc:
         return fail(f"pneurob replay: {exc}", 2)
+    messages = recording.messages
+    if recording.warning:
+        print(f"pneurob replay: warning: {recording.warning}", file=sys.stderr)
     if not messages:
         return fail("pneurob replay: no message matches", 1)
     bus = Bus(config.bus, mode="router") if args.router else connect(config)
@@ -75,8 +97,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     record.add_argument("--keys", nargs="*", help="key expressions (default: everything)")
     record.add_argument("--duration", type=float, default=None, help="seconds (default: until ^C)")
     record.set_defaults(handler=cmd_record)
-    replay = sub.add_parser("replay", help="publish a recording again, whole or filtered")
+    replay = sub.add_parser("replay", help="publish a recording again, or run one agent against it")
     replay.add_argument("file")
+    replay.add_argument("--agent", help="run this agent's code alone on the recording's clock")
+    replay.add_argument("--check", action="store_true",
+                        help="with --agent: compare its outputs with the recorded ones")
+    replay.add_argument("--out", help="with --agent: write its outputs to this .mcap file")
+    replay.add_argument("--info", action="store_true",
+                        help="keys, counts, rates, duration and agents whose inputs are complete")
+    replay.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     replay.add_argument("--keys", nargs="*", help="only these keys (glob patterns)")
     replay.add_argument("--exclude", nargs="*", help="leave these keys out (glob patterns)")
     replay.add_argument("--speed", type=float, default=1.0)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 
 import msgspec
 
@@ -36,9 +35,11 @@ class FusionAgent:
             rt.config.fusion, geometry=rt.config.robot,
             max_reading_age_s=clock.seconds(rt.config.fusion.max_reading_age_s),
             sonar_hold_s=clock.seconds(rt.config.fusion.sonar_hold_s))
-        self.fusion = Fusion(config, now=time.time)
+        self.fusion = Fusion(config, now=clock.stamp)
         self.lock = threading.Lock()
         self.last_sonar_at = 0.0
+        self.last_fallback_at = clock.now()
+        self.fallback_s = clock.seconds(FALLBACK_PERIOD_S, minimum=0.05)
         self.sensed_at = 0.0
         self.rejected = 0
 
@@ -51,7 +52,7 @@ class FusionAgent:
             self.rt.log.warning("fusion input rejected", input=what, reason=str(exc))
 
     def on_sonar(self, reading: SonarReading) -> None:
-        self.last_sonar_at = time.monotonic()
+        self.last_sonar_at = self.rt.clock.now()
         started = reading.stamp - self.rt.clock.seconds(reading.duration_s)
 
         def act() -> None:
@@ -76,7 +77,7 @@ class FusionAgent:
         step = self.rt.config.robot.step_m
         for done in completed_moves(result, step):
             self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
-        stamp = result.stamp if result.stamp > 0 else time.time()
+        stamp = result.stamp if result.stamp > 0 else self.rt.clock.stamp()
         self._guard("motion/result", lambda: self.fusion.on_motion(False, stamp))
 
     def publish(self) -> None:
@@ -84,30 +85,41 @@ class FusionAgent:
             with self.lock:
                 estimate = self.fusion.estimate()
                 estimate = msgspec.structs.replace(estimate, sensed_at=self.sensed_at,
-                                                   stamp=time.time())
+                                                   stamp=self.rt.clock.stamp())
         except FusionError as exc:
             self.rejected += 1
             self.rt.log.error("fusion step failed", reason=str(exc))
             return
         self.rt.publish("fusion/estimate", estimate)
 
-    def run(self) -> None:
+    def start(self) -> None:
         rt = self.rt
         rt.subscribe("sonar/reading", self.on_sonar)
         rt.subscribe("camera/reading", self.on_camera)
         rt.subscribe("motion/result", self.on_result)
         rt.subscribe("motion/state", self.on_motion_state)
         rt.ready()
-        fallback = rt.clock.seconds(FALLBACK_PERIOD_S, minimum=0.05)
-        last = time.monotonic()
-        while not rt.wait(0.02):
-            rt.beat()
-            now = time.monotonic()
-            if self.fusion.moving:
-                continue
-            if now - self.last_sonar_at > 3 * fallback and now - last > fallback:
-                last = now
-                self.publish()
+
+    def tick(self) -> None:
+        """One turn of the main loop: the low-rate estimate while the sonar is silent."""
+        if self.fusion.moving:
+            return
+        now = self.rt.clock.now()
+        if now - self.last_sonar_at > 3 * self.fallback_s and \
+                now - self.last_fallback_at > self.fallback_s:
+            self.last_fallback_at = now
+            self.publish()
+
+    def run(self) -> None:
+        self.start()
+        while not self.rt.wait(0.02):
+            self.rt.beat()
+            self.tick()
+
+
+def replay_agent(rt: AgentRuntime) -> FusionAgent:
+    """The agent as ``pneurob replay --agent fusion`` builds it (cli/replay_agent.py)."""
+    return FusionAgent(rt)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 
 import msgspec
@@ -77,17 +76,20 @@ def planner_on_segment(segment: shm.Segment, grid: Grid, cfg: PlannerConfig,
 
 
 class PlannerAgent:
-    def __init__(self, rt: AgentRuntime) -> None:
+    def __init__(self, rt: AgentRuntime, planner: Planner | None = None) -> None:
+        """``planner`` given: a private map (replay); otherwise the shared-memory grid."""
         self.rt = rt
-        self.segment, grid = attach(rt)
-        self.planner = planner_on_segment(self.segment, grid, rt.config.planner,
-                                          rt.config.robot)
+        if planner is None:
+            self.segment, grid = attach(rt)
+            planner = planner_on_segment(self.segment, grid, rt.config.planner, rt.config.robot)
+        self.planner = planner
         self.lock = threading.Lock()
         self.pending: FusionEstimate | None = None
         self.outstanding: int | None = None  # seq of our move not yet reported by motion
         self.outstanding_since = 0.0
         self.last_result_at = 0.0
         self.wake = threading.Event()
+        self.last_map_at = 0.0
         self.busy_since: float | None = None
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
@@ -117,7 +119,7 @@ class PlannerAgent:
         """Plan once if there is a fresh estimate and no move of ours in flight."""
         with self.lock:
             if self.outstanding is not None:
-                if time.monotonic() - self.outstanding_since < self.move_timeout:
+                if self.rt.clock.now() - self.outstanding_since < self.move_timeout:
                     return
                 self.rt.log.warning("no result for planner move", seq=self.outstanding)
                 self.outstanding = None
@@ -133,43 +135,55 @@ class PlannerAgent:
             command, state = self.planner.plan()
             if command is not None:
                 self.outstanding = command.seq
-                self.outstanding_since = time.monotonic()
-        stamp = time.time()
+                self.outstanding_since = self.rt.clock.now()
+        stamp = self.rt.clock.stamp()
         self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         if command is not None:
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
 
+    def tick(self) -> None:
+        """One turn of the worker: plan if there is something to plan, then the map snapshot."""
+        clock = self.rt.clock
+        self.busy_since = clock.now()
+        try:
+            self.step()
+            if clock.now() - self.last_map_at > MAP_PERIOD_S:
+                self.last_map_at = clock.now()
+                with self.lock:
+                    snapshot = self.planner.snapshot_map()
+                self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
+                                                                       stamp=clock.stamp()))
+        except Exception as exc:  # a planning failure is logged, the agent carries on
+            self.rt.log.error("planning step failed", error=repr(exc))
+        finally:
+            self.busy_since = None
+
     def worker(self) -> None:
-        last_map = 0.0
         while not self.rt.stopping:
             self.wake.wait(0.1)
             self.wake.clear()
-            self.busy_since = time.monotonic()
-            try:
-                self.step()
-                if time.monotonic() - last_map > MAP_PERIOD_S:
-                    last_map = time.monotonic()
-                    with self.lock:
-                        snapshot = self.planner.snapshot_map()
-                    self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
-                                                                           stamp=time.time()))
-            except Exception as exc:  # a planning failure is logged, the agent carries on
-                self.rt.log.error("planning step failed", error=repr(exc))
-            finally:
-                self.busy_since = None
+            self.tick()
+
+    def start(self) -> None:
+        self.rt.subscribe("fusion/estimate", self.on_estimate)
+        self.rt.subscribe("motion/result", self.on_result)
+        self.rt.ready()
 
     def run(self) -> None:
         rt = self.rt
-        rt.subscribe("fusion/estimate", self.on_estimate)
-        rt.subscribe("motion/result", self.on_result)
         thread = threading.Thread(target=self.worker, name="planner", daemon=True)
         thread.start()
-        rt.ready()
+        self.start()
         while not rt.wait(0.02):
             busy = self.busy_since
-            if busy is None or time.monotonic() - busy < MAX_SOLVE_S:
+            if busy is None or rt.clock.now() - busy < MAX_SOLVE_S:
                 rt.beat()
         thread.join(timeout=5)
+
+
+def replay_agent(rt: AgentRuntime) -> PlannerAgent:
+    """The agent with a private, empty map: a replay starts where its recording started."""
+    return PlannerAgent(rt, planner=Planner(rt.config.planner, rt.config.robot))
 
 
 def main(argv: list[str] | None = None) -> int:

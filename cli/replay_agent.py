@@ -1,0 +1,219 @@
+"""``pneurob replay FILE --agent NAME [--check]`` and ``pneurob replay FILE --info``.
+
+The agent's own class (from its process module's ``replay_agent`` factory) runs against
+exactly the inputs its manifest declares, on the recording's clock, as fast as it goes;
+its outputs go to ``--out`` and, with ``--check``, are compared with what the same agent
+published in the recording (blackboard/compare.py). Exit codes: 0 nothing differs, 1
+something does (or the file was damaged), 2 a bad file, agent or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from pneurob.blackboard.bus import encode
+from pneurob.blackboard.compare import Comparison, compare
+from pneurob.blackboard.recording import Recorder, Recording, RecordingError, read_recording
+from pneurob.blackboard.replay import ReplayRun, replay
+from pneurob.blackboard.schemas import schema_for
+
+CONFIG_METADATA = "pneurob.config"  # written by ``pneurob record`` (cli/recording.py)
+
+
+class ReplayUsageError(ValueError):
+    """A replay that cannot start: unknown agent, agent without replay support, bad config."""
+
+
+def _manifests() -> dict[str, Any]:
+    from pneurob.agents.registry import registry
+
+    return registry()
+
+
+def agent_factory(name: str):
+    """The manifest of ``name`` and its process module's replay factory."""
+    manifests = _manifests()
+    if name not in manifests:
+        raise ReplayUsageError(f"unknown agent {name!r} (agents: {', '.join(manifests)})")
+    manifest = manifests[name]
+    module = importlib.import_module(manifest.entry)
+    factory = getattr(module, "replay_agent", None)
+    if factory is None:
+        raise ReplayUsageError(f"agent {name!r} cannot be replayed alone "
+                               f"({manifest.entry} has no replay_agent)")
+    return manifest, factory
+
+
+def replay_config(recording: Recording, config_path: str | None):
+    """``--config`` if given, else the configuration the run was recorded with."""
+    from pneurob.blackboard.config import ConfigError, load_config
+
+    try:
+        if config_path:
+            return load_config(config_path)
+        text = recording.metadata.get(CONFIG_METADATA, {}).get("toml")
+        if not text:
+            return load_config(None)
+        with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as handle:
+            handle.write(text)
+        try:
+            return load_config(handle.name)
+        finally:
+            Path(handle.name).unlink(missing_ok=True)
+    except ConfigError as exc:
+        raise ReplayUsageError(str(exc)) from None
+
+
+def _decode_recorded(recording: Recording, keys: set[str]) -> list[tuple[str, float, Any]]:
+    out = []
+    for m in recording.messages:
+        if m.key not in keys:
+            continue
+        try:
+            out.append((m.key, m.log_time_ns / 1e9,
+                        msgspec.json.decode(m.data, type=schema_for(m.key))))
+        except (msgspec.ValidationError, msgspec.DecodeError, ValueError, KeyError):
+            continue
+    return out
+
+
+def compared_outputs(manifest: Any) -> set[str]:
+    """The outputs that are behaviour: everything but the agent's own health answers."""
+    return {k for k in manifest.outputs if not k.endswith("/health")}
+
+
+def run_replay(path: str, agent: str, config_path: str | None = None,
+               check: bool = False) -> tuple[dict[str, Any], ReplayRun, Comparison | None, Recording]:
+    """Replay ``agent`` from ``path``; the report dict has the fields ``--json`` prints."""
+    manifest, factory = agent_factory(agent)
+    recording = read_recording(path)
+    config = replay_config(recording, config_path)
+    inputs = [m for m in recording.messages if m.key in set(manifest.inputs)]
+    run = replay(factory, agent, config, inputs)
+    outputs = compared_outputs(manifest)
+    report: dict[str, Any] = {
+        "agent": agent, "file": str(path), "inputs": run.inputs, "rejected": run.rejected,
+        "outputs": len(run.outputs), "complete": recording.complete,
+        "lost_bytes": recording.lost_bytes,
+        "recorded_span_s": round(run.span_s, 3), "replay_cpu_s": round(run.cpu_s, 3),
+        "speed_x": round(run.span_s / run.cpu_s, 1) if run.cpu_s > 0 else None,
+    }
+    comparison = None
+    if check:
+        recorded = _decode_recorded(recording, outputs)
+        replayed = [(p.key, p.time_s, p.message) for p in run.outputs if p.key in outputs]
+        comparison = compare(recorded, replayed)
+        report.update(compared=comparison.compared, differ=comparison.differ,
+                      missing=comparison.missing, extra=comparison.extra,
+                      order_ok=comparison.order_ok, per_key=comparison.per_key,
+                      first_differences=[_diff_json(d) for d in comparison.diffs[:5]])
+    return report, run, comparison, recording
+
+
+def _diff_json(diff) -> dict[str, Any]:
+    return {"key": diff.key, "index": diff.index, "recorded_time_s": diff.recorded_time_s,
+            "replayed_time_s": diff.replayed_time_s,
+            "fields": [{"field": f.path, "recorded": _jsonable(f.recorded),
+                        "replayed": _jsonable(f.replayed)} for f in diff.fields]}
+
+
+def _jsonable(value: Any) -> Any:
+    try:
+        json.dumps(value)
+        return value
+    except TypeError:
+        return repr(value)
+
+
+def write_outputs(run: ReplayRun, out: str) -> None:
+    recorder = Recorder(out)
+    try:
+        for produced in run.outputs:
+            recorder.add(produced.key, encode(produced.message), int(produced.time_s * 1e9))
+    finally:
+        recorder.finish()
+
+
+def info(path: str) -> dict[str, Any]:
+    """Keys, counts, rates, duration, and which agents have every declared input recorded."""
+    recording = read_recording(path)
+    counts = Counter(m.key for m in recording.messages)
+    times = [m.log_time_ns for m in recording.messages]
+    duration = (max(times) - min(times)) / 1e9 if times else 0.0
+    keys = {k: {"count": n, "rate_hz": round(n / duration, 2) if duration > 0 else None}
+            for k, n in sorted(counts.items())}
+    agents = {}
+    for name, manifest in _manifests().items():
+        needed = [k for k in manifest.inputs if k != "supervisor/heartbeat"]
+        absent = [k for k in needed if k not in counts]
+        agents[name] = {"inputs_complete": not absent, "absent": absent}
+    return {"file": str(path), "messages": len(recording.messages), "duration_s": round(duration, 3),
+            "complete": recording.complete, "lost_bytes": recording.lost_bytes,
+            "keys": keys, "agents": agents,
+            "recorded_config": CONFIG_METADATA in recording.metadata,
+            "summary": recording.metadata.get("pneurob.summary", {})}
+
+
+def _print_info(data: dict[str, Any]) -> None:
+    print(f"{data['file']}: {data['messages']} messages over {data['duration_s']:.1f} s"
+          + ("" if data["complete"] else f" (DAMAGED: {data['lost_bytes']} bytes lost)"))
+    for key, k in data["keys"].items():
+        rate = f"{k['rate_hz']:8.2f} Hz" if k["rate_hz"] is not None else "       - Hz"
+        print(f"  {key:28s} {k['count']:7d}  {rate}")
+    for name, a in data["agents"].items():
+        state = "inputs complete" if a["inputs_complete"] else "missing " + ", ".join(a["absent"])
+        print(f"  agent {name:10s} {state}")
+
+
+def _print_report(report: dict[str, Any]) -> None:
+    speed = f", {report['speed_x']}x real time" if report.get("speed_x") else ""
+    print(f"replayed {report['agent']}: {report['inputs']} inputs -> {report['outputs']} outputs"
+          f" (recorded span {report['recorded_span_s']:.1f} s, cpu {report['replay_cpu_s']:.2f} s"
+          f"{speed})")
+    if "compared" not in report:
+        return
+    print(f"compared {report['compared']}, differ {report['differ']}, missing {report['missing']}, "
+          f"extra {report['extra']}" + ("" if report["order_ok"] else ", key order differs"))
+    for d in report["first_differences"]:
+        print(f"  {d['key']} #{d['index']} at {d['recorded_time_s']:.3f}:")
+        for f in d["fields"]:
+            print(f"    {f['field']}: recorded {f['recorded']!r}, replayed {f['replayed']!r}")
+
+
+def cmd_replay_agent(args: argparse.Namespace) -> int:
+    try:
+        if args.info:
+            data = info(args.file)
+            if data.get("complete") is False:
+                print(f"pneurob replay: warning: {args.file}: lost {data['lost_bytes']} bytes",
+                      file=sys.stderr)
+            if args.json:
+                print(json.dumps(data))
+            else:
+                _print_info(data)
+            return 0
+        report, run, comparison, recording = run_replay(args.file, args.agent, args.config,
+                                                        check=args.check)
+    except (RecordingError, ReplayUsageError) as exc:
+        print(f"pneurob replay: {exc}", file=sys.stderr)
+        return 2
+    if recording.warning:
+        print(f"pneurob replay: warning: {recording.warning}", file=sys.stderr)
+    if args.out:
+        write_outputs(run, args.out)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_report(report)
+    if args.check and (comparison is None or not comparison.identical or not recording.complete):
+        return 1
+    return 0
