@@ -69,7 +69,7 @@ def field_diffs(recorded: Any, replayed: Any, path: str = "",
         for name in recorded.__struct_fields__:
             sub = f"{path}.{name}" if path else name
             out += field_diffs(getattr(recorded, name), getattr(replayed, name), sub,
-                               type(recorded), times)
+                               type(recorded))
         return out
     if isinstance(recorded, dict) and isinstance(replayed, dict):
         if recorded.keys() != replayed.keys():
