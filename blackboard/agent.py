@@ -75,7 +75,6 @@ class AgentRuntime:
         except ConnectionError as exc:
             self.log.error("no bus", error=str(exc))
             raise SystemExit(3) from None
-        self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
 
     @property
     def stopping(self) -> bool:
@@ -102,10 +101,21 @@ class AgentRuntime:
             self.log.error("publish failed", key=key, error=repr(exc))
 
     def subscribe(self, key: str, callback: Callable[[Any], None]) -> None:
-        self.bus.subscribe(key, callback)
+        """Subscribe; messages reach ``callback`` only once the first heartbeat has.
+
+        The heartbeat subscription is declared last (in ``ready``), so the first heartbeat
+        shows that every earlier subscription is routed: from then on the agent sees every
+        input, and the first heartbeat seq it reports marks where a replay of it starts.
+        """
+        def gated(message: Any) -> None:
+            if self.heartbeat_seq >= 0:
+                callback(message)
+
+        self.bus.subscribe(key, gated)
 
     def ready(self, state: str = "running") -> None:
         """Announce presence (liveliness token) once subscriptions are in place."""
+        self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
         self.state = state
         self.bus.declare_token(self.name)
         self.log.info("ready", state=state)

@@ -29,8 +29,11 @@ def cmd_record(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     bus = connect(config)
     recorder = Recorder(args.out)
-    recorder.add_metadata(CONFIG_METADATA, {"toml": to_toml(config),
-                                            "robot_id": config.bus.robot_id})
+    # the running robot's own configuration if a supervisor answers, else the local one
+    answer = bus.query("supervisor/config", timeout=1.0)
+    recorder.add_metadata(CONFIG_METADATA, {
+        "toml": answer.decode() if answer else to_toml(config),
+        "robot_id": config.bus.robot_id, "from": "supervisor" if answer else "local"})
     started = time.time()
     counts: dict[str, int] = {}
     stop = threading.Event()
@@ -45,6 +48,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     try:
         for pattern in args.keys or ["**"]:
             bus.subscribe_raw(pattern, on_raw)
+        bus.declare_token("recorder")  # a supervisor started with --record waits for this
         stop.wait(args.duration if args.duration else None)
     finally:
         stop.set()

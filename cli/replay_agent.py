@@ -23,8 +23,8 @@ import msgspec
 from pneurob.blackboard.bus import encode
 from pneurob.blackboard.compare import Comparison, compare
 from pneurob.blackboard.recording import Recorder, Recording, RecordingError, read_recording
-from pneurob.blackboard.replay import ReplayRun, replay
-from pneurob.blackboard.schemas import schema_for
+from pneurob.blackboard.replay import Instance, ReplayRun, instances, replay, source_time
+from pneurob.blackboard.schemas import Health, schema_for
 
 CONFIG_METADATA = "pneurob.config"  # written by ``pneurob record`` (cli/recording.py)
 
@@ -74,16 +74,40 @@ def replay_config(recording: Recording, config_path: str | None):
 
 
 def _decode_recorded(recording: Recording, keys: set[str]) -> list[tuple[str, float, Any]]:
+    """The recorded outputs with their publish times (source stamps, as replay uses)."""
     out = []
     for m in recording.messages:
         if m.key not in keys:
             continue
         try:
-            out.append((m.key, m.log_time_ns / 1e9,
-                        msgspec.json.decode(m.data, type=schema_for(m.key))))
+            message = msgspec.json.decode(m.data, type=schema_for(m.key))
         except (msgspec.ValidationError, msgspec.DecodeError, ValueError, KeyError):
             continue
+        out.append((m.key, source_time(m, message), message))
     return out
+
+
+def agent_lives(recording: Recording, agent: str) -> list[Instance]:
+    """The agent's live processes from its recorded health answers (restarts included);
+    without any, one life from the start of the file."""
+    key = f"{agent}/health"
+    answers = []
+    for m in recording.messages:
+        if m.key == key:
+            try:
+                answers.append((m.log_time_ns, msgspec.json.decode(m.data, type=Health)))
+            except (msgspec.ValidationError, msgspec.DecodeError, ValueError):
+                continue
+    return instances(answers)
+
+
+def last_heard_s(recording: Recording, agent: str) -> float | None:
+    """Source time of the agent's last recorded health answer (None: it never answered)."""
+    key = f"{agent}/health"
+    for m in reversed(recording.messages):
+        if m.key == key:
+            return source_time(m, None)
+    return None
 
 
 def compared_outputs(manifest: Any) -> set[str]:
@@ -97,11 +121,13 @@ def run_replay(path: str, agent: str, config_path: str | None = None,
     manifest, factory = agent_factory(agent)
     recording = read_recording(path)
     config = replay_config(recording, config_path)
+    lives = agent_lives(recording, agent)
     inputs = [m for m in recording.messages if m.key in set(manifest.inputs)]
-    run = replay(factory, agent, config, inputs)
+    run = replay(factory, agent, config, inputs, lives=lives)
     outputs = compared_outputs(manifest)
     report: dict[str, Any] = {
         "agent": agent, "file": str(path), "inputs": run.inputs, "rejected": run.rejected,
+        "lives": len(lives),
         "outputs": len(run.outputs), "complete": recording.complete,
         "lost_bytes": recording.lost_bytes,
         "recorded_span_s": round(run.span_s, 3), "replay_cpu_s": round(run.cpu_s, 3),
@@ -110,7 +136,12 @@ def run_replay(path: str, agent: str, config_path: str | None = None,
     comparison = None
     if check:
         recorded = _decode_recorded(recording, outputs)
-        replayed = [(p.key, p.time_s, p.message) for p in run.outputs if p.key in outputs]
+        # what the replay says after the live agent's last recorded word (its last health
+        # answer) was never going to be in the file: the run or the recording had ended
+        end = last_heard_s(recording, agent)
+        replayed = [(p.key, p.time_s, p.message) for p in run.outputs
+                    if p.key in outputs and (end is None or p.time_s <= end)]
+        report["after_end"] = sum(1 for p in run.outputs if p.key in outputs) - len(replayed)
         comparison = compare(recorded, replayed)
         report.update(compared=comparison.compared, differ=comparison.differ,
                       missing=comparison.missing, extra=comparison.extra,

@@ -60,7 +60,12 @@ class Child:
 
 def spawn(name: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
     """Start one agent process; its stderr goes to <log_dir>/<name>.stderr."""
-    command = [sys.executable, "-m", AGENT_MODULES[name], *args]
+    return spawn_module(name, AGENT_MODULES[name], args, log_dir)
+
+
+def spawn_module(name: str, module: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
+    """Start ``python -m module args`` as a child that dies with the supervisor."""
+    command = [sys.executable, "-m", module, *args]
     stderr = subprocess.DEVNULL
     if log_dir:
         Path(log_dir).mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,7 @@ from pneurob.supervisor.supervisor import EscalationError, Supervisor, Superviso
 def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
-    sup = Supervisor(config, args.config)
+    sup = Supervisor(config, args.config, record_path=args.record)
 
     def on_signal(signum: int, _frame: object) -> None:
         # only a flag: Event.set() takes a lock, and a second signal arriving while the
@@ -128,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Start, watch and stop the pneurob agents.")
     sub = parser.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="start every configured agent and supervise them")
+    up.add_argument("--record", metavar="FILE",
+                    help="record every key to this .mcap from before the first agent starts")
     status = sub.add_parser("status", help="each agent's pid, state, restarts, last error")
     status.add_argument("--json", action="store_true", help="one JSON object")
     estop = sub.add_parser("estop", help="engage the latched emergency stop")

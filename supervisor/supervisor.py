@@ -13,6 +13,7 @@ from __future__ import annotations
 import fcntl
 import importlib.util
 import os
+import subprocess
 import threading
 import time
 
@@ -21,11 +22,19 @@ import msgspec
 from pneurob.agents.daq import DaqError, drive_valves_safe
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config
+from pneurob.blackboard.config import Config, to_toml
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
 from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.children import (
+    AGENT_MODULES,
+    START_ORDER,
+    Child,
+    kill,
+    spawn,
+    spawn_module,
+    terminate,
+)
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 
@@ -64,9 +73,13 @@ class EscalationError(RuntimeError):
 
 
 class Supervisor:
-    def __init__(self, config: Config, config_path: str | None = None) -> None:
+    def __init__(self, config: Config, config_path: str | None = None,
+                 record_path: str | None = None) -> None:
         self.config = config
         self.config_path = config_path
+        self.record_path = record_path
+        self.recorder: subprocess.Popen | None = None
+        self.recorder_ready = threading.Event()
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
@@ -155,8 +168,13 @@ class Supervisor:
             bus.subscribe(f"{name}/health", self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
+        # the effective configuration (time scale included), so a recording can store the
+        # one the run used (docs/replay.md)
+        config_toml = to_toml(self.config).encode()
+        bus.queryable("supervisor/config", lambda: config_toml)
         bus.declare_token("supervisor")
         threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True).start()
+        self._start_recorder()
         for name in self.children:
             self._start_child(self.children[name])
         deadline = time.monotonic() + self.config.supervisor.start_timeout_s
@@ -187,6 +205,22 @@ class Supervisor:
         except OSError as exc:
             self.log.warning("priority not set", child=who, nice=nice, error=exc.strerror)
 
+    def _start_recorder(self) -> None:
+        """Record the whole run from before the first agent starts (``up --record FILE``).
+
+        The recorder is a child like the agents; the agents start only once it has
+        subscribed (its liveliness token), so the recording holds every agent's first
+        message and a replay starts from the same state (docs/replay.md).
+        """
+        if not self.record_path:
+            return
+        args = ["record", str(self.record_path), *self._agent_args()]
+        self.recorder = spawn_module("recorder", "pneurob.cli.main", args,
+                                     self.config.log.dir or None)
+        if not self.recorder_ready.wait(self.config.supervisor.start_timeout_s):
+            raise RuntimeError(f"the recorder did not start; see {self.config.log.dir}/recorder.stderr")
+        self.log.info("recording", path=str(self.record_path), child_pid=self.recorder.pid)
+
     def _start_child(self, child: Child) -> None:
         child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None)
         spec = self.config.supervisor.agents.get(child.name)
@@ -202,6 +236,8 @@ class Supervisor:
     # --- events from the bus ---------------------------------------------------------------
 
     def _on_alive(self, agent: str, alive: bool) -> None:
+        if agent == "recorder" and alive:
+            self.recorder_ready.set()
         with self.lock:
             child = self.children.get(agent)
             if child is None:
@@ -410,6 +446,9 @@ class Supervisor:
             self._valves_safe()
         for p in popens:
             kill(p)
+        if self.recorder is not None:  # last, so it holds the agents' final messages
+            terminate([self.recorder], self.config.supervisor.grace_s)
+            self.recorder = None
         with self.lock:
             for c in self.children.values():
                 c.state = "stopped"

@@ -3,7 +3,16 @@
 The sonar sets the pace: every sonar reading (taken while the robot stands still) yields
 one ``fusion/estimate`` from it, the newest camera reading and the two prediction sensors.
 Without sonar readings for a while the agent still publishes at a low rate from the camera
-and the predictions, so the planner is never left without the target.
+and the predictions, so the planner is never left without the target. That low rate is
+paced by the camera's readings (a reading arriving when the sonar has been silent three
+periods and the last estimate is a period old), not by a free-running timer.
+
+Inputs pass a reorder window first: each is held until the clock is ``reorder_window_s``
+past its source stamp, then all are handled in stamp order. Readings from different
+agents reach fusion in an order the transport decides; handled in stamp order, the
+estimates are a function of the inputs and their stamps alone, so they come out the same
+live and in a replay of the recording (docs/replay.md), for the price of that window's
+latency once per cycle.
 
 While the robot moves (``motion/state`` moving, reflex or recovering) nothing is published
 and sonar and camera readings are dropped: they belong to no fixed frame. A motion result
@@ -13,8 +22,12 @@ after a move is built from the predictions and fresh readings only.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import sys
 import threading
+from collections.abc import Callable
+from typing import Any
 
 import msgspec
 
@@ -37,8 +50,12 @@ class FusionAgent:
             sonar_hold_s=clock.seconds(rt.config.fusion.sonar_hold_s))
         self.fusion = Fusion(config, now=clock.stamp)
         self.lock = threading.Lock()
+        self.handling = threading.Lock()
         self.last_sonar_at = 0.0
-        self.last_fallback_at = clock.now()
+        self.last_fallback_at = float("-inf")
+        self.window_s = rt.config.fusion.reorder_window_s  # real seconds, like the stamps
+        self.held: list[tuple[float, int, Callable[[Any], None], Any]] = []
+        self.arrival = itertools.count()
         self.fallback_s = clock.seconds(FALLBACK_PERIOD_S, minimum=0.05)
         self.sensed_at = 0.0
         self.rejected = 0
@@ -51,8 +68,41 @@ class FusionAgent:
             self.rejected += 1
             self.rt.log.warning("fusion input rejected", input=what, reason=str(exc))
 
+    # --- the reorder window ------------------------------------------------------------
+
+    def _hold(self, handler: Callable[[Any], None], message: Any) -> None:
+        stamp = message.stamp if message.stamp > 0 else self.rt.clock.stamp()
+        with self.lock:
+            heapq.heappush(self.held, (stamp, next(self.arrival), handler, message))
+        self.release()
+
+    def release(self) -> None:
+        """Handle, in stamp order, every held input older than the window."""
+        horizon = self.rt.clock.stamp() - self.window_s
+        with self.handling:  # one releaser at a time: zenoh's threads and the main loop
+            while True:
+                with self.lock:
+                    if not self.held or self.held[0][0] > horizon:
+                        return
+                    _, _, handler, message = heapq.heappop(self.held)
+                handler(message)
+
     def on_sonar(self, reading: SonarReading) -> None:
-        self.last_sonar_at = self.rt.clock.now()
+        self._hold(self._sonar, reading)
+
+    def on_camera(self, reading: AbstractReading) -> None:
+        self._hold(self._camera, reading)
+
+    def on_motion_state(self, state: MotionState) -> None:
+        self._hold(self._motion_state, state)
+
+    def on_result(self, result: MoveResult) -> None:
+        self._hold(self._result, result)
+
+    # --- handling, in stamp order ----------------------------------------------------------
+
+    def _sonar(self, reading: SonarReading) -> None:
+        self.last_sonar_at = reading.stamp
         started = reading.stamp - self.rt.clock.seconds(reading.duration_s)
 
         def act() -> None:
@@ -61,31 +111,34 @@ class FusionAgent:
 
         self._guard("sonar/reading", act)
         if not self.fusion.moving:
-            self.publish()
+            self.publish(reading.stamp)
 
-    def on_camera(self, reading: AbstractReading) -> None:
+    def _camera(self, reading: AbstractReading) -> None:
         self._guard("camera/reading", lambda: self.fusion.on_reading(reading, "camera"))
+        self._fallback_due(reading.stamp)
 
-    def on_motion_state(self, state: MotionState) -> None:
+    def _motion_state(self, state: MotionState) -> None:
         # idle (or stopped) without a result yet: accept readings again; the result, when
         # it comes, still drops those taken before it
         moving = state.state in MOVING_STATES
         if moving != self.fusion.moving:
             self._guard("motion/state", lambda: self.fusion.on_motion(moving, None))
 
-    def on_result(self, result: MoveResult) -> None:
+    def _result(self, result: MoveResult) -> None:
         step = self.rt.config.robot.step_m
         for done in completed_moves(result, step):
             self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
         stamp = result.stamp if result.stamp > 0 else self.rt.clock.stamp()
         self._guard("motion/result", lambda: self.fusion.on_motion(False, stamp))
 
-    def publish(self) -> None:
+    def publish(self, at: float) -> None:
+        """Fuse as of ``at`` (the stamp of the reading that made the estimate due)."""
         try:
             with self.lock:
-                estimate = self.fusion.estimate()
-                estimate = msgspec.structs.replace(estimate, sensed_at=self.sensed_at,
-                                                   stamp=self.rt.clock.stamp())
+                estimate = self.fusion.estimate(at)
+                # stamped with the source time of the newest input it fuses: its age is the
+                # age of its evidence, and it is the same live and in a replay
+                estimate = msgspec.structs.replace(estimate, sensed_at=self.sensed_at, stamp=at)
         except FusionError as exc:
             self.rejected += 1
             self.rt.log.error("fusion step failed", reason=str(exc))
@@ -100,15 +153,18 @@ class FusionAgent:
         rt.subscribe("motion/state", self.on_motion_state)
         rt.ready()
 
-    def tick(self) -> None:
-        """One turn of the main loop: the low-rate estimate while the sonar is silent."""
+    def _fallback_due(self, now: float) -> None:
+        """The low-rate estimate while the sonar is silent (camera and predictions only)."""
         if self.fusion.moving:
             return
-        now = self.rt.clock.now()
         if now - self.last_sonar_at > 3 * self.fallback_s and \
                 now - self.last_fallback_at > self.fallback_s:
             self.last_fallback_at = now
-            self.publish()
+            self.publish(now)
+
+    def tick(self) -> None:
+        """One turn of the main loop: release what the reorder window has held long enough."""
+        self.release()
 
     def run(self) -> None:
         self.start()
@@ -117,8 +173,9 @@ class FusionAgent:
             self.tick()
 
 
-def replay_agent(rt: AgentRuntime) -> FusionAgent:
-    """The agent as ``pneurob replay --agent fusion`` builds it (cli/replay_agent.py)."""
+def replay_agent(rt: AgentRuntime, previous: FusionAgent | None = None) -> FusionAgent:
+    """The agent as ``pneurob replay --agent fusion`` builds it (cli/replay_agent.py); a
+    restarted fusion starts afresh, as a restarted process does."""
     return FusionAgent(rt)
 
 

@@ -25,7 +25,6 @@ from pneurob.blackboard.robot import RobotGeometry, completed_moves
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
-MAP_PERIOD_S = 1.0  # wall-clock seconds between planner/map snapshots
 MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the heartbeat
 
 
@@ -89,15 +88,18 @@ class PlannerAgent:
         self.outstanding_since = 0.0
         self.last_result_at = 0.0
         self.wake = threading.Event()
-        self.last_map_at = 0.0
         self.busy_since: float | None = None
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
     # --- inputs --------------------------------------------------------------------------
 
     def on_estimate(self, estimate: FusionEstimate) -> None:
+        """Keep the *first* estimate sensed after the last move, not the newest: which one
+        a plan uses then depends on the inputs alone, not on how long a solve took."""
         with self.lock:
-            self.pending = estimate
+            pending = self.pending
+            if pending is None or pending.sensed_at <= self.last_result_at:
+                self.pending = estimate
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
@@ -115,23 +117,23 @@ class PlannerAgent:
 
     # --- planning ------------------------------------------------------------------------
 
-    def step(self) -> None:
+    def step(self) -> bool:
         """Plan once if there is a fresh estimate and no move of ours in flight."""
         with self.lock:
             if self.outstanding is not None:
                 if self.rt.clock.now() - self.outstanding_since < self.move_timeout:
-                    return
+                    return False
                 self.rt.log.warning("no result for planner move", seq=self.outstanding)
                 self.outstanding = None
             estimate = self.pending
             if estimate is None or estimate.sensed_at <= self.last_result_at:
-                return
+                return False
             self.pending = None
             try:
                 self.planner.on_estimate(estimate)
             except PlannerInputError as exc:
                 self.rt.log.warning("estimate rejected", reason=str(exc))
-                return
+                return False
             command, state = self.planner.plan()
             if command is not None:
                 self.outstanding = command.seq
@@ -140,15 +142,15 @@ class PlannerAgent:
         self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         if command is not None:
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+        return True
 
     def tick(self) -> None:
-        """One turn of the worker: plan if there is something to plan, then the map snapshot."""
+        """One turn of the worker: plan if there is something to plan; after a plan, the
+        map snapshot for viewers (once per plan, so a replay publishes the same ones)."""
         clock = self.rt.clock
         self.busy_since = clock.now()
         try:
-            self.step()
-            if clock.now() - self.last_map_at > MAP_PERIOD_S:
-                self.last_map_at = clock.now()
+            if self.step():
                 with self.lock:
                     snapshot = self.planner.snapshot_map()
                 self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
@@ -181,9 +183,12 @@ class PlannerAgent:
         thread.join(timeout=5)
 
 
-def replay_agent(rt: AgentRuntime) -> PlannerAgent:
-    """The agent with a private, empty map: a replay starts where its recording started."""
-    return PlannerAgent(rt, planner=Planner(rt.config.planner, rt.config.robot))
+def replay_agent(rt: AgentRuntime, previous: PlannerAgent | None = None) -> PlannerAgent:
+    """The agent on a private map (empty at the start of the recording). A restarted
+    planner keeps the map, as the live one keeps the shared-memory grid."""
+    planner = previous.planner if previous is not None else \
+        Planner(rt.config.planner, rt.config.robot)
+    return PlannerAgent(rt, planner=planner)
 
 
 def main(argv: list[str] | None = None) -> int:
