@@ -92,8 +92,10 @@ class Robot:
     """One supervised simulated robot started with ``pneurob-supervisor up``."""
 
     def __init__(self, directory: Path, overlay: dict | None = None,
-                 time_scale: float = TIME_SCALE, agents: dict | None = None) -> None:
+                 time_scale: float = TIME_SCALE, agents: dict | None = None,
+                 record: Path | None = None) -> None:
         self.dir = directory
+        self.record = record  # ``up --record``: every key from before the first agent
         self.robot_id = unique_robot_id()
         self.port = free_port()
         self.time_scale = time_scale
@@ -128,7 +130,8 @@ class Robot:
         self.stdout = open(self.dir / "supervisor.out", "w")  # noqa: SIM115
         self.stderr = open(self.dir / "supervisor.err", "w")  # noqa: SIM115
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pneurob.supervisor.cli", "up", *self.args()],
+            [sys.executable, "-m", "pneurob.supervisor.cli", "up", *self.args(),
+             *(["--record", str(self.record)] if self.record else [])],
             cwd=self.dir, stdin=subprocess.DEVNULL, stdout=self.stdout, stderr=self.stderr)
         self.known_pids.add(self.proc.pid)
 

@@ -40,7 +40,7 @@ class FusionConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # Real seconds an input is held so that inputs are handled in source-stamp order
     # (agents/fusion/process.py): longer than the bus's delivery time, short beside the
     # thesis's ~10 s think time (ch. 8).
-    reorder_window_s: float = 0.05
+    reorder_window_s: float = 0.1
     # Explicit accuracy bounds [x - kσ, x + kσ] (ch. 5 "The benefit of using explicit
     # accuracy bounds": k = 3).
     gate_sigma_factor: float = 3.0
