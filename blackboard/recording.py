@@ -5,7 +5,8 @@ Schema, so a recording documents itself. Chunks are kept small: a recorder kille
 ``finish()`` leaves a file whose summary is missing; ``read_recording`` then falls back to
 ``StreamReader``, which recovers every message up to the damage and says how many bytes
 were lost. ``pneurob record`` stores the configuration of the run and a summary as MCAP
-metadata, so a replay can use the same configuration by default (docs/replay.md).
+metadata, so a replay can use the same configuration by default (docs/replay.md;
+ARCHITECTURE.md, "Decisions").
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from pneurob.blackboard.schemas import SCHEMAS
+from pneurob.blackboard.schemas import has_schema, schema_for
 
 CHUNK_BYTES = 64 * 1024
 
@@ -58,7 +59,7 @@ class Recorder:
         channel = self._channels.get(key)
         if channel is not None:
             return channel
-        schema_type = SCHEMAS.get(key)
+        schema_type = schema_for(key) if has_schema(key) else None
         name = schema_type.__name__ if schema_type else "raw"
         schema_id = self._schemas.get(name)
         if schema_id is None:

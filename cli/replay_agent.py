@@ -55,7 +55,7 @@ def agent_factory(name: str):
 
 def replay_config(recording: Recording, config_path: str | None):
     """``--config`` if given, else the configuration the run was recorded with."""
-    from pneurob.blackboard.config import ConfigError, load_config
+    from pneurob.system.config import ConfigError, load_config
 
     try:
         if config_path:

@@ -32,9 +32,11 @@ from typing import Any
 import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
+from pneurob.agents.fusion.manifest import MANIFEST
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.robot import completed_moves
 from pneurob.blackboard.schemas import AbstractReading, MotionState, MoveResult, SonarReading
+from pneurob.system.config import config_from_args
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
 MOVING_STATES = ("moving", "reflex", "recovering")
@@ -180,7 +182,7 @@ def replay_agent(rt: AgentRuntime, previous: FusionAgent | None = None) -> Fusio
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("fusion", argv, FusionAgent, (FusionError,))
+    return serve(MANIFEST, argv, FusionAgent, (FusionError,), load=config_from_args)
 
 
 if __name__ == "__main__":
