@@ -28,7 +28,7 @@ from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.clock import Clock
 from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.log import get_logger, setup_logging
-from pneurob.blackboard.manifest import HEARTBEAT_KEY, AgentManifest, health_key
+from pneurob.blackboard.manifest import AgentManifest, health_key
 from pneurob.blackboard.schemas import Health, Heartbeat
 
 

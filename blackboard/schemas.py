@@ -185,7 +185,10 @@ class CameraFrame(Message, kw_only=True):
 
 
 class FusionEstimate(Message, kw_only=True):
-    """Fused target and obstacle, the weights behind them and the behaviour hint."""
+    """Fused target and obstacle, the weights behind them and the behaviour hint.
+
+    ``stamp`` is the source time of the newest input it fuses (agents/fusion/process.py).
+    """
 
     target: AbstractReading
     obstacle: AbstractReading
@@ -202,7 +205,11 @@ class FusionEstimate(Message, kw_only=True):
 
 
 class MoveCommand(Message, kw_only=True):
-    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
+    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn).
+
+    From the planner, ``stamp`` is the stamp of the estimate the move was planned from (its
+    evidence's age); an operator's move is stamped when it is sent.
+    """
 
     seq: int
     move: Move

@@ -91,6 +91,7 @@ class PlannerAgent:
         self.last_result_at = 0.0
         self.wake = threading.Event()
         self.busy_since: float | None = None
+        self.planned_from = 0.0  # stamp of the estimate behind the last plan
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
     # --- inputs --------------------------------------------------------------------------
@@ -140,7 +141,10 @@ class PlannerAgent:
             if command is not None:
                 self.outstanding = command.seq
                 self.outstanding_since = self.rt.clock.now()
-        stamp = self.rt.clock.stamp()
+        # stamped with the source time of the estimate it planned from: a move's age is the
+        # age of its evidence (the solve's own time is solve_ms), the same live and replayed
+        stamp = estimate.stamp if estimate.stamp > 0 else self.rt.clock.stamp()
+        self.planned_from = stamp
         self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         if command is not None:
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
@@ -156,7 +160,7 @@ class PlannerAgent:
                 with self.lock:
                     snapshot = self.planner.snapshot_map()
                 self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
-                                                                       stamp=clock.stamp()))
+                                                                       stamp=self.planned_from))
         except Exception as exc:  # a planning failure is logged, the agent carries on
             self.rt.log.error("planning step failed", error=repr(exc))
         finally:
