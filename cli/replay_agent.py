@@ -139,7 +139,7 @@ def run_replay(path: str, agent: str, config_path: str | None = None,
         # what the replay says after the live agent's last recorded word (its last health
         # answer) was never going to be in the file: the run or the recording had ended
         end = last_heard_s(recording, agent)
-        replayed = [(p.key, p.time_s, p.message) for p in run.outputs
+        replayed = [(p.key, p.message.stamp or p.time_s, p.message) for p in run.outputs
                     if p.key in outputs and (end is None or p.time_s <= end)]
         report["after_end"] = sum(1 for p in run.outputs if p.key in outputs) - len(replayed)
         comparison = compare(recorded, replayed)
