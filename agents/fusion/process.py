@@ -105,7 +105,7 @@ class FusionAgent:
 
     def _sonar(self, reading: SonarReading) -> None:
         self.last_sonar_at = reading.stamp
-        started = reading.stamp - self.rt.clock.seconds(reading.duration_s)
+        started = reading.started_at or reading.stamp  # wall clock, set by the sonar
 
         def act() -> None:
             if self.fusion.on_reading(reading, "sonar", taken_at=started):
