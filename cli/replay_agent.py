@@ -110,6 +110,26 @@ def last_heard_s(recording: Recording, agent: str) -> float | None:
     return None
 
 
+# A recording shows when the live machine was overloaded: messages that reached the
+# recorder much later after their stamp than is usual for their key (a key's usual delay,
+# its median, includes by design e.g. fusion's reorder window). A replay cannot reproduce
+# the order or timing such delays gave the live agent.
+LATE_INPUT_S = 0.1
+SLOW_OUTPUT_S = 1.0
+
+
+def _late(recording: Recording, keys: set[str], threshold_s: float) -> int:
+    delays: dict[str, list[float]] = {}
+    for m in recording.messages:
+        if m.key in keys:
+            delays.setdefault(m.key, []).append(m.log_time_ns / 1e9 - source_time(m, None))
+    late = 0
+    for values in delays.values():
+        usual = sorted(values)[len(values) // 2]
+        late += sum(1 for d in values if d - usual > threshold_s)
+    return late
+
+
 def compared_outputs(manifest: Any) -> set[str]:
     """The outputs that are behaviour: everything but the agent's own health answers."""
     return {k for k in manifest.outputs if not k.endswith("/health")}
@@ -133,6 +153,9 @@ def run_replay(path: str, agent: str, config_path: str | None = None,
         "recorded_span_s": round(run.span_s, 3), "replay_cpu_s": round(run.cpu_s, 3),
         "speed_x": round(run.span_s / run.cpu_s, 1) if run.cpu_s > 0 else None,
     }
+    report.update(late_inputs=_late(recording, set(manifest.inputs) - {"supervisor/heartbeat"},
+                                    LATE_INPUT_S),
+                  slow_outputs=_late(recording, compared_outputs(manifest), SLOW_OUTPUT_S))
     comparison = None
     if check:
         recorded = _decode_recorded(recording, outputs)
@@ -210,6 +233,10 @@ def _print_report(report: dict[str, Any]) -> None:
     print(f"replayed {report['agent']}: {report['inputs']} inputs -> {report['outputs']} outputs"
           f" (recorded span {report['recorded_span_s']:.1f} s, cpu {report['replay_cpu_s']:.2f} s"
           f"{speed})")
+    if report["late_inputs"] or report["slow_outputs"]:
+        print(f"note: the recording shows an overloaded machine ({report['late_inputs']} inputs "
+              f"more than {LATE_INPUT_S} s, {report['slow_outputs']} outputs more than "
+              f"{SLOW_OUTPUT_S} s later than usual): differences may be the live run's timing")
     if "compared" not in report:
         return
     print(f"compared {report['compared']}, differ {report['differ']}, missing {report['missing']}, "
