@@ -23,8 +23,8 @@ class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     move_time_s: float = 2.0  # valve time of one move (thesis ch. 6, "Programming issues")
     sonar_offset_m: float = 0.30  # front panel ahead of the reference (front feet ~30 cm, ch. 6)
     sonar_baseline_m: float = 0.16  # the two Polaroid sensors 16 cm apart (ch. 4)
-    sonar_height_m: float = 0.15
-    camera_height_m: float = 0.45  # robot body plus the ~20 cm camera stand (ch. 2)
+    sonar_height_m: float = 0.10  # "at a height of 10 cm above the ground level" (ch. 4 "Realisation")
+    camera_height_m: float = 0.40  # "about 40cm above the ground level" (ch. 4 camera "In practice")
     bumper_offset_m: float = 0.36  # bumpers extended in front of the sonar board (ch. 2)
     body_front_m: float = 0.36
     body_rear_m: float = 0.15
