@@ -365,7 +365,12 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
     ]
     text = "\n".join(lines)
     DOCS.mkdir(exist_ok=True)
-    (DOCS / "benchmarks.md").write_text(text)
+    path = DOCS / "benchmarks.md"
+    old = path.read_text() if path.exists() else ""
+    begin, end = "<!-- bench.cpu begin -->", "<!-- bench.cpu end -->"
+    if begin in old and end in old:  # keep the CPU table bench.cpu writes
+        text += "\n" + old[old.index(begin):old.index(end) + len(end)] + "\n"
+    path.write_text(text)
     return text
 
 

@@ -129,8 +129,10 @@ class MotionConfig(_Table):
 class WorldConfig(_Table):
     scenario: str = "thesis-room"
     seed: int = 1
-    slip_sigma_m: float = 0.02  # dead-reckoning slip, about 2 cm sigma (thesis ch. 4)
-    slip_sigma_deg: float = 0.5
+    # random part of the slip per full stroke (floor irregularity); the systematic part comes
+    # from the scenario's floor friction and slider speed (sim/mechanics.py, thesis ch. 2)
+    slip_sigma_m: float = 0.004
+    slip_sigma_deg: float = 0.3
     physics_hz: float = 500.0  # real-time integration rate of the mechanics
     truth_hz: float = 20.0
 

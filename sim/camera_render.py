@@ -5,8 +5,21 @@ the walls and obstacles (extruded segments and cylinders with their heights), th
 the shaded red ball with its specular highlight and shadow, and the robot's own body, which
 hides the lower image when the camera looks steeply down. That last effect is what makes the
 thesis's camera over-estimate the distance at short range (ch. 4 "Experimental results",
-Fig. 13): the ball is then only partly visible. Light level scales the exposure and raises the
-sensor noise; glare washes the ball out (the thesis's "blinds removed" series).
+Fig. 13): the ball is then only partly visible.
+
+The picture then goes through what the camera and the capture path do (``_expose``):
+
+* auto exposure: the iris and then the gain (up to +18 dB, appendix C) make up for dim
+  light, so a dim room is as bright but noisier, and the noise scatters the hue of the
+  brown floor beside the ball into the ball's red (the thesis's far under-estimate in dark
+  conditions);
+* glare (the "blinds removed" series): the back-lit auto exposure hunts from frame to
+  frame, with veiling glare and a highlight that wash out a random part of the ball, so
+  the errors are large and do not repeat;
+* the capture path's limited bandwidth: the lens and luma blur slightly, and S-Video's
+  chroma (about a quarter of the luma's bandwidth, sampled 4:1:1 by the capture card) is
+  smeared over several pixels, so a ball only a few chroma samples wide loses its colour:
+  beyond about 5 m there is no red blob left (thesis Table 1: far objects, camera fails).
 
 Walls are ray-cast per azimuth bin rather than per pixel: vertical edges are exact to the bin
 width (0.05°), which is far below a pixel (0.076° at 640 px and 48.8°).
@@ -18,6 +31,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
@@ -32,6 +46,13 @@ POLY_BGR: BGR = (140, 100, 70)
 CIRCLE_BGR: BGR = (70, 140, 80)
 BODY_BGR: BGR = (70, 70, 75)
 CEIL_BGR: BGR = (215, 215, 215)
+
+# camera and capture path (see the module docstring); widths in pixels at 320 px across
+IRIS_RANGE = 2.0  # the iris can make up for a factor 2 of light before the gain rises
+AGC_MAX = 8.0  # +18 dB of gain at most (EVI-D31, appendix C)
+NOISE_0DB = 1.8  # sensor noise sigma (8-bit levels) at 0 dB gain
+LUMA_BLUR_PX = 0.5  # lens + luma bandwidth
+CHROMA_BLUR_PX = 1.4  # S-Video chroma ~1.3 MHz against ~5 MHz luma, then 4:1:1 sampling
 
 
 @dataclass(frozen=True)
@@ -73,13 +94,26 @@ class CameraRenderer:
         w, h = self.k.width, self.k.height
         u, v = np.meshgrid(np.arange(w, dtype=np.float32) + 0.5,
                            np.arange(h, dtype=np.float32) + 0.5)
-        f = self.k.focal_px
-        self._fwd = np.full((h, w), f, np.float32)
         self._left = (w / 2 - u).astype(np.float32)
         self._up = (h / 2 - v).astype(np.float32)
+        self._fwd_by_hfov: dict[float, np.ndarray] = {}
+        self._fwd = self._forward(self.k.hfov_deg)
         self._noise = self.rng.standard_normal((4, h, w, 3)).astype(np.float32)
         self._frame_no = 0
         self._build_world()
+
+    def _forward(self, hfov_deg: float) -> np.ndarray:
+        """The rays' forward component for a horizontal field of view (zoom changes it)."""
+        fwd = self._fwd_by_hfov.get(hfov_deg)
+        if fwd is None:
+            if not 0.5 <= hfov_deg < 179:
+                raise ValueError(f"horizontal field of view must be 0.5..179 deg, got {hfov_deg}")
+            f = (self.k.width / 2) / math.tan(math.radians(hfov_deg) / 2)
+            fwd = np.full((self.k.height, self.k.width), f, np.float32)
+            if len(self._fwd_by_hfov) > 16:
+                self._fwd_by_hfov.clear()
+            self._fwd_by_hfov[hfov_deg] = fwd
+        return fwd
 
     def _build_world(self) -> None:
         s = self.scenario
@@ -138,8 +172,14 @@ class CameraRenderer:
         return T[rows, idx], heights[idx], SH[rows, idx], idx
 
     # --- frame ------------------------------------------------------------------------
-    def render(self, pose: tuple[float, float, float], pan: float, tilt: float) -> np.ndarray:
-        """BGR frame for robot pose (x, y, θ) and head pan/tilt (robot frame, radians)."""
+    def render(self, pose: tuple[float, float, float], pan: float, tilt: float,
+               hfov_deg: float | None = None) -> np.ndarray:
+        """BGR frame for robot pose (x, y, θ) and head pan/tilt (robot frame, radians).
+
+        ``hfov_deg`` overrides the intrinsics' horizontal field of view (the EVI-D31's
+        zoom narrows it from 48.8° at the wide end, appendix C).
+        """
+        self._fwd = self._forward(self.k.hfov_deg if hfov_deg is None else float(hfov_deg))
         px, py, theta = pose
         h = self.geometry.camera_height_m
         yaw = theta + pan
@@ -238,17 +278,34 @@ class CameraRenderer:
         img[body] = BODY_BGR
 
     def _expose(self, img: np.ndarray) -> np.ndarray:
-        """Auto exposure compensates part of the light level; gain raises the noise."""
+        """Auto exposure, glare, capture bandwidth and sensor noise (module docstring)."""
+        rng = self.rng
         light = max(0.02, self.light)
-        gain = light ** 0.6
-        out = img * gain
+        iris = min(1.0 / light, IRIS_RANGE)  # the iris opens first ...
+        agc = min(1.0 / (light * iris), AGC_MAX)  # ... then the gain rises (noise with it)
+        exposure = light * iris * agc
+        if self.glare > 0:  # back light: exposure hunts, veiling glare varies per frame
+            exposure *= float(np.exp(rng.normal(-0.25 * self.glare, 0.35 * self.glare)))
+        out = img * exposure
         if self.glare > 0:
-            out = out * (1 - 0.3 * self.glare) + 255 * 0.3 * self.glare  # veiling glare
-        sigma = 2.0 + 8.0 * max(0.0, 1.0 - light)
+            veil = 255 * self.glare * float(rng.uniform(0.1, 0.45))
+            out = out * (1 - veil / 255) + veil
+        out = self._bandwidth(np.clip(out, 0, 255))
+        sigma = NOISE_0DB * agc
         self._frame_no += 1
         noise = self._noise[self._frame_no % len(self._noise)]
         out = out + noise * sigma
         return np.clip(out, 0, 255).astype(np.uint8)
+
+    def _bandwidth(self, img: np.ndarray) -> np.ndarray:
+        """Lens and luma blur, and the chroma's lower horizontal bandwidth (S-Video, 4:1:1)."""
+        scale = self.k.width / 320.0  # the blurs are fixed fractions of the picture width
+        ycc = cv2.cvtColor(img.astype(np.float32), cv2.COLOR_BGR2YCrCb)
+        ycc[..., 0] = cv2.GaussianBlur(ycc[..., 0], (0, 0), LUMA_BLUR_PX * scale)
+        for c in (1, 2):
+            ycc[..., c] = cv2.GaussianBlur(ycc[..., c], (0, 0), sigmaX=CHROMA_BLUR_PX * scale,
+                                           sigmaY=0.5 * scale)
+        return cv2.cvtColor(ycc, cv2.COLOR_YCrCb2BGR)
 
 
 def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,

@@ -5,9 +5,16 @@ drives the slider one way (forward, or left when V4 is open), V3 the other way, 
 slider body instead of translating it. A drive moves the robot only while the feet are
 lifted, at a rate that completes one 23 cm step or one 16° turn (thesis ch. 2) in the
 drive phase's nominal time, and never beyond one stroke per lift: only complete sequences
-make whole steps. Lowering the feet after a stroke adds dead-reckoning slip (about 2 cm σ,
-thesis ch. 4 "Mathematical sensors"). The front bumper closes on contact and the body does
-not pass through solids.
+make whole steps. The front bumper closes on contact and the body does not pass through
+solids.
+
+Slip (``SlipModel``): the thesis's slider "had the tendency to slip through after the actual
+move" until the turning valves were stifled (ch. 2). When the feet come down the body still
+moves at the speed the slider had at the end of its stroke and slides on until friction
+stops it: a slip of v^2 / (2 mu g) along the move (for a turn, at the feet's radius),
+growing with the square of the slider's speed and falling with the floor's friction,
+plus a random part for the floor's irregularity. The valve speed (stifled = 1) and the
+floor friction come from the scenario (``[slider]``, ``[floor]``).
 """
 
 from __future__ import annotations
@@ -19,6 +26,47 @@ import numpy as np
 
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.sim.scenario import Scenario
+
+G = 9.81
+
+
+@dataclass(frozen=True)
+class SlipModel:
+    """What the slip after a stroke depends on: the floor and how fast the slider moved."""
+
+    friction: float = 0.4  # sliding friction coefficient of the feet on the floor
+    step_speed: float = 1.0  # slider speed relative to the stifled valves (thesis ch. 2)
+    turn_speed: float = 1.0
+    random_m: float = 0.004  # floor irregularity: sigma per full stroke, along and across
+    random_rad: float = math.radians(0.3)
+    feet_radius_m: float = 0.30  # where the feet meet the floor, from the turning axis
+    momentum: bool = True  # False: only the random part (tests of the kinematics)
+
+    def after(self, stroke: float, turn: bool, drive_time_s: float, geometry: RobotGeometry,
+              rng: np.random.Generator) -> tuple[float, float, float]:
+        """(along, across, dtheta) slip when the feet come down after ``stroke`` (signed)."""
+        if stroke == 0:
+            return 0.0, 0.0, 0.0
+        sign = math.copysign(1.0, stroke) if self.momentum else 0.0
+        frac = abs(stroke)
+        if turn:
+            omega = geometry.turn_rad / drive_time_s * self.turn_speed
+            v = omega * self.feet_radius_m
+            dth = sign * v * v / (2 * self.friction * G) / self.feet_radius_m
+            dth += float(rng.normal(0.0, self.random_rad * frac))
+            across = float(rng.normal(0.0, self.random_m * frac))
+            return 0.0, across, dth
+        v = geometry.step_m / drive_time_s * self.step_speed
+        along = sign * v * v / (2 * self.friction * G) + float(rng.normal(0.0, self.random_m * frac))
+        across = float(rng.normal(0.0, self.random_m * frac))
+        return along, across, float(rng.normal(0.0, self.random_rad * frac))
+
+
+def slip_model(world_config, scenario: Scenario) -> SlipModel:
+    """The slip of a scenario's floor and slider with the world table's random part."""
+    return SlipModel(friction=scenario.floor_friction, step_speed=scenario.slider_step_speed,
+                     turn_speed=scenario.slider_turn_speed, random_m=world_config.slip_sigma_m,
+                     random_rad=math.radians(world_config.slip_sigma_deg))
 
 
 @dataclass
@@ -33,13 +81,14 @@ class BodyState:
 
 class Mechanics:
     def __init__(self, scenario: Scenario, geometry: RobotGeometry, drive_time_s: float,
-                 rng: np.random.Generator, slip_sigma_m: float, slip_sigma_rad: float) -> None:
+                 rng: np.random.Generator, slip: SlipModel | None = None) -> None:
         self.scenario = scenario
         self.geometry = geometry
-        self.rate = 1.0 / drive_time_s  # strokes per nominal second
+        self.drive_time_s = drive_time_s
         self.rng = rng
-        self.slip_sigma_m = slip_sigma_m
-        self.slip_sigma_rad = slip_sigma_rad
+        self.slip = slip or SlipModel()
+        self.turning = False  # the stroke since the feet were lifted was a turn
+        self.slips: list[tuple[float, float, float]] = []  # every slip applied (benchmarks)
         s = scenario.start
         self.state = BodyState(s.x, s.y, s.theta)
         self.contacts: list[str] = []
@@ -78,12 +127,15 @@ class Mechanics:
         v1, v2, v3, v4 = valves
         st = self.state
         if st.feet_up and not v1:
-            self._slip(abs(st.stroke))
+            self._slip(st.stroke)
             st.stroke = 0.0
         st.feet_up = v1
         direction = (1 if v2 else 0) - (1 if v3 else 0)
         if v1 and direction:
-            target = max(-1.0, min(1.0, st.stroke + direction * self.rate * dt))
+            self.turning = v4
+            speed = self.slip.turn_speed if v4 else self.slip.step_speed
+            rate = speed / self.drive_time_s  # strokes per nominal second
+            target = max(-1.0, min(1.0, st.stroke + direction * rate * dt))
             delta = target - st.stroke
             if delta:
                 if v4:
@@ -111,11 +163,12 @@ class Mechanics:
         return st
 
     def _slip(self, stroke: float) -> None:
-        if stroke <= 0:
+        if stroke == 0:
             return
         st = self.state
-        along, across = (float(v) for v in self.rng.normal(0.0, self.slip_sigma_m * stroke, 2))
-        dth = float(self.rng.normal(0.0, self.slip_sigma_rad * stroke))
+        along, across, dth = self.slip.after(stroke, self.turning, self.drive_time_s,
+                                             self.geometry, self.rng)
+        self.slips.append((along, across, dth))
         c, s = math.cos(st.theta), math.sin(st.theta)
         nx, ny = st.x + c * along - s * across, st.y + s * along + c * across
         if not self.contact(nx, ny, st.theta + dth)[0]:

@@ -85,6 +85,10 @@ class Scenario:
     circles: list[CircleObstacle] = field(default_factory=list)
     light: float = 1.0  # 0 = dark, 1 = good laboratory light
     temperature_k: float = 293.0
+    # [floor] / [slider] (optional): what the robot's slip depends on (sim/mechanics.py)
+    floor_friction: float = 0.4  # sliding friction of the feet on this floor
+    slider_step_speed: float = 1.0  # slider speed relative to the thesis's stifled valves (ch. 2)
+    slider_turn_speed: float = 1.0
     description: str = ""
 
     def solid_polygons(self) -> list[tuple[list[tuple[float, float]], float]]:
@@ -219,7 +223,7 @@ def parse_scenario(data: dict, name: str = "scenario") -> Scenario:
     _check_keys(
         data,
         {"name", "description", "room", "robot", "ball", "walls", "polygons", "circles",
-         "light", "temperature_k"},
+         "light", "temperature_k", "floor", "slider"},
         name,
     )
     room = data.get("room", {})
@@ -231,6 +235,11 @@ def parse_scenario(data: dict, name: str = "scenario") -> Scenario:
     if not isinstance(ball, dict):
         raise ScenarioError(f"{name}: missing [ball] table")
     _check_keys(robot, {"x", "y", "theta_deg"}, "robot")
+    floor, slider = data.get("floor", {}), data.get("slider", {})
+    if not isinstance(floor, dict) or not isinstance(slider, dict):
+        raise ScenarioError(f"{name}: [floor] and [slider] must be tables")
+    _check_keys(floor, {"friction"}, "floor")
+    _check_keys(slider, {"step_speed", "turn_speed"}, "slider")
     _check_keys(ball, {"x", "y", "radius"}, "ball")
     scenario = Scenario(
         name=str(data.get("name", name)),
@@ -246,6 +255,9 @@ def parse_scenario(data: dict, name: str = "scenario") -> Scenario:
                   _number(ball, "radius", "ball", 0.12)),
         light=_number(data, "light", name, 1.0),
         temperature_k=_number(data, "temperature_k", name, 293.0),
+        floor_friction=_number(floor, "friction", "floor", 0.4),
+        slider_step_speed=_number(slider, "step_speed", "slider", 1.0),
+        slider_turn_speed=_number(slider, "turn_speed", "slider", 1.0),
     )
     for i, wall in enumerate(data.get("walls", [])):
         where = f"walls[{i}]"
@@ -287,6 +299,11 @@ def _validate(s: Scenario) -> None:
         )
     if s.clearance(s.ball.x, s.ball.y) < s.ball.radius:
         raise ScenarioError(f"ball: ({s.ball.x}, {s.ball.y}) is inside an obstacle")
+    if not 0.05 <= s.floor_friction <= 2.0:
+        raise ScenarioError(f"floor.friction: expected 0.05..2, got {s.floor_friction}")
+    for key, value in (("step_speed", s.slider_step_speed), ("turn_speed", s.slider_turn_speed)):
+        if not 0.1 <= value <= 10.0:
+            raise ScenarioError(f"slider.{key}: expected 0.1..10, got {value}")
     if not 0.0 <= s.light <= 1.5:
         raise ScenarioError(f"light: expected 0..1.5, got {s.light}")
 

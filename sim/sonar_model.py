@@ -392,41 +392,40 @@ class SonarWorld:
         if n < 2:
             return
         x0, y0, ux, uy, length, hgt = self._seg_cache
-        # candidate faces: those whose line passes within the beam's forward half-space
         sjx, sjy = _reflect(sx, sy, x0, y0, ux, uy)  # S mirrored in each face j
-        I, J = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        I, J = I[I != J], J[I != J]
-        if I.size == 0:
+        FI, FJ = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        FI, FJ = FI[FI != FJ], FJ[FI != FJ]
+        if FI.size == 0:
             return
         # S_j mirrored in face i
-        qx, qy = _reflect(sjx[J], sjy[J], x0[I], y0[I], ux[I], uy[I])
+        qx, qy = _reflect(sjx[FJ], sjy[FJ], x0[FI], y0[FI], ux[FI], uy[FI])
         ddx, ddy = qx - sx, qy - sy
         path = np.hypot(ddx, ddy)
         # P_i: where S -> Q crosses face i's line
-        nxi, nyi = -uy[I], ux[I]
+        nxi, nyi = -uy[FI], ux[FI]
         den = ddx * nxi + ddy * nyi
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((x0[I] - sx) * nxi + (y0[I] - sy) * nyi) / den
+            t = ((x0[FI] - sx) * nxi + (y0[FI] - sy) * nyi) / den
             t = np.where(np.isfinite(t), t, -1.0)
         pix, piy = sx + t * ddx, sy + t * ddy
-        ui = (pix - x0[I]) * ux[I] + (piy - y0[I]) * uy[I]
-        ok = (np.abs(den) > 1e-9) & (t > 1e-6) & (t < 1) & (ui > 0) & (ui < length[I])
+        ui = (pix - x0[FI]) * ux[FI] + (piy - y0[FI]) * uy[FI]
+        ok = (np.abs(den) > 1e-9) & (t > 1e-6) & (t < 1) & (ui > 0) & (ui < length[FI])
         # P_j: where P_i -> S_j crosses face j's line
-        ex, ey = sjx[J] - pix, sjy[J] - piy
-        nxj, nyj = -uy[J], ux[J]
+        ex, ey = sjx[FJ] - pix, sjy[FJ] - piy
+        nxj, nyj = -uy[FJ], ux[FJ]
         den2 = ex * nxj + ey * nyj
         with np.errstate(divide="ignore", invalid="ignore"):
-            t2 = ((x0[J] - pix) * nxj + (y0[J] - piy) * nyj) / den2
+            t2 = ((x0[FJ] - pix) * nxj + (y0[FJ] - piy) * nyj) / den2
             t2 = np.where(np.isfinite(t2), t2, -1.0)
         pjx, pjy = pix + t2 * ex, piy + t2 * ey
-        uj = (pjx - x0[J]) * ux[J] + (pjy - y0[J]) * uy[J]
-        ok &= (np.abs(den2) > 1e-9) & (t2 > 1e-6) & (t2 < 1) & (uj > 0) & (uj < length[J])
+        uj = (pjx - x0[FJ]) * ux[FJ] + (pjy - y0[FJ]) * uy[FJ]
+        ok &= (np.abs(den2) > 1e-9) & (t2 > 1e-6) & (t2 < 1) & (uj > 0) & (uj < length[FJ])
         ok &= path < self.c * self.params.max_time_s
         if not ok.any():
             return
         sel = np.where(ok)[0]
         pix, piy, pjx, pjy, path = pix[sel], piy[sel], pjx[sel], pjy[sel], path[sel]
-        Ii, Jj = I[sel], J[sel]
+        Ii, Jj = FI[sel], FJ[sel]
         out = self.pattern(np.arctan2(piy - sy, pix - sx) - th)
         back = self.pattern(np.arctan2(pjy - sy, pjx - sx) - th)
         vis = self._visibility(sx, sy, pix, piy, own=Ii) * self._visibility(sx, sy, pjx, pjy, own=Jj)

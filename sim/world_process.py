@@ -7,7 +7,6 @@ board's shared memory (the simulated sensors read the pose there), and publishes
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -17,7 +16,9 @@ from pneurob.agents.daq import BUMPER_LINE
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.schemas import BallTruth, Pose, Truth
-from pneurob.sim.mechanics import Mechanics
+from pneurob.sim import frame_segment
+from pneurob.sim.frame_server import FrameServer
+from pneurob.sim.mechanics import Mechanics, slip_model
 from pneurob.sim.scenario import ScenarioError, load_scenario
 
 
@@ -56,14 +57,32 @@ def body(rt: AgentRuntime) -> None:
         rt.log.error("bad scenario", error=str(exc))
         raise SystemExit(5) from None
     segment = shm.attach_daq(cfg.bus.robot_id)
-    lines, truth = segment["lines"], segment["truth"]
+    truth = segment["truth"]
     mech = Mechanics(scenario, cfg.robot, drive_time(cfg), np.random.default_rng(cfg.world.seed),
-                     cfg.world.slip_sigma_m, math.radians(cfg.world.slip_sigma_deg))
+                     slip_model(cfg.world, scenario))
     if truth[7] == 1.0:  # a restarted world continues from the pose it had written
         mech.state.x, mech.state.y, mech.state.theta = (float(v) for v in truth[0:3])
+    server = None
+    if frame_segment.frames_exist(cfg.bus.robot_id):  # the simulated camera's frame buffer
+        st0 = mech.state
+        server = FrameServer(scenario, cfg.robot, frame_segment.attach_frames(cfg.bus.robot_id),
+                             lambda: (st0.x, st0.y, st0.theta), cfg.camera.hfov_deg,
+                             1.0 / cfg.camera.loop_hz / rt.clock.time_scale,
+                             seed=cfg.world.seed).start()
     rt.ready()
+    try:
+        _integrate(rt, cfg, scenario, segment, mech)
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _integrate(rt: AgentRuntime, cfg, scenario, segment: shm.Segment, mech: Mechanics) -> None:
+    """The physics loop; it idles at the truth rate while the valves are closed."""
+    lines, truth = segment["lines"], segment["truth"]
     period = 1.0 / cfg.world.physics_hz
     truth_period = 1.0 / cfg.world.truth_hz
+    idle_period = 1.0 / cfg.world.truth_hz
     last, last_truth, sim_time = time.monotonic(), 0.0, float(truth[3])
     replay = ValveReplay(segment)
     valves = tuple(bool(v) for v in lines[0:4])
@@ -71,7 +90,8 @@ def body(rt: AgentRuntime) -> None:
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
-        for at, new_valves in replay.since():  # each valve phase for its true length
+        events = replay.since()
+        for at, new_valves in events:  # each valve phase for its true length
             at = min(max(at, last), now)
             mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
             sim_time += (at - last) * scale
@@ -91,7 +111,10 @@ def body(rt: AgentRuntime) -> None:
                 robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
                 contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),
                 phase="feet up" if st.feet_up else "feet down"))
-        time.sleep(period)
+        # with every valve closed and the feet down nothing can move (the valve ring keeps
+        # the time of the next write, so a late wake-up loses nothing): idle
+        idle = not events and not any(valves) and not st.feet_up
+        time.sleep(idle_period if idle else period)
 
 
 def main(argv: list[str] | None = None) -> int:

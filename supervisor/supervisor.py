@@ -134,6 +134,16 @@ class Supervisor:
         if self.config.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
+            agents = self.config.supervisor.agents
+            camera = self.config.camera
+            if camera.frame_source == "sim" and agents["world"].enabled \
+                    and agents["camera"].enabled:
+                # the world renders, the camera's simulated capture driver reads (issue 15)
+                from pneurob.sim import frame_segment
+
+                frame_segment.create_frames(self.robot_id, camera.image_height,
+                                            camera.image_width)
+                self.segments.append(frame_segment.frame_segment_name(self.robot_id))
 
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),

@@ -17,7 +17,7 @@ from pneurob.blackboard.clock import Clock
 from pneurob.blackboard.config import Config, MotionConfig
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import EStop, MoveCommand
-from pneurob.sim.mechanics import Mechanics
+from pneurob.sim.mechanics import Mechanics, SlipModel
 from pneurob.sim.scenario import Ball, Scenario, StartPose, Wall
 
 SCALE = 50.0  # a move takes 40 ms
@@ -289,7 +289,9 @@ LEFT = [((True, False, False, False), 0.3), ((True, True, False, True), 1.2),
 
 
 def mechanics(scenario, slip=0.0, seed=0) -> Mechanics:
-    return Mechanics(scenario, GEOM, 1.2, np.random.default_rng(seed), slip, 0.0)
+    """Kinematics with only a random slip of ``slip`` sigma (no after-move sliding)."""
+    return Mechanics(scenario, GEOM, 1.2, np.random.default_rng(seed),
+                     SlipModel(random_m=slip, random_rad=0.0, momentum=False))
 
 
 def test_complete_forward_sequence_is_one_step() -> None:
@@ -311,6 +313,21 @@ def test_forward_step_with_slip_is_0_23_m_with_about_2_cm_sigma() -> None:
     steps = np.array(steps)
     assert abs(steps.mean() - 0.23) < 0.015
     assert 0.01 < steps.std() < 0.03
+
+
+def test_the_slider_slips_on_after_a_turn_with_its_speed_squared_and_less_on_grip() -> None:
+    """Thesis ch. 2: turns slipped on after the move until the valves were stifled."""
+    def turn_slip(speed: float, friction: float) -> float:
+        slip = SlipModel(friction=friction, turn_speed=speed, random_m=0.0, random_rad=0.0)
+        mech = Mechanics(room(), GEOM, 1.2, np.random.default_rng(0), slip)
+        run_sequence(mech, LEFT)
+        return mech.state.theta - math.radians(16.0)
+
+    stifled, fast = turn_slip(1.0, 0.4), turn_slip(4.0, 0.4)
+    assert 0 < stifled < math.radians(0.5)  # stifled valves: a fraction of a degree
+    assert fast == pytest.approx(16 * stifled, rel=0.01)  # v^2
+    assert math.degrees(fast) > 1.5  # unstifled: degrees per turn, "intolerable"
+    assert turn_slip(4.0, 0.8) == pytest.approx(fast / 2, rel=0.01)  # better grip
 
 
 def test_longer_drive_never_exceeds_one_stroke() -> None:

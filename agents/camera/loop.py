@@ -23,7 +23,7 @@ import numpy as np
 from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
 
 from .config import CameraConfig
-from .frames import FrameSource, OpenCVSource, SimSource
+from .frames import FrameSource, OpenCVSource, SharedFrameSource, SimSource
 from .tracking import HueTracker, TrackResult, annotate
 from .visca import (
     ViscaCamera,
@@ -320,7 +320,7 @@ class CameraRig:
                  pose: Callable[[], tuple[float, float, float]] | None = None,
                  now: Callable[[], float] = time.monotonic,
                  io_now: Callable[[], float] = time.monotonic, light: float | None = None,
-                 glare: float = 0.0) -> None:
+                 glare: float = 0.0, shared_frames: str | None = None) -> None:
         self.cfg = cfg
         self.emulator = None
         self.camera: ViscaCamera | None = None
@@ -328,6 +328,7 @@ class CameraRig:
         self.now = now
         self.io_now = io_now
         self._scenario, self._pose, self._light, self._glare = scenario, pose, light, glare
+        self._shared_frames = shared_frames  # robot id: the world renders (sim/frame_server.py)
 
     def __enter__(self) -> CameraRig:
         try:
@@ -338,8 +339,6 @@ class CameraRig:
         return self
 
     def _open(self) -> None:
-        from pneurob.sim.camera_render import CameraRenderer, Intrinsics
-
         cfg = self.cfg
         url = cfg.serial_url
         if url == "embedded":
@@ -351,7 +350,13 @@ class CameraRig:
                                   ack_timeout=cfg.ack_timeout_s,
                                   completion_timeout=cfg.completion_timeout_s,
                                   inquiry_timeout=cfg.inquiry_timeout_s, now=self.io_now)
-        if cfg.frame_source == "sim":
+        if cfg.frame_source == "sim" and self._shared_frames is not None:
+            if self.emulator is None:
+                raise ValueError("frame_source 'sim' needs the embedded emulator")
+            self.frames = SharedFrameSource(self._shared_frames, self.emulator.pan_tilt)
+        elif cfg.frame_source == "sim":
+            from pneurob.sim.camera_render import CameraRenderer, Intrinsics
+
             if self.emulator is None or self._scenario is None or self._pose is None:
                 raise ValueError("frame_source 'sim' needs the embedded emulator, a scenario "
                                  "and a pose callable")

@@ -55,8 +55,13 @@ def body(rt: AgentRuntime) -> None:
     def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
         return time.monotonic() * scale
 
-    scenario, pose = None, None
+    scenario, pose, shared = None, None, None
     if camera_cfg.frame_source == "sim":
+        from pneurob.sim import frame_segment
+
+        if frame_segment.frames_exist(cfg.bus.robot_id):  # the world renders for us
+            shared = cfg.bus.robot_id
+    if camera_cfg.frame_source == "sim" and shared is None:
         try:
             scenario = load_scenario(cfg.world.scenario)
             pose = TruePose(cfg.bus.robot_id)
@@ -68,7 +73,7 @@ def body(rt: AgentRuntime) -> None:
     try:
         # driver time-outs guard real serial I/O: real time, whatever the time scale
         rig = CameraRig(camera_cfg, scenario=scenario, pose=pose, now=now,
-                        io_now=time.monotonic).__enter__()
+                        io_now=time.monotonic, shared_frames=shared).__enter__()
     except (ViscaError, OSError, ValueError) as exc:
         print(f"camera: {exc}", file=sys.stderr)
         raise SystemExit(4) from None

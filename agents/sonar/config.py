@@ -24,6 +24,10 @@ class SonarConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # (readings that overlap a move are dropped; thesis Fig. 8 measures between moves),
     # "cycle" = once per supervisor/cycle tick, "continuous" = back to back always.
     mode: Literal["stationary", "cycle", "continuous"] = "stationary"
+    # "stationary": one measurement per stand-still (the thesis measured between moves,
+    # Fig. 8), repeated after this many nominal seconds standing still (0 = never), and
+    # again at once when a reading failed (a DAQ fault, or the robot moved during it)
+    still_repeat_s: float = 10.0
 
     # --- statistical procedure (thesis Fig. 26, ch. 4 "Programming issues") ---------------
     # The thesis gives no counts, only that they were lowered from the test stage for speed.
@@ -82,6 +86,8 @@ class SonarConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     def validate(self) -> SonarConfig:
         """Check the values msgspec cannot (finite, ranges, list lengths); return self."""
+        if not math.isfinite(self.still_repeat_s) or self.still_repeat_s < 0:
+            raise SonarConfigError(f"[sonar].still_repeat_s: must be >= 0, got {self.still_repeat_s}")
         for name in ("recycle_s", "timeout_s", "min_range_m", "max_range_m", "temperature_k",
                      "reference_temperature_k", "gamma", "gas_constant", "speed_factor",
                      "calib_slope", "calib_offset_m", "different_objects_diff_m",

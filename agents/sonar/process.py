@@ -3,8 +3,10 @@
 It measures with the Fig. 26 procedure (``procedure.py``) and publishes ``sonar/reading``
 and every ping on ``sonar/raw``. By default it measures while the robot stands still and
 drops a reading during which a move started or ended: a reading taken mid-step mixes two
-positions. On the simulated board the echo times come from the world's true pose, read
-from the simulated DAQ segment (the simulated hardware, not the agent's logic, sees it).
+positions. Standing still it measures once, and again only after ``still_repeat_s`` (the
+world does not change while the robot stands), so an idle robot's sonar does not ping. On
+the simulated board the echo times come from the world's true pose, read from the
+simulated DAQ segment (the simulated hardware, not the agent's logic, sees it).
 """
 
 from __future__ import annotations
@@ -53,6 +55,9 @@ class SonarAgent:
         self.moves_seen = 0
         self.cycle_request = threading.Event()
         self.cycle_seq = -1
+        self.still_pending = True  # measure once after start-up and after every move
+        self.last_measured: float | None = None  # nominal time of the last good reading
+        self._now = now
 
     def on_motion_state(self, state: MotionState) -> None:
         self.moving = state.state in ("moving", "reflex", "recovering")
@@ -60,6 +65,7 @@ class SonarAgent:
     def on_result(self, _result: MoveResult) -> None:
         self.moves_seen += 1
         self.moving = False
+        self.still_pending = True
 
     def on_cycle(self, cycle: Cycle) -> None:
         self.cycle_seq = cycle.seq
@@ -74,7 +80,13 @@ class SonarAgent:
                 self.cycle_request.clear()
                 return True
             return False
-        return not self.moving
+        if self.moving:
+            return False
+        if self.still_pending:
+            return True
+        repeat = self.config.still_repeat_s
+        return repeat > 0 and self.last_measured is not None \
+            and self._now() - self.last_measured >= repeat
 
     def close(self) -> None:
         self.daq.close()
@@ -94,7 +106,13 @@ class SonarAgent:
             result = self.procedure.measure(cycle_seq=self.cycle_seq)
             rt.beat()
             if self.config.mode == "stationary" and (self.moving or self.moves_seen != moves_before):
+                self.still_pending = True
                 continue  # the robot moved while we measured: the reading mixes two places
+            if result.reading.status == "fault":
+                rt.wait(0.2)  # e.g. the world's first pose not written yet: try again soon
+            else:
+                self.still_pending = False
+                self.last_measured = self._now()
             stamp = time.time()  # the procedure's clock is nominal; the bus wants wall clock
             for ping in result.pings:
                 if ping.sensor in (0, 1):
