@@ -1,0 +1,80 @@
+"""Scenario keys for slip, and the camera errors the renderer produces (issue 15)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from pneurob.agents.camera.calibrate import range_scenario
+from pneurob.agents.camera.config import CameraConfig
+from pneurob.agents.camera.tracking import HueTracker
+from pneurob.blackboard.config import WorldConfig
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.sim.camera_render import CameraRenderer, Intrinsics, ball_view
+from pneurob.sim.mechanics import slip_model
+from pneurob.sim.scenario import ScenarioError, load_scenario, parse_scenario
+
+BASE = """
+[room]
+width = 4.0
+height = 4.0
+[robot]
+x = 1.0
+y = 2.0
+[ball]
+x = 3.0
+y = 2.0
+"""
+
+
+def test_old_scenarios_load_with_the_thesis_floor_and_stifled_valves() -> None:
+    s = load_scenario("empty")
+    assert (s.floor_friction, s.slider_step_speed, s.slider_turn_speed) == (0.4, 1.0, 1.0)
+
+
+def test_floor_and_slider_keys_set_the_slip() -> None:
+    s = parse_scenario(tomllib.loads(BASE + "[floor]\nfriction = 0.2\n[slider]\nturn_speed = 3.0\n"))
+    model = slip_model(WorldConfig(), s)
+    assert model.friction == 0.2 and model.turn_speed == 3.0 and model.step_speed == 1.0
+    for bad, word in (("[floor]\nfriction = 0.0\n", "floor.friction"),
+                      ("[slider]\nturn_speed = 50.0\n", "slider.turn_speed"),
+                      ("[floor]\ngrip = 1.0\n", "unknown key")):
+        with pytest.raises(ScenarioError, match=word):
+            parse_scenario(tomllib.loads(BASE + bad))
+
+
+def _errors(light: float, glare: float, distance: float, frames: int = 12) -> list[float]:
+    cfg = CameraConfig(image_width=320, image_height=240, partial_circle_fit=False)
+    g = RobotGeometry()
+    r = CameraRenderer(range_scenario(light), Intrinsics(320, 240), g, light=light,
+                       glare=glare, seed=7)
+    tilt = max(-math.radians(25), math.atan2(0.12 - g.camera_height_m, distance))
+    tr = HueTracker(cfg, fixed=True, camera_height_m=g.camera_height_m)
+    out = []
+    for i in range(frames):
+        res = tr.step(ball_view(r, distance, tilt=tilt), 0.0, tilt, now=i * 0.04)
+        if i >= 6 and res.reading.valid:
+            out.append(res.reading.distance - distance)
+    return out
+
+
+def test_glare_gives_large_errors_that_do_not_repeat() -> None:
+    steady = _errors(1.0, 0.0, 2.0)
+    glare = _errors(1.2, 0.8, 2.0)
+    assert steady and np.std(steady) < 0.03
+    assert len(glare) < len(steady) or np.std(glare) > 3 * max(np.std(steady), 0.01)
+
+
+def test_dim_light_is_as_bright_but_noisier() -> None:
+    """Auto exposure makes up for dim light with gain (appendix C: up to +18 dB)."""
+    s = range_scenario(1.0)
+    g = RobotGeometry()
+    bright = CameraRenderer(s, Intrinsics(160, 120), g, light=1.0, seed=1)
+    dim = CameraRenderer(s, Intrinsics(160, 120), g, light=0.2, seed=1)
+    a = bright.render((1.0, 2.5, 0.0), 0.0, -0.3).astype(float)
+    b = dim.render((1.0, 2.5, 0.0), 0.0, -0.3).astype(float)
+    assert abs(a.mean() - b.mean()) < 0.1 * a.mean()
+    assert np.std(b - a) > 2.0
