@@ -304,38 +304,28 @@ def write_doc(cal, table, in_band, in_band_before, big_sigma, small_sigma, ang_t
         "",
         "## Where the simulation differs from the thesis",
         "",
+        "The full side-by-side table is docs/fidelity.md (`python -m bench.fidelity`).",
+        "",
         "- The thesis's measurement points and data are only in its figures, which the text "
-        "does not carry: the points here (0.5–4 m every 25 cm on the axis; 0 to −12° at 1, 2 "
-        "and 3 m) are ours, so only the shape of each figure is comparable.",
-        "- The systematic error before correction is modelled as a pure 0.1 ms delay of the "
-        "module; the thesis's brown series may contain other effects (threshold-crossing "
-        "time growing with weaker echoes), so its slope is not reproduced, only the "
-        "crossing at the 3 m calibration point.",
-        "- Late echoes: a missed direct echo is followed either by the floor bounce (a few "
-        "mm too far, Fig. 22) or, when the whole wave packet is lost, by the background wall. "
-        "The size of the big over-estimates therefore depends on where the background is "
-        "(6.5 m here); the thesis's lab background is unknown.",
-        "- Angles: the simulated errors come from range noise over a 16 cm baseline and from "
-        "misses of the sensor that sees the ball further off its axis. The thesis also shows "
-        "large errors caused by things the model leaves out (diffuse scatter, real beam "
-        "shape of the pair, ball positioning error of ~1 cm).",
+        "does not carry: the points here are ours, so only the shape of each figure is "
+        "comparable.",
+        "- The echo is physics (`sim/sonar_model.py`, `sim/polaroid_module.py`): specular "
+        "planes weighted by the Fresnel integral, edge waves, corners, diffuse scatter, floor "
+        "paths, turbulence, a stepped time-varying gain and one threshold set from the "
+        "constructor's 10.7 m. The ball's range limit and the late, long readings of a weak "
+        "echo come out of it; the module's gain steps and the surfaces' roughness are our "
+        "physical estimates, not the thesis's.",
+        "- The systematic error before correction: the detector's processing delay, the "
+        "module's clock and the thesis's counter artifice (`sim/sonar_counter.py`) plus the "
+        "threshold crossing, which comes later for weaker echoes; beyond 3 m the ball's echo "
+        "is weak and interferes with its floor path, so the under-estimate above 3 m of "
+        "Fig. 29 is small or absent here.",
+        "- Fig. 31's large errors: the sensor further off the ball's direction gets the weaker "
+        "echo, crosses the threshold later and reads long, so the angle is over-rated "
+        "towards that side; beyond about −7° that sensor loses the ball and the ±4° "
+        "different-objects rule answers (errors of +4° and more, flagged and with σ ≥ 4°).",
         "- Echoes of the previous ping still arrive after the 50 ms recycle from surfaces "
-        "beyond about 8.6 m (the thesis's own 63 ms estimate); the model reproduces these "
-        "phantoms, so the bench hall keeps its far wall at 6.5 m.",
-        "- Range noise: 25 µs (about 4 mm) per ping gives angle sigmas around 1° with 3 "
-        "pings per series, so fewer readings fall under Fig. 32's 0.7° than in the thesis.",
-        "- Fig. 31's large errors are mostly under-estimates (an over-rated negative angle, "
-        "the left sensor reading too far). Here the left sensor mostly loses the ball beyond "
-        "about −6° (it is then about 8° off that sensor's axis, past the pulse-echo "
-        "half-power) and the ±4° different-objects rule takes over, so the errors at large "
-        "negative angles are positive (−4° reported). These readings carry sigma ≥ 4° and "
-        "the `different_objects` flag, so fusion can tell them apart.",
-        "- Side lobes are switched off (the module's variable-bandwidth amplifier suppresses "
-        "them, appendix B); the main lobe ends at the first null (12.7°). With "
-        "`SonarSimParams(side_lobes=True)` walls are also seen through the side lobes.",
-        "- The ball limit is set by construction (`SonarSimParams.ball_limit_m`: on-axis ball "
-        "at threshold) with a 1.5 dB level fluctuation; the 4.5 m of the thesis is the "
-        "calibration target, not a prediction.",
+        "beyond about 8.6 m; the bench hall keeps its far wall at 6.5 m.",
         "",
     ]
     (DOCS / "sonar.md").write_text("\n".join(lines))
