@@ -69,10 +69,13 @@ def measure(robot: Robot, settle_s: float, window_s: float) -> dict[str, float]:
     time.sleep(window_s)
     elapsed = time.monotonic() - t0
     out = {}
+    now_pids = agent_pids(robot)
     for name, pid in pids.items():
         end = cpu_seconds(pid)
         if start[name] is not None and end is not None:
             out[name] = 100.0 * (end - start[name]) / elapsed
+        elif now_pids.get(name) not in (None, pid):
+            print(f"  {name} was restarted during the window: left out", flush=True)
     return out
 
 
@@ -114,7 +117,7 @@ def write_doc(results: dict, command: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.cpu")
-    parser.add_argument("--settle", type=float, default=15.0, help="seconds before measuring")
+    parser.add_argument("--settle", type=float, default=25.0, help="seconds before measuring")
     parser.add_argument("--window", type=float, default=30.0, help="seconds measured")
     args = parser.parse_args(argv)
     results = {}

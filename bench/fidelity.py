@@ -313,7 +313,8 @@ def fusion_section(out: dict) -> None:
                 if t.valid:
                     rows[(gated, corrected)].append(
                         (label, 100 * abs(t.distance - true_d),
-                         abs(math.degrees(t.angle) - true_a)))
+                         abs(math.degrees(t.angle) - true_a), 100 * (t.distance - true_d),
+                         100 * (sonar.distance - true_d) if sonar.valid else math.nan))
     out["fusion"] = rows
 
 
@@ -432,9 +433,13 @@ def write_doc(out: dict, elapsed: float) -> None:
         dist = [x[1] for x in r]
         angl = [x[2] for x in r]
         worst = max(r, key=lambda x: x[1]) if r else None
+        ahead = [x for x in r if x[0] == "ball ahead"]
+        bias = np.mean([x[3] for x in ahead]) if ahead else math.nan
+        sonar_bias = np.nanmean([x[4] for x in ahead]) if ahead else math.nan
         return (f"| {'on' if g else '**off**'} | {'on' if c else '**off**'} | {len(r)} | "
                 f"{np.median(dist):.1f} | {np.mean(dist):.1f} | {max(dist):.1f} | "
-                f"{np.median(angl):.1f} | {worst[0] if worst else ''} |")
+                f"{np.median(angl):.1f} | {bias:+.2f} | {sonar_bias:+.2f} | "
+                f"{worst[0] if worst else ''} |")
 
     L = [
         "# Simulator fidelity: the thesis's sensor chapters beside the simulator",
@@ -593,13 +598,17 @@ def write_doc(out: dict, elapsed: float) -> None:
         "off: the sonar with the speed-of-sound calibration only.",
         "",
         "| gates | sonar correction | cases | median dist. err. (cm) | mean (cm) | worst (cm) "
-        "| median angle err. (deg) | worst case |",
-        "|---|---|---|---|---|---|---|---|",
+        "| median angle err. (deg) | ball ahead: mean signed err. (cm) | its sonar reading's "
+        "err. (cm) | worst case |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         fus_row(True, True), fus_row(True, False), fus_row(False, True), fus_row(False, False),
         "",
-        "Without the gates the box or the wall the sonar sees is averaged into the target; "
-        "without the correction the sonar, which carries most of the weight on the target, "
-        "reads the module's delay.",
+        "Without the gates the box or the wall the sonar sees is averaged into the target "
+        "(errors of metres). The correction removes the sonar's systematic error (the "
+        "module's delay left after the speed-of-sound calibration at 3 m): the signed columns "
+        "show it on the sonar reading and in the fused target; with a delay of about 0.1 ms "
+        "it is a centimetre or two, about the size of the camera's own spread, so it matters "
+        "for the bias rather than for the spread.",
         "",
     ]
     (DOCS / "fidelity.md").write_text("\n".join(L))

@@ -38,7 +38,8 @@ def test_fit_rejects_unusable_data(pairs):
 def test_true_range_is_the_3d_distance_to_the_ball_surface():
     g = RobotGeometry()
     r = true_range(2.0, 0, g, 0.12)
-    assert r == pytest.approx(math.sqrt(2.12**2 + 0.08**2 + 0.03**2) - 0.12)
+    # sensors 10 cm up (ch. 4), the ball centre 12 cm up: 2 cm of height difference
+    assert r == pytest.approx(math.sqrt(2.12**2 + 0.08**2 + 0.02**2) - 0.12)
     assert r > 2.0
 
 
