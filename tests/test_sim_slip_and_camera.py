@@ -11,9 +11,9 @@ import pytest
 from pneurob.agents.camera.calibrate import range_scenario
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.tracking import HueTracker
-from pneurob.blackboard.config import WorldConfig
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.camera_render import CameraRenderer, Intrinsics, ball_view
+from pneurob.sim.config import WorldConfig
 from pneurob.sim.mechanics import slip_model
 from pneurob.sim.scenario import ScenarioError, load_scenario, parse_scenario
 
