@@ -161,12 +161,15 @@ def test_sonar_agent_on_the_bus_reads_what_the_algorithm_reads_alone(run: Run) -
     """Pose plumbing, frames and the drop-readings-during-moves rule, end to end.
 
     The simulated echoes are noisy near the detection threshold (a door jamb may or may
-    not answer), so most, not all, readings must agree with a fresh stand-alone one."""
+    not answer), so most, not all, readings must agree with a fresh stand-alone one. The
+    sonar measures once per stand-still, and with edge and corner echoes the two sensors
+    often hear different objects (Fig. 27): those readings count too, by their distance
+    (the nearer object's), not their arbitrary ±4° angle."""
     agree, checked, bad = 0, 0, []
     for at, reading in run.robot.feed("sonar/reading").items[:60]:
         truth = _truth_at(run, at)
-        if not reading.valid or reading.different_objects or not _still(truth):
-            continue  # which of two objects each sensor hears first is chance (Fig. 27)
+        if not reading.valid or not _still(truth):
+            continue
         alone = _standalone_reading(truth)
         checked += 1
         ok = alone.valid and abs(reading.distance - alone.distance) < 0.05
