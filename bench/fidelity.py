@@ -588,7 +588,7 @@ def write_doc(out: dict, elapsed: float) -> None:
         "Reproduced in shape: the slip grows with the square of the slider's speed and falls "
         "with the floor's grip; with the stifled valves it stays well inside the thesis's 2 cm.",
         "",
-        "## Fusion on simulated data: the gates and the sonar's correction matter",
+        "## Fusion on simulated data: the gates matter, the sonar's correction only a little",
         "",
         "Fusion step (`agents/fusion/fusion.py`, thesis rule bases) on one sonar reading "
         "(Fig. 26 procedure) and one camera reading (hue tracker) per case: the ball straight "
@@ -607,8 +607,9 @@ def write_doc(out: dict, elapsed: float) -> None:
         "(errors of metres). The correction removes the sonar's systematic error (the "
         "module's delay left after the speed-of-sound calibration at 3 m): the signed columns "
         "show it on the sonar reading and in the fused target; with a delay of about 0.1 ms "
-        "it is a centimetre or two, about the size of the camera's own spread, so it matters "
-        "for the bias rather than for the spread.",
+        "it is a centimetre or two, about the size of the camera's own spread, so here it "
+        "shifts the sonar by about a centimetre and the fused target by less (the camera's "
+        "weight pulls the other way): not seen to matter at this delay.",
         "",
     ]
     (DOCS / "fidelity.md").write_text("\n".join(L))
