@@ -16,6 +16,7 @@ from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResu
 
 DEG = math.radians(1)
 SONAR_FOV = 7 * DEG
+BALL_RADIUS = FusionConfig().target_radius_m
 
 
 class World:
@@ -34,7 +35,9 @@ class World:
             self.obstacle = displace(*self.obstacle, fwd, left, turn)
 
     def sonar(self, stamp):
-        seen = [o for o in (self.ball, self.obstacle) if o and abs(o[1]) <= SONAR_FOV]
+        # the echo comes from the ball's near surface, a radius before its centre
+        ball = (self.ball[0] - BALL_RADIUS, self.ball[1])
+        seen = [o for o in (ball, self.obstacle) if o and abs(o[1]) <= SONAR_FOV]
         if not seen:
             return SonarReading(stamp=stamp, source="sonar", valid=False, status="no_echo")
         d, a = min(seen)

@@ -38,6 +38,10 @@ class FusionConfig(Table):
     # series (several seconds of pings, ch. 4 "Sensor control") still carry the echo.
     # Readings taken before or during a move are always dropped.
     sonar_hold_s: Positive = 30.0
+    # The sonar's echo comes from the ball's near surface, the camera measures to its
+    # centre: the sonar is moved this far on before it is compared with or fused into the
+    # target (the red basketball, thesis ch. 1: 24 cm across).
+    target_radius_m: NonNegative = 0.12
     # Explicit accuracy bounds [x - kσ, x + kσ] (ch. 5 "The benefit of using explicit
     # accuracy bounds": k = 3).
     gate_sigma_factor: Positive = 3.0

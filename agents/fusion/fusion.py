@@ -19,6 +19,8 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+import msgspec
+
 from pneurob.blackboard.config import ConfigError, check_table
 from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, reading_problem
 
@@ -93,10 +95,22 @@ class Gate:
         return dict(self.__dict__)
 
 
+def as_target(sonar: AbstractReading | None, radius: float) -> AbstractReading | None:
+    """The sonar reading as a target distance: the echo comes from the ball's near surface,
+    the camera (and so the target) measures to its centre, ``radius`` further on."""
+    if sonar is None or not sonar.valid or radius <= 0.0:
+        return sonar
+    return msgspec.structs.replace(sonar, distance=sonar.distance + radius)
+
+
 def decide_gate(
-    readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float
+    readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float,
+    target_radius: float = 0.0,
 ) -> Gate:
-    """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds)."""
+    """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds).
+
+    The sonar is compared with the target readings as ``as_target`` puts it (ball centre),
+    with the obstacle readings as it is."""
     s, c = readings.get(SONAR), readings.get(CAMERA)
     pt, po = readings.get(SOURCE_TARGET), readings.get(SOURCE_OBSTACLE)
     s = s if s is not None and s.valid else None
@@ -104,6 +118,7 @@ def decide_gate(
     pt = pt if pt is not None and pt.valid else None
     po = po if po is not None and po.valid else None
     g = Gate(camera_sees_target=c is not None)
+    st = as_target(s, target_radius)
 
     def in_sonar_view(r: AbstractReading) -> bool:
         return abs(r.angle) - k * r.sigma_angle <= sonar_max_angle
@@ -114,15 +129,15 @@ def decide_gate(
         # the robot stuck) leaves the distance right and the bearing wrong by 16° a turn
         g.predicted_target_kept = (overlap(pt, c, k) and overlap(pt, c, k, "angle")) \
             if c is not None else True
-    if s is not None:
+    if s is not None and st is not None:
         if c is not None:
-            g.sonar_on_target = overlap(s, c, k) and in_sonar_view(c)
+            g.sonar_on_target = overlap(st, c, k) and in_sonar_view(c)
         elif pt is not None:
-            g.sonar_on_target = overlap(s, pt, k) and in_sonar_view(pt)
+            g.sonar_on_target = overlap(st, pt, k) and in_sonar_view(pt)
         g.sonar_on_obstacle = not g.sonar_on_target
-    if pt is not None and c is None and s is not None and not g.sonar_on_target \
+    if pt is not None and c is None and st is not None and not g.sonar_on_target \
             and abs(pt.angle) + k * pt.sigma_angle <= sonar_max_angle \
-            and s.distance - k * s.sigma_distance > pt.distance + k * pt.sigma_distance:
+            and st.distance - k * st.sigma_distance > pt.distance + k * pt.sigma_distance:
         # the sonar looks straight through where the target should be (surely inside the
         # beam) and its first echo comes from beyond: the target is not there. A nearer
         # echo only hides the target (an obstacle in the way), so the memory stays.
@@ -204,7 +219,9 @@ class FusionCore:
     def fuse(self, readings: Mapping[str, AbstractReading | None], stamp: float = 0.0
              ) -> FusionEstimate:
         cfg = self.config
-        gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg))
+        gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg),
+                           cfg.target_radius_m)
+        as_ball = {**readings, SONAR: as_target(readings.get(SONAR), cfg.target_radius_m)}
         usable_target = {
             SONAR: gate.sonar_on_target,
             CAMERA: gate.camera_sees_target,
@@ -237,7 +254,8 @@ class FusionCore:
                 w = {s: (1.0 if s in present else 0.0) for s in ALLOWED[q]}
                 gate.fallback_weights = True
             weights[q] = w
-            values[q] = _weighted(readings, w, field) if present else None
+            source = as_ball if q.startswith("target") else readings
+            values[q] = _weighted(source, w, field) if present else None
         target = _reading("target", values["target_distance"], values["target_angle"], stamp)
         obstacle = _reading("obstacle", values["obstacle_distance"], values["obstacle_angle"],
                             stamp)
