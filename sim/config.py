@@ -12,7 +12,9 @@ from pneurob.blackboard.config import Count, NonNegative, Table, between
 class WorldConfig(Table):
     scenario: str = "thesis-room"  # a name in sim/scenarios/ or a TOML file
     seed: Count = 1
-    slip_sigma_m: NonNegative = 0.02  # dead-reckoning slip, about 2 cm sigma (thesis ch. 4)
-    slip_sigma_deg: NonNegative = 0.5
+    # random part of the slip per full stroke (floor irregularity); the systematic part comes
+    # from the scenario's floor friction and slider speed (sim/mechanics.py, thesis ch. 2)
+    slip_sigma_m: NonNegative = 0.004
+    slip_sigma_deg: NonNegative = 0.3
     physics_hz: between(1.0, 1e5) = 500.0  # real-time integration rate of the mechanics
     truth_hz: between(0.01, 1e4) = 20.0  # rate of sim/truth

@@ -34,6 +34,10 @@ class SonarConfig(Table):
     # (readings that overlap a move are dropped; thesis Fig. 8 measures between moves),
     # "cycle" = once per supervisor/cycle tick, "continuous" = back to back always.
     mode: Literal["stationary", "cycle", "continuous"] = "stationary"
+    # "stationary": one measurement per stand-still (the thesis measured between moves,
+    # Fig. 8), repeated after this many nominal seconds standing still (0 = never), and
+    # again at once when a reading failed (a DAQ fault, or the robot moved during it)
+    still_repeat_s: NonNegative = 10.0
 
     # --- statistical procedure (thesis Fig. 26, ch. 4 "Programming issues") ---------------
     # The thesis gives no counts, only that they were lowered from the test stage for speed.
