@@ -126,8 +126,10 @@ def compare(recorded: list[tuple[str, float, msgspec.Struct]],
         result.missing += max(0, len(mine) - len(theirs))
         result.extra += max(0, len(theirs) - len(mine))
         result.per_key[key] = stats
-    order_recorded = [k for k, _, _ in recorded]
-    order_replayed = [k for k, _, _ in replayed]
+    # messages stamped at the same moment (a plan's state, move and map) have no order of
+    # their own: the transport delivers them either way round
+    order_recorded = [k for _, k in sorted((t, k) for k, t, _ in recorded)]
+    order_replayed = [k for _, k in sorted((t, k) for k, t, _ in replayed)]
     for i, (a, b) in enumerate(zip(order_recorded, order_replayed, strict=False)):
         if a != b:
             result.order_ok = False
