@@ -63,7 +63,8 @@ def test_recorded_run_replays_with_no_difference(recording: Path, agent: str) ->
     code, report, err = _replay(str(recording), "--agent", agent, "--check")
     assert report["agent"] == agent and report["inputs"] > 20, err
     assert report["compared"] > 5
-    if report["late_inputs"] or report["slow_outputs"]:
+    differs = (report["differ"], report["missing"], report["extra"]) != (0, 0, 0)
+    if differs and (report["late_inputs"] or report["slow_outputs"]):
         # the live run was starved (a shared machine): the order and timing its agents saw
         # cannot be replayed, and the report says so (docs/replay.md)
         pytest.skip(f"overloaded recording: {report['late_inputs']} late inputs, "
