@@ -6,7 +6,8 @@ import importlib
 import sys
 import time
 
-BENCHMARKS = ("bench.foundation", "bench.sonar", "bench.camera", "bench.fusion", "bench.planner")
+BENCHMARKS = ("bench.foundation", "bench.sonar", "bench.camera", "bench.fusion", "bench.planner",
+              "bench.fidelity", "bench.cpu", "bench.replay", "bench.scenarios", "bench.faults")
 
 
 def main() -> int:
