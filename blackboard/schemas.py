@@ -209,7 +209,10 @@ class CameraFrame(Message, kw_only=True):
 
 
 class FusionEstimate(Message, kw_only=True):
-    """Fused target and obstacle, the weights behind them and the behaviour hint."""
+    """Fused target and obstacle, the weights behind them and the behaviour hint.
+
+    ``stamp`` is the source time of the newest input it fuses (agents/fusion/process.py).
+    """
 
     target: AbstractReading
     obstacle: AbstractReading
@@ -226,7 +229,11 @@ class FusionEstimate(Message, kw_only=True):
 
 
 class MoveCommand(Message, kw_only=True):
-    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
+    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn).
+
+    From the planner, ``stamp`` is the stamp of the estimate the move was planned from (its
+    evidence's age); an operator's move is stamped when it is sent.
+    """
 
     seq: int
     move: Move
@@ -362,3 +369,28 @@ def has_schema(key: str) -> bool:
     except KeyError:
         return False
     return True
+
+
+# --- replay comparison (docs/replay.md) ------------------------------------------------------
+#
+# When ``pneurob replay --check`` compares a replayed message with the recorded one, a float
+# field agrees within an absolute tolerance: FLOAT_TOLERANCE unless declared below. Times
+# are on the recording's clock in both, so they agree within the live agent's own latency
+# (TIME_TOLERANCE_S). A measured compute time is not behaviour: ``None`` means not compared.
+
+FLOAT_TOLERANCE = 1e-9
+TIME_TOLERANCE_S = 0.25
+
+TOLERANCES: dict[type, dict[str, float | None]] = {
+    Message: {"stamp": TIME_TOLERANCE_S},
+    PlannerState: {"solve_ms": None},
+}
+
+
+def tolerance_for(schema: type, field_name: str) -> float | None:
+    """The declared tolerance of ``schema.field_name`` (inherited along the class tree)."""
+    for cls in schema.__mro__:
+        declared = TOLERANCES.get(cls)
+        if declared is not None and field_name in declared:
+            return declared[field_name]
+    return FLOAT_TOLERANCE

@@ -7,7 +7,6 @@ board's shared memory (the simulated sensors read the pose there), and publishes
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -16,8 +15,10 @@ import numpy as np
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import BallTruth, Pose, Truth
+from pneurob.sim import frame_segment
+from pneurob.sim.frame_server import FrameServer
 from pneurob.sim.manifest import MANIFEST
-from pneurob.sim.mechanics import Mechanics
+from pneurob.sim.mechanics import Mechanics, slip_model
 from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.system.config import config_from_args
 
@@ -58,18 +59,36 @@ class World:
         self.scenario = load_scenario(cfg.world.scenario)
         self.segment = shm.attach_daq(cfg.bus.robot_id)
         self.mech = Mechanics(self.scenario, cfg.robot, drive_time(cfg),
-                              np.random.default_rng(cfg.world.seed), cfg.world.slip_sigma_m,
-                              math.radians(cfg.world.slip_sigma_deg))
+                              np.random.default_rng(cfg.world.seed),
+                              slip_model(cfg.world, self.scenario))
         truth = self.segment["truth"]
         if truth[shm.TRUTH_VALID] == 1.0:  # a restarted world continues from its last pose
             self.mech.state.x, self.mech.state.y, self.mech.state.theta = (
                 float(v) for v in truth[shm.TRUTH_X:shm.TRUTH_THETA + 1])
 
     def run(self) -> None:
+        rt, cfg, mech = self.rt, self.rt.config, self.mech
+        server = None
+        if frame_segment.frames_exist(cfg.bus.robot_id):  # the simulated camera's frame buffer
+            st = mech.state
+            server = FrameServer(self.scenario, cfg.robot,
+                                 frame_segment.attach_frames(cfg.bus.robot_id),
+                                 lambda: (st.x, st.y, st.theta), cfg.camera.hfov_deg,
+                                 1.0 / cfg.camera.loop_hz / rt.clock.time_scale,
+                                 seed=cfg.world.seed).start()
+        try:
+            self._integrate()
+        finally:
+            if server is not None:
+                server.stop()
+
+    def _integrate(self) -> None:
+        """The physics loop; it idles at the truth rate while the valves are closed."""
         rt, cfg, mech, segment = self.rt, self.rt.config, self.mech, self.segment
         lines, truth = segment["lines"], segment["truth"]
         rt.ready()
         period = 1.0 / cfg.world.physics_hz
+        idle_period = 1.0 / cfg.world.truth_hz
         truth_period = 1.0 / cfg.world.truth_hz
         last, last_truth, sim_time = time.monotonic(), 0.0, float(truth[shm.TRUTH_TIME])
         replay = ValveReplay(segment)
@@ -78,7 +97,8 @@ class World:
         while not rt.stopping:
             rt.beat()
             now = time.monotonic()
-            for at, new_valves in replay.since():  # each valve phase for its true length
+            events = replay.since()
+            for at, new_valves in events:  # each valve phase for its true length
                 at = min(max(at, last), now)
                 mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
                 sim_time += (at - last) * scale
@@ -98,7 +118,10 @@ class World:
                     robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
                     contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),
                     phase="feet up" if st.feet_up else "feet down"))
-            time.sleep(period)
+            # with every valve closed and the feet down nothing can move (the valve ring
+            # keeps the time of the next write, so a late wake-up loses nothing): idle
+            idle = not events and not any(valves) and not st.feet_up
+            time.sleep(idle_period if idle else period)
 
 
 def main(argv: list[str] | None = None) -> int:

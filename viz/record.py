@@ -49,6 +49,9 @@ class ViewerRecorder:
             self.recorder.add(key, payload, log_time_ns)
             self._write(self.translator.feed(key, payload, log_time_ns))
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self.recorder.add_metadata(name, data)
+
     def add_status(self, payload: bytes, log_time_ns: int) -> None:
         with self._lock:
             self._write(self.translator.feed_status(payload, log_time_ns))

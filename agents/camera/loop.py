@@ -23,7 +23,7 @@ import numpy as np
 from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
 
 from .config import CameraConfig
-from .frames import FrameSource, FrameSourceError, OpenCVSource, SimSource
+from .frames import FrameSource, FrameSourceError, OpenCVSource, SharedFrameSource, SimSource
 from .tracking import HueTracker, TrackResult, annotate
 from .visca import (
     ViscaCamera,
@@ -320,7 +320,7 @@ class CameraRig:
                  pose: Callable[[], tuple[float, float, float]] | None = None,
                  now: Callable[[], float] = time.monotonic,
                  io_now: Callable[[], float] = time.monotonic, light: float | None = None,
-                 glare: float = 0.0) -> None:
+                 glare: float = 0.0, shared_frames: str | None = None) -> None:
         self.cfg = cfg
         self.emulator = None
         self.camera: ViscaCamera | None = None
@@ -328,6 +328,7 @@ class CameraRig:
         self.now = now
         self.io_now = io_now
         self._scenario, self._pose, self._light, self._glare = scenario, pose, light, glare
+        self._shared_frames = shared_frames  # robot id: the world renders (sim/frame_server.py)
 
     def __enter__(self) -> CameraRig:
         try:
@@ -349,7 +350,11 @@ class CameraRig:
                                   ack_timeout=cfg.ack_timeout_s,
                                   completion_timeout=cfg.completion_timeout_s,
                                   inquiry_timeout=cfg.inquiry_timeout_s, now=self.io_now)
-        if cfg.frame_source == "sim":
+        if cfg.frame_source == "sim" and self._shared_frames is not None:
+            if self.emulator is None:
+                raise ValueError("frame_source 'sim' needs the embedded emulator")
+            self.frames = SharedFrameSource(self._shared_frames, self.emulator.pan_tilt)
+        elif cfg.frame_source == "sim":
             from pneurob.sim.camera_render import CameraRenderer, Intrinsics
 
             if self.emulator is None or self._scenario is None or self._pose is None:
@@ -393,17 +398,22 @@ def open_rig(cfg: CameraConfig, *, robot_id: str, scenario_name: str,
     is the simulator imported. ``serial_url = "embedded"`` starts the VISCA emulator, any
     other URL opens that serial line.
     """
-    scenario = pose = None
+    scenario = pose = shared = None
     if cfg.frame_source == "sim":
         from pneurob.blackboard.shm import ShmLayoutError
+        from pneurob.sim import frame_segment
         from pneurob.sim.scenario import ScenarioError
         from pneurob.sim.true_pose import simulated_world
 
-        try:
-            scenario, pose = simulated_world(scenario_name, robot_id)
-        except (ScenarioError, ShmLayoutError) as exc:
-            raise RigError(str(exc)) from None
+        if frame_segment.frames_exist(robot_id):  # the world renders for us (frame_server.py)
+            shared = robot_id
+        else:
+            try:
+                scenario, pose = simulated_world(scenario_name, robot_id)
+            except (ScenarioError, ShmLayoutError) as exc:
+                raise RigError(str(exc)) from None
     try:
-        return CameraRig(cfg, scenario=scenario, pose=pose, now=now, io_now=io_now).__enter__()
+        return CameraRig(cfg, scenario=scenario, pose=pose, now=now, io_now=io_now,
+                         shared_frames=shared).__enter__()
     except (ViscaError, FrameSourceError, OSError, ValueError) as exc:
         raise RigError(str(exc)) from None
