@@ -207,6 +207,7 @@ class MoveCommand(Message, kw_only=True):
 
 PlannerStatus = Literal[
     "idle", "planning", "straight_ahead", "reached", "unreachable", "boxed_in", "no_target", "flat",
+    "searching", "not_found",
 ]
 
 

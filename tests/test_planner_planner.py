@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -55,7 +56,8 @@ def test_growth_is_half_of_diameter_plus_security():
 
 def test_no_target_then_planning_then_reached():
     p = Planner(CFG)
-    assert p.plan()[1].state == "no_target"
+    assert p.plan(now=0.0)[1].state == "searching"  # no target: the search begins
+    assert Planner(msgspec.structs.replace(CFG, search_enabled=False)).plan()[1].state == "no_target"
     p.on_estimate(estimate(reading(1.2, 0.0)))
     cmd, st = p.plan()
     assert st.state == "planning" and cmd is not None and cmd.move == "forward"
@@ -180,7 +182,7 @@ def test_thesis_mode_plans_when_iterated_enough():
 
 def test_trail_repels_and_is_kept():
     p = Planner(CFG)
-    p.on_estimate(estimate(reading(1.2, 0.0)))
+    p.on_estimate(estimate(reading(1.5, 0.0)))  # three steps and still short of the ball
     for _ in range(3):
         cmd, _ = p.plan()
         done(p, cmd)

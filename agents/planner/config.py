@@ -77,3 +77,39 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
     focus_solve: bool = True
     flat_tolerance: float = 1e-4  # improvement below this share of the value is noise
+
+    # --- search target (thesis ch. 3, Fig. 8 "search target"; frontier exploration after
+    # Yamauchi 1997 is ours, see agents/planner/search.py) -----------------------------------
+    search_enabled: bool = True
+    # Robot seconds one head scan takes: the camera's seven scan positions (camera
+    # search_pan_deg, ±100°) at its search speed plus the dwell frames; measured on the
+    # emulated EVI-D31 (ours). The planner waits this long at a scan pose before it moves.
+    search_head_scan_s: float = 8.0
+    # Body turn after the first head scan without a lock: 11 × 16° = 176° brings the half the
+    # ±100° pan range (appendix C) could not reach into view (ch. 2: 16° per turn).
+    search_turn_moves: int = 11
+    # What one head scan counts as searched: the pan limit plus half the 48.8° field of view
+    # (appendix C) either side of the heading, up to this range (the camera's distance
+    # reading is usable to about 4 m, ch. 4), cut at mapped obstacles.
+    search_view_half_angle_deg: float = 124.0
+    search_view_range_m: float = 3.5
+    search_scan_every_moves: int = 4  # exploring: a head scan after this many moves
+    search_frontier_min_cells: int = 4  # smaller unsearched slivers are no frontier
+    search_max_moves: int = 160  # moves of searching before the state is not_found
+
+    # --- target memory (thesis ch. 4 "Mathematical sensors"; ch. 8: the ball "could be put
+    # out of view for a considerable part of the operation time") ------------------------
+    # A target out of view stays at its last fused position (fusion's target prediction
+    # carries it through the moves with a σ growing per unseen move); after this many
+    # completed moves without a sighting it is forgotten and the search starts again (ours).
+    target_memory_moves: int = 24
+
+    # --- footprint (thesis ch. 2: bumper 36 cm ahead of the reference, body 34 cm wide) ----
+    # A bumper contact is stamped as an obstacle this far beyond the bumper, so the step
+    # that hit it is blocked in the grown map (thesis ch. 3: the reflex, then re-plan).
+    contact_depth_m: float = 0.06
+    # The run stops short of the ball: a forward step whose bumper would come within the
+    # ball radius (0.12 m, ch. 1) plus this margin of the target is not taken; the target
+    # counts as reached when it lies ahead within the body's width.
+    ball_radius_m: float = 0.12
+    ball_margin_m: float = 0.04

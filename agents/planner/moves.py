@@ -8,6 +8,11 @@ Obstacles in the grid are already grown by the robot's radius plus the security 
 the robot is a point there (thesis appendix D, grid navigation): a step is free when the
 reference point's straight path crosses no blocked cell, a turn on the spot when the point's
 cell is free.
+
+The bumper sits 36 cm ahead of the reference point (ch. 2), further than the 22.5 cm growth,
+so a forward step is also checked as a footprint: the bumper's sweep must cross no mapped
+(ungrown) obstacle cell, and the bumper's width must stay clear of the ball by its radius
+plus a margin. This is what stops a run at the ball without touching it.
 """
 
 from __future__ import annotations
@@ -71,12 +76,19 @@ class MoveEvaluator:
         value: np.ndarray,
         resolution: float,
         geometry: RobotGeometry,
+        *,
+        front: np.ndarray | None = None,
+        ball: tuple[float, float, float] | None = None,
     ) -> None:
+        """``front``: ungrown obstacle cells the bumper must not sweep through; ``ball``:
+        (x, y, clearance) the bumper must keep away from (odometry frame, metres)."""
         self.blocked = blocked
         self.to_cell = to_cell
         self.value = value
         self.res = resolution
         self.geometry = geometry
+        self.front = front
+        self.ball = ball
 
     def cell(self, x: float, y: float) -> tuple[int, int] | None:
         r, c = self.to_cell(x, y)
@@ -107,6 +119,44 @@ class MoveEvaluator:
                 leaving = False
         return not leaving
 
+    def bumper_free(self, a: Pose, b: Pose) -> bool:
+        """The bumper's sweep of the forward step a→b misses the ball and, along the
+        robot's axis, every mapped obstacle cell."""
+        g = self.geometry
+        off = g.bumper_offset_m
+        ca, sa = math.cos(a[2]), math.sin(a[2])
+        p0 = (a[0] + off * ca, a[1] + off * sa)
+        p1 = (b[0] + off * ca, b[1] + off * sa)
+        if self.ball is not None:
+            bx, by, clearance = self.ball
+            half = 0.5 * g.body_width_m
+            # distance from the ball centre to the swept rectangle (step length x body width)
+            along = (bx - p0[0]) * ca + (by - p0[1]) * sa
+            side = -(bx - p0[0]) * sa + (by - p0[1]) * ca
+            length = math.hypot(p1[0] - p0[0], p1[1] - p0[1])
+            da = max(0.0, -along, along - length)
+            ds = max(0.0, abs(side) - half)
+            if math.hypot(da, ds) < clearance:
+                return False
+        if self.front is not None:
+            n = max(2, int(math.ceil(math.hypot(p1[0] - p0[0], p1[1] - p0[1]) / (0.5 * self.res))) + 1)
+            for k in range(n):
+                t = k / (n - 1)
+                cell = self.cell(p0[0] + t * (p1[0] - p0[0]), p0[1] + t * (p1[1] - p0[1]))
+                if cell is not None and self.front[cell]:
+                    return False
+        return True
+
+    def step_free(self, pose: Pose, move: str) -> bool:
+        """One move from ``pose`` is collision-free (the straight-ahead shortcut's check)."""
+        nxt = apply_move(pose, move, self.geometry)
+        if move not in ("forward", "backward"):
+            return True  # a turn on the spot (thesis ch. 2): the footprint stays put
+        start_blocked = not self.point_free(pose[0], pose[1])
+        if not self.segment_free(pose, nxt, start_blocked):
+            return False
+        return move != "forward" or self.bumper_free(pose, nxt)
+
     def score(self, pose: Pose) -> float:
         cell = self.cell(pose[0], pose[1])
         return -math.inf if cell is None else float(self.value[cell])
@@ -121,6 +171,8 @@ class MoveEvaluator:
             nxt = apply_move(pose, move, self.geometry)
             if move in ("forward", "backward"):
                 if not self.segment_free(pose, nxt, start_blocked and not moved):
+                    return None
+                if move == "forward" and not self.bumper_free(pose, nxt):
                     return None
                 moved = True
             pose = nxt

@@ -24,9 +24,10 @@ import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 
+import msgspec
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, completed_moves
 from pneurob.blackboard.schemas import (
     AbstractReading,
     FusionEstimate,
@@ -39,6 +40,7 @@ from pneurob.blackboard.schemas import (
 from .config import PlannerConfig
 from .grid import Grid, GridError
 from .moves import MoveEvaluator, apply_move, candidate_sequences
+from .search import TargetSearch
 from .solver import LOW_VALUE, THESIS_FREE_INIT, SolverError, solve, solve_thesis
 from .stamp import (
     decay_obstacles,
@@ -72,6 +74,17 @@ def _check_reading(name: str, r: AbstractReading) -> None:
                                 f"{r.sigma_angle}")
     if r.distance < 0:  # type: ignore[operator]
         raise PlannerInputError(f"{name}: distance must be >= 0, got {r.distance}")
+
+
+def target_seen(estimate: FusionEstimate) -> bool:
+    """A physical sensor (camera or sonar) carries weight in the fused target; an estimate
+    without weights (built by hand, tests) counts as seen when valid."""
+    if not estimate.target.valid:
+        return False
+    w = estimate.weights.get("target_angle") or estimate.weights.get("target_distance")
+    if not w:
+        return True
+    return w.get("camera", 0.0) > 0.0 or w.get("sonar", 0.0) > 0.0
 
 
 class Planner:
@@ -113,6 +126,10 @@ class Planner:
         self.goal_clamped = False
         self.target_out_of_map = False
         self.rejected = 0
+        self.search = TargetSearch(cfg, grid.shape)
+        self.unseen_moves = 0  # completed moves since a sensor last saw the target
+        self.ball_target = True  # False: a point placed by set_target_xy (no ball, no memory)
+        self.contacts = 0
         self._seq = int(grid.get("next_planner_seq"))
         self._iterations_done = grid.get("field_valid") > 0
         # restart: rebuild the derived masks from what the segment holds
@@ -132,7 +149,11 @@ class Planner:
         self.behaviour = estimate.behaviour
         t = estimate.target
         target_xy = None
-        if t.valid:
+        if t.valid and (target_seen(estimate) or self.grid.get("target_valid") > 0):
+            self.ball_target = True
+            if target_seen(estimate):
+                self.unseen_moves = 0
+                self.search.reset()
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
             with self.guard():
                 self.grid.put("target_x", target_xy[0])
@@ -161,11 +182,37 @@ class Planner:
         """Place the target at a point of the odometry frame (stand-alone planning, tests)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             raise PlannerInputError(f"target must be finite, got ({x!r}, {y!r})")
+        self.ball_target = False
         with self.guard():
             self.grid.put("target_x", x)
             self.grid.put("target_y", y)
             self.grid.put("target_valid", 1.0)
         self._place_goal(x, y)
+
+    def on_contact(self, result: MoveResult) -> None:
+        """A real bumper contact (a reversed or aborted move with bumper events): stamp an
+        obstacle just beyond the bumper, across the body's width, at the pose the move
+        started from (the reflex undid it), so the step that hit is blocked from now on.
+        Call it before the recovery steps are dead-reckoned (``on_motion_result`` does)."""
+        if result.bumper_events <= 0 or result.outcome not in ("reversed", "aborted"):
+            return
+        g, cfg = self.geometry, self.config
+        d = g.bumper_offset_m + cfg.contact_depth_m
+        angle = {"left": 0.5 * g.turn_rad, "right": -0.5 * g.turn_rad}.get(result.move, 0.0)
+        sigma_angle = math.atan2(0.5 * g.body_width_m, d)
+        with self.guard():
+            stamp_obstacle(self.grid, d, cfg.contact_depth_m, angle, sigma_angle,
+                           growth_cells=self.growth_cells, core_sigmas=cfg.core_sigmas,
+                           threshold=cfg.occupancy_threshold)
+        self.contacts += 1
+
+    def on_motion_result(self, result: MoveResult) -> None:
+        """A motion result as motion publishes it: the contact first, then each complete
+        move it amounts to (RobotGeometry's completed_moves), or only the seq bookkeeping."""
+        self.on_contact(result)
+        moves = completed_moves(result, self.geometry.step_m)
+        for move in moves or [result]:
+            self.on_move_result(move)
 
     def on_move_result(self, result: MoveResult) -> None:
         """Dead reckoning: completed and recovered moves displace the pose by their nominal
@@ -186,6 +233,11 @@ class Planner:
             return
         mark_visit(grid)
         grid.pose = apply_move(grid.pose, result.move, self.geometry)
+        self.search.on_move()
+        if grid.get("target_valid") > 0 and self.ball_target:
+            self.unseen_moves += 1
+            if self.unseen_moves > self.config.target_memory_moves:
+                self._forget_target()
         decay_obstacles(grid, self.config.obstacle_decay, self.growth_cells,
                         self.config.occupancy_threshold)
 
@@ -214,6 +266,7 @@ class Planner:
         fill = LOW_VALUE if self.config.mode == "optimized" else THESIS_FREE_INIT
         with self.guard():
             grid.shift(di, dj, fill)
+            self.search.shift(di, dj)
             if self.on_recentre is not None:
                 self.on_recentre(grid.origin)
         # derived masks exactly as a restarted planner would rebuild them
@@ -225,6 +278,13 @@ class Planner:
         return True
 
     # --- planning ------------------------------------------------------------------------------
+
+    def _forget_target(self) -> None:
+        """A long absence: the remembered target is dropped and the search starts again."""
+        self.grid.put("target_valid", 0.0)
+        self.grid.goal[:] = False
+        self.unseen_moves = 0
+        self.search.reset()
 
     def _place_goal(self, tx: float, ty: float) -> None:
         grid = self.grid
@@ -261,30 +321,36 @@ class Planner:
         return PlannerState(stamp=self.clock(), state=state, behaviour=self.behaviour,
                             detail=detail, **kw)
 
-    def plan(self) -> tuple[MoveCommand | None, PlannerState]:
-        """One planning step: a move to execute (or None) and the state to publish."""
+    def plan(self, now: float | None = None) -> tuple[MoveCommand | None, PlannerState]:
+        """One planning step: a move to execute (or None) and the state to publish.
+
+        ``now`` is the robot time of the decision (seconds, any origin; the search's head
+        scan waits on it); None takes the planner's clock. Nothing else here reads a clock.
+        """
         cfg, grid = self.config, self.grid
+        now = self.clock() if now is None else now
         self.recentre_if_needed()
         recentred, self._recentred_since_plan = self._recentred_since_plan, False
         if grid.get("target_valid") <= 0:
-            return None, self._state("no_target", "no target estimate yet")
+            return self._search(now)
         x, y, th = grid.pose
         tx, ty = grid.get("target_x"), grid.get("target_y")
         dist = math.hypot(tx - x, ty - y)
+        memory = (f"; target out of view for {self.unseen_moves} moves, kept at its last "
+                  "position" if self.unseen_moves else "")
         if dist <= cfg.goal_reached_m:
-            return None, self._state("reached", f"target {dist:.2f} m away")
+            return None, self._state("reached", f"target {dist:.2f} m away{memory}")
+        if self.ball_target and self._ball_ahead_within_step(tx, ty):
+            return None, self._state("reached", f"target {dist:.2f} m away, ahead within one step "
+                                     f"of the bumper{memory}")
         if self.target_out_of_map and not cfg.clamp_target_to_map:
             return None, self._state(
                 "unreachable", f"target {dist:.2f} m away is outside the map "
                 "(clamp_target_to_map is off)")
         blocked = grid.blocked()
-        evaluator_blocked = blocked
-        if self.behaviour == "straight_ahead":
-            ev = MoveEvaluator(blocked, grid.to_cell, grid.potential, grid.resolution,
-                               self.geometry)
-            ahead = apply_move(grid.pose, "forward", self.geometry)
-            start_blocked = not ev.point_free(x, y)
-            if ev.segment_free(grid.pose, ahead, start_blocked):
+        if self.behaviour == "straight_ahead" and not self.unseen_moves:
+            ev = self._evaluator(blocked, grid.potential)
+            if ev.step_free(grid.pose, "forward"):
                 return self._command("forward"), self._state(
                     "straight_ahead", "target straight ahead, way clear", best_sequence=["forward"])
         if not (grid.goal & ~blocked).any():
@@ -294,6 +360,47 @@ class Planner:
             else:
                 detail = "target inside a grown obstacle"
             return None, self._state("unreachable", detail)
+        notes = []
+        if self.goal_clamped:
+            notes.append(f"goal clamped to the map edge: target {dist:.2f} m away, beyond the map")
+        if recentred:
+            notes.append(f"map re-centred, origin now ({grid.origin[0]:.2f}, "
+                         f"{grid.origin[1]:.2f}) m")
+        if memory:
+            notes.append(memory.lstrip("; "))
+        return self._descend(blocked, dist, notes)
+
+    def _search(self, now: float) -> tuple[MoveCommand | None, PlannerState]:
+        """No target known: the search behaviour (search.py) decides."""
+        if not self.config.search_enabled:
+            return None, self._state("no_target", "no target estimate yet")
+        grid = self.grid
+        blocked = grid.blocked()
+        step = self.search.decide(grid, blocked, now)
+        if step.action == "not_found":
+            return None, self._state("not_found", step.detail)
+        if step.action == "wait":
+            return None, self._state("searching", step.detail)
+        if step.action == "move":
+            assert step.move is not None
+            return self._command(step.move), self._state("searching", step.detail,
+                                                         best_sequence=[step.move])
+        assert step.goal is not None
+        grid.goal[...] = step.goal
+        command, state = self._descend(blocked, math.nan, [step.detail])
+        grid.goal[:] = False  # the frontier is no target: a restart rebuilds no goal
+        if command is None and state.state in ("boxed_in", "flat", "unreachable"):
+            self.search.give_up_frontier(step.goal)
+            return None, msgspec.structs.replace(state, state="searching",
+                                                 detail=f"searching: {state.detail}")
+        return command, msgspec.structs.replace(state, state="searching")
+
+    def _descend(self, blocked: np.ndarray, dist: float, notes: list[str]
+                 ) -> tuple[MoveCommand | None, PlannerState]:
+        """Solve the field toward ``grid.goal`` and choose the best move sequence."""
+        cfg, grid = self.config, self.grid
+        x, y, _ = grid.pose
+        evaluator_blocked = blocked
         if cfg.trail_repulsion:
             trail = trail_mask(grid, cfg.trail_radius_m / grid.resolution,
                                cfg.trail_clearance_m / grid.resolution)
@@ -306,7 +413,7 @@ class Planner:
                      solve_ms=result.solve_ms)
         value = grid.potential if cfg.mode == "optimized" else -grid.potential
         # collisions against obstacles only: the trail repels through the field, it is no wall
-        ev = MoveEvaluator(evaluator_blocked, grid.to_cell, value, grid.resolution, self.geometry)
+        ev = self._evaluator(evaluator_blocked, value)
         best, n_free = ev.best(grid.pose, self.sequences)
         if best is None:
             return None, self._state(
@@ -338,14 +445,29 @@ class Planner:
                 f"collision-free move sequences ({g.step_m * 100:.0f} cm steps, "
                 f"{math.degrees(g.turn_rad):.0f}° turns) improves the potential here",
                 best_sequence=seq, **stats)
-        notes = []
-        if self.goal_clamped:
-            notes.append(f"goal clamped to the map edge: target {dist:.2f} m away, beyond the map")
-        if recentred:
-            notes.append(f"map re-centred, origin now ({grid.origin[0]:.2f}, "
-                         f"{grid.origin[1]:.2f}) m")
-        return self._command(seq[0]), self._state("planning", "; ".join(notes),
+        return self._command(seq[0]), self._state("planning", "; ".join(n for n in notes if n),
                                                   best_sequence=seq, **stats)
+
+    def _evaluator(self, blocked: np.ndarray, value: np.ndarray) -> MoveEvaluator:
+        """Move checks on ``blocked`` plus the bumper's sweep against the ball (footprint)."""
+        grid = self.grid
+        ball = None
+        if grid.get("target_valid") > 0 and self.ball_target:
+            ball = (grid.get("target_x"), grid.get("target_y"),
+                    self.config.ball_radius_m + self.config.ball_margin_m)
+        front = (grid.occupancy >= self.config.occupancy_threshold) | grid.border
+        return MoveEvaluator(blocked, grid.to_cell, value, grid.resolution, self.geometry,
+                             front=front, ball=ball)
+
+    def _ball_ahead_within_step(self, tx: float, ty: float) -> bool:
+        """The target lies ahead within the body's width and one more step would bring the
+        bumper onto it: stop here (the run ends without touching the ball)."""
+        g, cfg = self.geometry, self.config
+        x, y, th = self.grid.pose
+        fwd = (tx - x) * math.cos(th) + (ty - y) * math.sin(th)
+        side = -(tx - x) * math.sin(th) + (ty - y) * math.cos(th)
+        reach = g.bumper_offset_m + g.step_m + cfg.ball_radius_m + cfg.ball_margin_m
+        return 0.0 < fwd <= reach and abs(side) <= 0.5 * g.body_width_m + cfg.ball_radius_m
 
     def _at_map_edge(self) -> bool:
         """The robot is within one step (plus a cell) of the blocked border ring."""

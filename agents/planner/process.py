@@ -22,7 +22,7 @@ from pneurob.agents.planner.grid import Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, completed_moves
+from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
@@ -91,6 +91,10 @@ class PlannerAgent:
         self.busy_since: float | None = None
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
+    def robot_time(self) -> float:
+        """Nominal robot seconds (the search's head-scan wait runs on robot time)."""
+        return time.monotonic() * self.rt.clock.time_scale
+
     # --- inputs --------------------------------------------------------------------------
 
     def on_estimate(self, estimate: FusionEstimate) -> None:
@@ -99,11 +103,9 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
-        moves = completed_moves(result, self.rt.config.robot.step_m)
         with self.lock:
-            try:
-                for move in moves or [result]:  # no move: the seq bookkeeping only
-                    self.planner.on_move_result(move)
+            try:  # a contact is stamped, then each complete move dead-reckoned
+                self.planner.on_motion_result(result)
             except PlannerInputError as exc:
                 self.rt.log.warning("move result rejected", reason=str(exc))
             if result.source == "planner" and result.seq == self.outstanding:
@@ -130,7 +132,7 @@ class PlannerAgent:
             except PlannerInputError as exc:
                 self.rt.log.warning("estimate rejected", reason=str(exc))
                 return
-            command, state = self.planner.plan()
+            command, state = self.planner.plan(now=self.robot_time())
             if command is not None:
                 self.outstanding = command.seq
                 self.outstanding_since = time.monotonic()

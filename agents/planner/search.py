@@ -1,0 +1,211 @@
+"""Searching for a target nobody has seen yet (thesis ch. 3, Fig. 8 "search target").
+
+The thesis's search aims the camera at a few positions and asks the tracker whether the ball
+is there. The camera agent does that head scan on its own whenever it has no lock; what the
+robot's body adds, here, is where to stand while the head scans:
+
+1. ``head_scan``: stand still for one head scan (``search_head_scan_s`` robot seconds);
+2. ``turn``: turn the body about 180° (the half the pan range cannot reach), scan again;
+3. ``explore``: frontier-based exploration (Yamauchi 1997) on the planner's own map. Every
+   head scan marks what the camera could see from that pose as *searched* (a sector of
+   heading ± pan limit ± half the field of view, up to a range, cut at mapped obstacles).
+   A frontier is an unsearched free cell next to a searched one, reachable from the robot;
+   the nearest cluster becomes the goal of the harmonic field (so detours come from the
+   field, as for the ball), and every few moves the robot stops for another head scan;
+4. ``not_found``: no frontier is left, or the move budget is spent.
+
+The class reads no clock: the caller passes the robot time of each decision, so the
+lock-step benchmark and the planner process drive it the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .config import PlannerConfig
+from .grid import Grid, _shift_in_place
+
+PHASES = ("idle", "head_scan", "turn", "explore", "not_found")
+
+
+@dataclass(frozen=True)
+class SearchStep:
+    """One search decision: ``wait`` (stand still, the head scans), ``move`` (a turn),
+    ``goal`` (plan toward ``goal`` cells with the field) or ``not_found``."""
+
+    action: str
+    detail: str
+    move: str | None = None
+    goal: np.ndarray | None = None
+
+
+def view_sector(grid: Grid, obstacle: np.ndarray, half_angle: float, range_m: float,
+                rays: int = 181) -> np.ndarray:
+    """Cells the camera can see from the grid's pose: rays over heading ± half_angle up to
+    range_m, each stopped at the first obstacle cell (the obstacle itself is seen)."""
+    seen = np.zeros(grid.shape, dtype=bool)
+    x, y, th = grid.pose
+    r0, c0 = grid.to_cell(x, y)
+    H, W = grid.shape
+    n = max(2, int(math.ceil(range_m / grid.resolution)))
+    t = np.arange(n + 1, dtype=float)
+    for a in np.linspace(th - half_angle, th + half_angle, rays):
+        rr = (r0 + t * math.sin(a)).astype(int)
+        cc = (c0 + t * math.cos(a)).astype(int)
+        inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+        if not inside.all():
+            stop = int(np.argmin(inside))
+            rr, cc = rr[:stop], cc[:stop]
+        hits = obstacle[rr, cc]
+        if hits.any():
+            k = int(np.argmax(hits)) + 1
+            rr, cc = rr[:k], cc[:k]
+        seen[rr, cc] = True
+    return seen
+
+
+class TargetSearch:
+    """The search state machine; ``decide`` once per planning step without a target."""
+
+    def __init__(self, config: PlannerConfig, shape: tuple[int, int]) -> None:
+        self.config = config
+        self.searched = np.zeros(shape, dtype=bool)
+        self.phase = "idle"
+        self.scan_started = 0.0
+        self.turns_left = 0
+        self.turned = False
+        self.moves = 0
+        self.moves_since_scan = 0
+        self.scans = 0
+
+    def reset(self) -> None:
+        """A target was seen: the next search starts afresh (what was searched stays)."""
+        self.phase = "idle"
+        self.turned = False
+        self.moves_since_scan = 0
+        self.moves = 0
+
+    def shift(self, di: int, dj: int) -> None:
+        """Follow the map's re-centring (Grid.shift): exposed cells are unsearched."""
+        _shift_in_place(self.searched, di, dj, False)
+
+    def on_move(self) -> None:
+        """A move of ours was completed while searching."""
+        if self.phase in ("turn", "explore"):
+            self.moves += 1
+            self.moves_since_scan += 1
+
+    def decide(self, grid: Grid, blocked: np.ndarray, now: float) -> SearchStep:
+        cfg = self.config
+        if self.phase == "not_found":
+            return SearchStep("not_found", self._summary("searched the room"))
+        if self.moves >= cfg.search_max_moves:
+            self.phase = "not_found"
+            return SearchStep("not_found", self._summary(
+                f"search budget of {cfg.search_max_moves} moves spent"))
+        if self.phase == "idle":
+            self._begin_scan(now)
+        if self.phase == "head_scan":
+            waited = now - self.scan_started
+            if waited < cfg.search_head_scan_s:
+                return SearchStep("wait", f"searching: head scan {waited:.1f} of "
+                                  f"{cfg.search_head_scan_s:.1f} s")
+            self._mark_scan(grid)
+            if not self.turned and cfg.search_turn_moves > 0:
+                self.phase, self.turns_left, self.turned = "turn", cfg.search_turn_moves, True
+            else:
+                self.phase = "explore"
+        if self.phase == "turn":
+            if self.turns_left > 0:
+                self.turns_left -= 1
+                return SearchStep("move", f"searching: body turn, {self.turns_left} turns left",
+                                  move="left")
+            self._begin_scan(now)
+            return SearchStep("wait", "searching: head scan after the body turn")
+        # explore
+        if self.moves_since_scan >= cfg.search_scan_every_moves:
+            self._begin_scan(now)
+            return SearchStep("wait", "searching: head scan on the way")
+        frontier = self.frontier(grid, blocked)
+        if frontier is None:
+            self.phase = "not_found"
+            return SearchStep("not_found", self._summary("no reachable unsearched space left"))
+        cells = int(frontier.sum())
+        return SearchStep("goal", f"searching: exploring toward a frontier of {cells} cells",
+                          goal=frontier)
+
+    def give_up_frontier(self, goal: np.ndarray) -> None:
+        """The field found no move toward this frontier: count it as searched."""
+        self.searched |= goal
+
+    def _begin_scan(self, now: float) -> None:
+        self.phase = "head_scan"
+        self.scan_started = now
+        self.moves_since_scan = 0
+
+    def _mark_scan(self, grid: Grid) -> None:
+        cfg = self.config
+        raw = (grid.occupancy >= cfg.occupancy_threshold) | grid.border
+        self.searched |= view_sector(grid, raw,
+                                     math.radians(cfg.search_view_half_angle_deg),
+                                     cfg.search_view_range_m)
+        self.scans += 1
+
+    def _summary(self, why: str) -> str:
+        return (f"target not found: {why} ({self.scans} head scans, {self.moves} moves, "
+                f"{int(self.searched.sum())} cells searched)")
+
+    def frontier(self, grid: Grid, blocked: np.ndarray) -> np.ndarray | None:
+        """The nearest reachable frontier cluster as a goal mask, or None."""
+        free = ~blocked
+        reach = reachable(free, grid)
+        if reach is None:
+            return None
+        grown_searched = cv2.dilate(self.searched.astype(np.uint8), np.ones((3, 3), np.uint8))
+        frontier = reach & ~self.searched & grown_searched.astype(bool)
+        if not frontier.any():
+            return None
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+            frontier.astype(np.uint8), connectivity=8)
+        r, c = grid.to_cell(grid.pose[0], grid.pose[1])
+        best, best_cost = -1, math.inf
+        th = grid.pose[2]
+        for k in range(1, n):
+            if stats[k, cv2.CC_STAT_AREA] < self.config.search_frontier_min_cells:
+                continue
+            members = np.argwhere(labels == k)
+            d = np.hypot(members[:, 0] + 0.5 - r, members[:, 1] + 0.5 - c)
+            i = int(np.argmin(d))
+            bearing = math.atan2(members[i, 0] + 0.5 - r, members[i, 1] + 0.5 - c) - th
+            bearing = abs((bearing + math.pi) % (2 * math.pi) - math.pi)
+            # metres to walk, plus a quarter step for every 16° turn to face it (ours)
+            cost = float(d[i]) * grid.resolution + 0.06 * bearing / math.radians(16.0)
+            if cost < best_cost:
+                best, best_cost = k, cost
+        if best < 0:
+            return None
+        return labels == best
+
+
+def reachable(free: np.ndarray, grid: Grid) -> np.ndarray | None:
+    """Free cells connected to the robot (from the nearest free cell when it stands in a
+    grown obstacle), None when there is none nearby."""
+    cell = grid.cell_of(grid.pose[0], grid.pose[1])
+    if cell is None:
+        return None
+    i, j = cell
+    if not free[i, j]:
+        k = 15
+        window = free[max(0, i - k): i + k + 1, max(0, j - k): j + k + 1]
+        pts = np.argwhere(window)
+        if len(pts) == 0:
+            return None
+        d = np.hypot(pts[:, 0] + max(0, i - k) - i, pts[:, 1] + max(0, j - k) - j)
+        p = pts[int(np.argmin(d))]
+        i, j = int(p[0]) + max(0, i - k), int(p[1]) + max(0, j - k)
+    _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
+    return labels == labels[i, j]
