@@ -73,6 +73,22 @@ class SupervisorConfig(_Table):
     backoff_max_s: float = 0.4
     grace_s: float = 3.0  # SIGTERM grace before SIGKILL on shutdown
     cycle_period_s: float = 0.0  # >0: publish supervisor/cycle ticks at this nominal period
+    # Operation mode (thesis ch. 8): "automatic" = the serial sequence of Fig. 8, one stage
+    # at a time: the supervisor asks the sonar to measure after each move (sonar mode
+    # "cycle"), the estimate and the plan follow, then the move; "continuous" = automatic,
+    # and after the target is reached the robot keeps looking (every continuous_period_s)
+    # and walks again when the ball moves; "blackboard" = every agent runs on its own (the
+    # sonar measures whenever the robot stands), the supervisor only watches the cycle.
+    mode: Literal["automatic", "continuous", "blackboard"] = "automatic"
+    # Stage deadlines (ours): sense and move in robot seconds (one sonar reading is ~48
+    # pings of 50 ms, ch. 4 Fig. 26; one move ~2 s of valves, ch. 6), fuse and plan in real
+    # seconds (CPU work does not speed up with the time scale). A missed deadline starts the
+    # stage again from a fresh measurement: the robot waits, it never moves on stale data.
+    sense_deadline_s: float = 8.0
+    fuse_deadline_s: float = 3.0
+    plan_deadline_s: float = 10.0
+    move_deadline_s: float = 20.0
+    continuous_period_s: float = 2.0  # robot s between looks once reached (continuous mode)
     nice: int = -5  # the supervisor's own priority: it carries the router (best effort)
     agents: dict[str, AgentSpec] = msgspec.field(default_factory=_default_agents)
 

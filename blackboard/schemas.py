@@ -81,10 +81,27 @@ class EStop(Message, kw_only=True):
 
 
 class Cycle(Message, kw_only=True):
-    """Control-cycle tick: agents that work on request (the sonar) act on it."""
+    """The supervisor's control cycle (thesis Fig. 8) on ``supervisor/cycle``.
+
+    ``phase`` "measure": a request to sense now (the sonar in cycle mode measures once);
+    "report": the stage times of the cycle that just ended, real milliseconds from the
+    move's result to the sonar reading (sense), to the fused estimate (fuse), to the
+    planner's move (plan), and the move itself (move); ``cycle_s`` is the robot time from
+    the result to the next move command (the thesis's "thinking time", ch. 8). "missed":
+    ``stage`` missed its deadline; ``detail`` says what the supervisor did about it.
+    """
 
     seq: int
     phase: str = "measure"
+    mode: str = ""
+    stage: str = ""
+    sense_ms: float = 0.0
+    fuse_ms: float = 0.0
+    plan_ms: float = 0.0
+    move_ms: float = 0.0
+    cycle_s: float = 0.0
+    waits: int = 0  # planner answers without a move inside this cycle (search, reached)
+    detail: str = ""
 
 
 class SupervisorCommand(Message, kw_only=True):

@@ -4,6 +4,17 @@ Scenarios are TOML files (``sim/scenarios/*.toml``). The geometry is 2-D in metr
 heights kept for the sensors (a sonar beam passes over an obstacle lower than the sensors,
 the camera sees it). Everything is reduced to line segments and circles so that the
 sonar model, the renderer and the collision check share one description of the world.
+
+Keys (all optional but ``[robot]`` and ``[ball]``): ``name``, ``description``, ``light``
+(0..1.5), ``temperature_k``; ``[room]`` width/height; ``[robot]`` x, y, theta_deg (start
+pose); ``[ball]`` x, y, radius; ``[[walls]]`` x0, y0, x1, y1, thickness, height;
+``[[polygons]]`` points, height; ``[[circles]]`` x, y, radius, height.
+
+Moving the ball (optional, for the continuous mode, thesis ch. 8): ``[[ball_moves]]``, in
+order, each ``x``, ``y`` (where the ball is put) and when: ``at_s`` (robot seconds after the
+world started) and/or ``within_m`` (the robot's reference point came this close to the
+ball), then ``delay_s`` more robot seconds (default 0). A move needs ``at_s`` or
+``within_m``. The world process moves the ball; the simulated sensors follow it.
 """
 
 from __future__ import annotations
@@ -67,6 +78,17 @@ class Ball:
 
 
 @dataclass(frozen=True)
+class BallMove:
+    """The ball is put at (x, y) once its condition holds (see the module docstring)."""
+
+    x: float
+    y: float
+    at_s: float | None = None
+    within_m: float | None = None
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class StartPose:
     x: float
     y: float
@@ -86,6 +108,7 @@ class Scenario:
     light: float = 1.0  # 0 = dark, 1 = good laboratory light
     temperature_k: float = 293.0
     description: str = ""
+    ball_moves: list[BallMove] = field(default_factory=list)
 
     def solid_polygons(self) -> list[tuple[list[tuple[float, float]], float]]:
         """Every polygonal solid (room border walls, inner walls, obstacles) with its height."""
@@ -219,7 +242,7 @@ def parse_scenario(data: dict, name: str = "scenario") -> Scenario:
     _check_keys(
         data,
         {"name", "description", "room", "robot", "ball", "walls", "polygons", "circles",
-         "light", "temperature_k"},
+         "light", "temperature_k", "ball_moves"},
         name,
     )
     room = data.get("room", {})
@@ -272,8 +295,54 @@ def parse_scenario(data: dict, name: str = "scenario") -> Scenario:
             raise ScenarioError(f"{where}.radius: must be > 0")
         scenario.circles.append(CircleObstacle(_number(circ, "x", where), _number(circ, "y", where),
                                                radius, _number(circ, "height", where, 0.5)))
+    moves = data.get("ball_moves", [])
+    if not isinstance(moves, list):
+        raise ScenarioError(f"{name}: ball_moves must be an array of tables ([[ball_moves]])")
+    for i, move in enumerate(moves):
+        where = f"ball_moves[{i}]"
+        if not isinstance(move, dict):
+            raise ScenarioError(f"{where}: expected a table")
+        _check_keys(move, {"x", "y", "at_s", "within_m", "delay_s"}, where)
+        at = _number(move, "at_s", where) if "at_s" in move else None
+        within = _number(move, "within_m", where) if "within_m" in move else None
+        if at is None and within is None:
+            raise ScenarioError(f"{where}: needs at_s or within_m (when the ball is moved)")
+        delay = _number(move, "delay_s", where, 0.0)
+        if (at is not None and at < 0) or (within is not None and within <= 0) or delay < 0:
+            raise ScenarioError(f"{where}: at_s and delay_s must be >= 0, within_m > 0")
+        scenario.ball_moves.append(BallMove(_number(move, "x", where), _number(move, "y", where),
+                                            at, within, delay))
     _validate(scenario)
     return scenario
+
+
+class BallScript:
+    """Plays a scenario's ball moves against the robot's true pose and the robot time.
+
+    ``step`` returns the move that takes effect now (the world then puts the ball there),
+    or None; ``done`` counts the moves made, so a restarted world continues the script.
+    """
+
+    def __init__(self, moves: list[BallMove], done: int = 0) -> None:
+        self.moves = moves
+        self.done = done
+        self.armed_at: float | None = None
+
+    def step(self, t: float, robot: tuple[float, float], ball: Ball) -> BallMove | None:
+        if self.done >= len(self.moves):
+            return None
+        move = self.moves[self.done]
+        if self.armed_at is None:
+            due = move.at_s is None or t >= move.at_s
+            near = move.within_m is None or math.hypot(robot[0] - ball.x,
+                                                       robot[1] - ball.y) <= move.within_m
+            if due and near:
+                self.armed_at = t
+        if self.armed_at is not None and t >= self.armed_at + move.delay_s:
+            self.done += 1
+            self.armed_at = None
+            return move
+        return None
 
 
 def _validate(s: Scenario) -> None:
@@ -287,6 +356,10 @@ def _validate(s: Scenario) -> None:
         )
     if s.clearance(s.ball.x, s.ball.y) < s.ball.radius:
         raise ScenarioError(f"ball: ({s.ball.x}, {s.ball.y}) is inside an obstacle")
+    for i, m in enumerate(s.ball_moves):
+        if not (0 < m.x < s.width and 0 < m.y < s.height) or s.clearance(m.x, m.y) < s.ball.radius:
+            raise ScenarioError(f"ball_moves[{i}]: ({m.x}, {m.y}) is outside the room or inside "
+                                "an obstacle")
     if not 0.0 <= s.light <= 1.5:
         raise ScenarioError(f"light: expected 0..1.5, got {s.light}")
 

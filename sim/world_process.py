@@ -18,7 +18,7 @@ from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.schemas import BallTruth, Pose, Truth
 from pneurob.sim.mechanics import Mechanics
-from pneurob.sim.scenario import ScenarioError, load_scenario
+from pneurob.sim.scenario import Ball, BallScript, ScenarioError, load_scenario
 
 
 class ValveReplay:
@@ -61,6 +61,9 @@ def body(rt: AgentRuntime) -> None:
                      cfg.world.slip_sigma_m, math.radians(cfg.world.slip_sigma_deg))
     if truth[7] == 1.0:  # a restarted world continues from the pose it had written
         mech.state.x, mech.state.y, mech.state.theta = (float(v) for v in truth[0:3])
+    script = BallScript(scenario.ball_moves, done=int(truth[6]))
+    if script.done:  # ... and from where it had put the ball
+        scenario.ball = Ball(float(truth[4]), float(truth[5]), scenario.ball.radius)
     rt.ready()
     period = 1.0 / cfg.world.physics_hz
     truth_period = 1.0 / cfg.world.truth_hz
@@ -80,8 +83,13 @@ def body(rt: AgentRuntime) -> None:
         sim_time += (now - last) * scale
         last = now
         lines[BUMPER_LINE] = 1 if st.bumper else 0
+        moved = script.step(sim_time, (st.x, st.y), scenario.ball)
+        if moved is not None:  # the simulated sensors read the ball from the segment
+            scenario.ball = Ball(moved.x, moved.y, scenario.ball.radius)
+            rt.log.info("ball moved", x=moved.x, y=moved.y, move=script.done)
         segment.write_begin()
         truth[0:4] = (st.x, st.y, st.theta, sim_time)
+        truth[4:7] = (scenario.ball.x, scenario.ball.y, float(script.done))
         truth[7] = 1.0
         segment.write_end()
         if now - last_truth >= truth_period:

@@ -18,6 +18,9 @@ from pneurob.supervisor.supervisor import EscalationError, Supervisor, Superviso
 
 def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
+    if args.mode:
+        config = msgspec.structs.replace(
+            config, supervisor=msgspec.structs.replace(config.supervisor, mode=args.mode))
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
     sup = Supervisor(config, args.config)
 
@@ -136,8 +139,15 @@ def build_parser() -> argparse.ArgumentParser:
     release.add_argument("--reason", default="operator release")
     down = sub.add_parser("down", help="orderly shutdown: no process, no shared memory left")
     run = sub.add_parser("run", help="up, walk the simulated robot to the ball, report, down")
-    run.add_argument("--max-moves", type=int, default=80)
+    run.add_argument("--max-moves", type=int, default=120, help="stop after this many moves")
     run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
+    run.add_argument("--seed", type=int, help="the simulated world's random seed")
+    run.add_argument("--json", action="store_true",
+                     help="the last line of stdout is one JSON object with the outcome")
+    run.add_argument("--out", metavar="DIR", help="write the run's picture and recording here")
+    for p in (up, run):
+        p.add_argument("--mode", choices=("automatic", "continuous", "blackboard"),
+                       help="operation mode (thesis ch. 8; default: from config)")
     for p in (up, status, estop, release, down, run):
         common_arguments(p)
     return parser

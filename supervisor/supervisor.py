@@ -21,11 +21,23 @@ import msgspec
 from pneurob.agents.daq import DaqError, drive_valves_safe
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config
+from pneurob.blackboard.config import Config, to_toml
 from pneurob.blackboard.log import get_logger
-from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
+from pneurob.blackboard.schemas import (
+    Cycle,
+    EStop,
+    FusionEstimate,
+    Health,
+    Heartbeat,
+    MoveCommand,
+    MoveResult,
+    PlannerState,
+    SonarReading,
+    SupervisorCommand,
+)
 from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.cycle import CycleReport, CycleTracker, Deadlines
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 
@@ -63,10 +75,35 @@ class EscalationError(RuntimeError):
     """Restart intensity exceeded: the system is shut down."""
 
 
+# the agents a serial cycle (automatic, continuous) needs up before it asks for a measurement
+CYCLE_AGENTS = ("motion", "sonar", "fusion", "planner")
+
+
+def mode_config(config: Config) -> Config:
+    """The configuration the agents run with in the chosen operation mode: the serial
+    modes measure on the supervisor's request (sonar mode "cycle") unless the sonar was
+    configured to measure continuously."""
+    if config.supervisor.mode != "blackboard" and config.sonar.mode == "stationary":
+        return msgspec.structs.replace(
+            config, sonar=msgspec.structs.replace(config.sonar, mode="cycle"))
+    return config
+
+
 class Supervisor:
     def __init__(self, config: Config, config_path: str | None = None) -> None:
+        config = mode_config(config)
         self.config = config
         self.config_path = config_path
+        self.mode = config.supervisor.mode
+        scale = config.clock.time_scale
+        sup = config.supervisor
+        self.deadlines = Deadlines(sense=sup.sense_deadline_s / scale, fuse=sup.fuse_deadline_s,
+                                   plan=sup.plan_deadline_s, move=sup.move_deadline_s / scale)
+        self.cycle = CycleTracker(scale)
+        self.cycle_lock = threading.Lock()
+        self.measure_pending = False
+        self.measure_seq = 0
+        self.next_look = 0.0
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
@@ -135,6 +172,17 @@ class Supervisor:
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
 
+    def _write_effective_config(self) -> None:
+        """Every agent reads the supervisor's own configuration (mode, scenario, seed and
+        command-line overrides included) from one file beside the logs."""
+        folder = self.config.log.dir or os.path.join("run", "logs")
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, f"config-{self.robot_id}.toml")
+        with open(path, "w") as handle:
+            handle.write("# written by pneurob-supervisor: the configuration every agent runs\n")
+            handle.write(to_toml(self.config))
+        self.config_path = path
+
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
                 "--time-scale", repr(self.config.clock.time_scale)]
@@ -147,6 +195,7 @@ class Supervisor:
         self._check_modules()
         self._take_robot_lock()
         self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
+        self._write_effective_config()
         self.bus = Bus(self.config.bus, mode="router")
         self._create_segments()
         bus = self.bus
@@ -154,6 +203,11 @@ class Supervisor:
         for name in self.children:
             bus.subscribe(f"{name}/health", self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
+        bus.subscribe("motion/result", self._on_result)
+        bus.subscribe("sonar/reading", self._on_sonar)
+        bus.subscribe("fusion/estimate", self._on_estimate)
+        bus.subscribe("planner/move", self._on_move)
+        bus.subscribe("planner/state", self._on_planner_state)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
         bus.declare_token("supervisor")
         threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True).start()
@@ -177,7 +231,11 @@ class Supervisor:
         else:
             raise RuntimeError(f"agents did not announce themselves in time: {', '.join(waiting)}")
         self.state = "running"
-        self.log.info("all agents up", agents=list(self.children))
+        self.log.info("all agents up", agents=list(self.children), mode=self.mode)
+        if self.mode != "blackboard":
+            with self.cycle_lock:
+                self.cycle.begin(time.monotonic(), time.time())
+                self.measure_pending = True
 
     def _set_priority(self, pid: int, nice: int, who: str) -> None:
         if nice == 0:
@@ -274,6 +332,98 @@ class Supervisor:
                 self.log.error("heartbeat publish failed", error=repr(exc))
             self.stop_event.wait(period)
 
+    # --- the control cycle (thesis Fig. 8, ch. 8 modes) -------------------------------------
+
+    def _serial(self) -> bool:
+        return self.mode in ("automatic", "continuous")
+
+    def _cycle_agents_ready(self) -> bool:
+        with self.lock:
+            return all(self.children[n].state == "running" and self.children[n].ready
+                       for n in CYCLE_AGENTS if n in self.children)
+
+    def _publish_cycle(self, **fields: object) -> None:
+        if self.bus is not None:
+            self.measure_seq += 1
+            self.bus.publish("supervisor/cycle", Cycle(seq=self.measure_seq, mode=self.mode,
+                                                       stamp=time.time(), **fields))
+
+    def cycle_tick(self, now: float) -> None:
+        """Ask for a measurement when one is due and the agents are up; act on deadlines."""
+        with self.cycle_lock:
+            if (self.mode == "continuous" and self.cycle.stage == "done"
+                    and now >= self.next_look):
+                self.cycle.restart_sense(now)
+                self.measure_pending = True
+            stage = self.cycle.overdue(now, self.deadlines)
+            if stage is not None:
+                waiting = [n for n in CYCLE_AGENTS if n in self.children
+                           and self.children[n].state != "running"]
+                why = (f"agents restarting: {', '.join(waiting)}" if waiting
+                       else "no answer in time")
+                action = "measuring again; the robot waits" if self._serial() else "reported"
+                self.log.warning("cycle stage missed its deadline", stage=stage, why=why,
+                                 action=action)
+                self._publish_cycle(phase="missed", stage=stage, detail=f"{why}; {action}")
+                if self._serial() and stage != "move":
+                    self.cycle.restart_sense(now)
+                    self.measure_pending = True
+                else:
+                    self.cycle.since = now  # report each stall once per deadline
+            if self.measure_pending and self._serial() and self._cycle_agents_ready():
+                self.measure_pending = False
+                self.cycle.restart_sense(now)
+                self._publish_cycle(phase="measure", stage="sense")
+
+    def _on_result(self, result: MoveResult) -> None:
+        with self.cycle_lock:
+            report = self.cycle.on_result(time.monotonic(), result.stamp)
+            if self._serial():
+                self.measure_pending = True
+        if report is not None:
+            self._report(report)
+
+    def _report(self, r: CycleReport) -> None:
+        self._publish_cycle(phase="report", sense_ms=round(r.sense_ms, 3),
+                            fuse_ms=round(r.fuse_ms, 3), plan_ms=round(r.plan_ms, 3),
+                            move_ms=round(r.move_ms, 3), cycle_s=round(r.cycle_s, 4),
+                            waits=r.waits)
+
+    def _on_sonar(self, reading: SonarReading) -> None:
+        started = reading.stamp - reading.duration_s / self.config.clock.time_scale
+        with self.cycle_lock:
+            self.cycle.on_sonar(time.monotonic(), started)
+
+    def _on_estimate(self, estimate: FusionEstimate) -> None:
+        with self.cycle_lock:
+            self.cycle.on_estimate(time.monotonic(), estimate.sensed_at)
+            if self._serial() and "planner" not in self.children and self.cycle.stage == "plan":
+                self.measure_pending = True  # nobody plans: keep the serial sensing going
+
+    def _on_move(self, command: MoveCommand) -> None:
+        if command.source != "planner":
+            return
+        with self.cycle_lock:
+            self.cycle.on_move(time.monotonic())
+
+    def _on_planner_state(self, state: PlannerState) -> None:
+        now = time.monotonic()
+        with self.cycle_lock:
+            if not self.cycle.on_state(now, state.state) or not self._serial():
+                return
+            if state.state == "reached":
+                # automatic: the run is over; continuous: keep looking for a moved ball
+                self.next_look = now + self.config.supervisor.continuous_period_s / \
+                    self.config.clock.time_scale
+                if self.mode == "automatic":
+                    self.cycle.stage = "done"
+                    self.next_look = float("inf")
+            elif state.state == "not_found":
+                self.cycle.stage = "done"
+                self.next_look = float("inf")
+            else:
+                self.measure_pending = True
+
     # --- watching -------------------------------------------------------------------------
 
     def watch(self) -> None:
@@ -294,6 +444,7 @@ class Supervisor:
                             child.last_health_at = now
             last = now
             self.check_children()
+            self.cycle_tick(now)
         if self.escalated:
             raise EscalationError(self.escalated)
 

@@ -59,7 +59,7 @@ def body(rt: AgentRuntime) -> None:
     if camera_cfg.frame_source == "sim":
         try:
             scenario = load_scenario(cfg.world.scenario)
-            pose = TruePose(cfg.bus.robot_id)
+            pose = TruePose(cfg.bus.robot_id, scenario)  # follows a moved ball
         except (ScenarioError, shm.ShmLayoutError) as exc:
             print(f"camera: {exc}", file=sys.stderr)
             raise SystemExit(4) from None

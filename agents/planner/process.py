@@ -137,9 +137,9 @@ class PlannerAgent:
                 self.outstanding = command.seq
                 self.outstanding_since = time.monotonic()
         stamp = time.time()
-        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
-        if command is not None:
+        if command is not None:  # the move first: motion starts, the state follows
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
 
     def worker(self) -> None:
         last_map = 0.0

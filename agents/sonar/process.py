@@ -34,7 +34,7 @@ class SonarAgent:
         scenario, pose = None, None
         if self.config.backend == "sim":
             scenario = load_scenario(cfg.world.scenario)
-            pose = TruePose(cfg.bus.robot_id)
+            pose = TruePose(cfg.bus.robot_id, scenario)  # follows a moved ball
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
@@ -62,6 +62,8 @@ class SonarAgent:
         self.moving = False
 
     def on_cycle(self, cycle: Cycle) -> None:
+        if cycle.phase != "measure":
+            return  # the supervisor's stage reports are no measurement request
         self.cycle_seq = cycle.seq
         self.cycle_request.set()
 
