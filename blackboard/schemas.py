@@ -236,6 +236,7 @@ class PlannerState(Message, kw_only=True):
     behaviour: str = "plan"
     detail: str = ""
     best_sequence: list[str] = []
+    move_seq: int = -1  # seq of the planner/move published with this state; -1: no move
 
 
 class PlannerMap(Message, kw_only=True):

@@ -102,8 +102,12 @@ class CycleTracker:
             self._t3 = now
             self._enter("move", now)
 
-    def on_state(self, now: float, state: str) -> bool:
-        """The planner's state; True when it came without a move (another look needed)."""
+    def on_state(self, now: float, state: str, moved: bool = False) -> bool:
+        """The planner's state; True when it came without a move (another look needed).
+        ``moved``: the state says a move went with it (its move may arrive after it)."""
+        if moved:
+            self.on_move(now)
+            return False
         if self.stage != "plan":
             return False
         self.waits += 1

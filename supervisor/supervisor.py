@@ -77,6 +77,7 @@ class EscalationError(RuntimeError):
 
 # the agents a serial cycle (automatic, continuous) needs up before it asks for a measurement
 CYCLE_AGENTS = ("motion", "sonar", "fusion", "planner")
+MIN_REAL_DEADLINE_S = 2.0
 
 
 def mode_config(config: Config) -> Config:
@@ -97,8 +98,10 @@ class Supervisor:
         self.mode = config.supervisor.mode
         scale = config.clock.time_scale
         sup = config.supervisor
-        self.deadlines = Deadlines(sense=sup.sense_deadline_s / scale, fuse=sup.fuse_deadline_s,
-                                   plan=sup.plan_deadline_s, move=sup.move_deadline_s / scale)
+        # robot-time deadlines never below MIN_REAL_DEADLINE_S: a loaded machine is no fault
+        self.deadlines = Deadlines(
+            sense=max(sup.sense_deadline_s / scale, MIN_REAL_DEADLINE_S), fuse=sup.fuse_deadline_s,
+            plan=sup.plan_deadline_s, move=max(sup.move_deadline_s / scale, MIN_REAL_DEADLINE_S))
         self.cycle = CycleTracker(scale)
         self.cycle_lock = threading.Lock()
         self.measure_pending = False
@@ -370,7 +373,8 @@ class Supervisor:
                     self.measure_pending = True
                 else:
                     self.cycle.since = now  # report each stall once per deadline
-            if self.measure_pending and self._serial() and self._cycle_agents_ready():
+            if (self.measure_pending and self._serial() and self.cycle.stage != "move"
+                    and self._cycle_agents_ready()):  # never measure while the robot walks
                 self.measure_pending = False
                 self.cycle.restart_sense(now)
                 self._publish_cycle(phase="measure", stage="sense")
@@ -409,7 +413,7 @@ class Supervisor:
     def _on_planner_state(self, state: PlannerState) -> None:
         now = time.monotonic()
         with self.cycle_lock:
-            if not self.cycle.on_state(now, state.state) or not self._serial():
+            if not self.cycle.on_state(now, state.state, state.move_seq >= 0) or not self._serial():
                 return
             if state.state == "reached":
                 # automatic: the run is over; continuous: keep looking for a moved ball

@@ -76,6 +76,9 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # warm re-solves converge the disc the candidate sequences reach (sequence_depth steps
     # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
     focus_solve: bool = True
+    # Steps back are blind (sonar ±7° and bumper face forward, ch. 2 and 4): prefer the best
+    # sequence without one whenever it improves the potential too (ours).
+    prefer_forward: bool = True
     flat_tolerance: float = 1e-4  # improvement below this share of the value is noise
 
     # --- search target (thesis ch. 3, Fig. 8 "search target"; frontier exploration after

@@ -122,6 +122,7 @@ class Planner:
         self._recentred_since_plan = False
         self.growth_cells = growth_m(cfg, self.geometry) / grid.resolution
         self.sequences = candidate_sequences(cfg.sequence_depth, cfg.max_turns)
+        self.forward_sequences = [q for q in self.sequences if "backward" not in q]
         self.behaviour = "plan"
         self.goal_clamped = False
         self.target_out_of_map = False
@@ -415,6 +416,12 @@ class Planner:
         # collisions against obstacles only: the trail repels through the field, it is no wall
         ev = self._evaluator(evaluator_blocked, value)
         best, n_free = ev.best(grid.pose, self.sequences)
+        if cfg.prefer_forward and best is not None and "backward" in best.sequence:
+            # the sonar, the bumper and the camera's home all face forward: a step back is
+            # blind, so it is taken only when no forward-facing sequence improves the field
+            ahead, _ = ev.best(grid.pose, self.forward_sequences)
+            if ahead is not None and ahead.score > ev.score(grid.pose):
+                best = ahead
         if best is None:
             return None, self._state(
                 "boxed_in", "boxed in: every candidate move sequence collides with an obstacle",

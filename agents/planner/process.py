@@ -139,6 +139,7 @@ class PlannerAgent:
         stamp = time.time()
         if command is not None:  # the move first: motion starts, the state follows
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+            state = msgspec.structs.replace(state, move_seq=command.seq)
         self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
 
     def worker(self) -> None:
