@@ -93,11 +93,13 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     search_turn_moves: int = 11
     # What one head scan counts as searched: the pan limit plus half the 48.8° field of view
     # (appendix C) either side of the heading, up to this range (the camera's distance
-    # reading is usable to about 4 m, ch. 4), cut at mapped obstacles.
+    # reading is usable to about 4 m, ch. 4) but shorter here: walls the sonar (±7°) has not
+    # mapped yet do not cut the view, so a long range would count rooms behind them as
+    # searched (ours).
     search_view_half_angle_deg: float = 124.0
-    search_view_range_m: float = 3.5
+    search_view_range_m: float = 2.0
     search_scan_every_moves: int = 4  # exploring: a head scan after this many moves
-    search_frontier_min_cells: int = 4  # smaller unsearched slivers are no frontier
+    search_frontier_min_cells: int = 12  # smaller unsearched slivers are no frontier
     search_max_moves: int = 160  # moves of searching before the state is not_found
 
     # --- target memory (thesis ch. 4 "Mathematical sensors"; ch. 8: the ball "could be put

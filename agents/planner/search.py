@@ -81,6 +81,7 @@ class TargetSearch:
         self.moves = 0
         self.moves_since_scan = 0
         self.scans = 0
+        self.aim: tuple[int, int] | None = None  # the frontier cell being headed for
 
     def reset(self) -> None:
         """A target was seen: the next search starts afresh (what was searched stays)."""
@@ -92,6 +93,8 @@ class TargetSearch:
     def shift(self, di: int, dj: int) -> None:
         """Follow the map's re-centring (Grid.shift): exposed cells are unsearched."""
         _shift_in_place(self.searched, di, dj, False)
+        if self.aim is not None:
+            self.aim = (self.aim[0] - di, self.aim[1] - dj)
 
     def on_move(self) -> None:
         """A move of ours was completed while searching."""
@@ -115,6 +118,7 @@ class TargetSearch:
                 return SearchStep("wait", f"searching: head scan {waited:.1f} of "
                                   f"{cfg.search_head_scan_s:.1f} s")
             self._mark_scan(grid)
+            self.aim = None  # what is frontier has changed
             if not self.turned and cfg.search_turn_moves > 0:
                 self.phase, self.turns_left, self.turned = "turn", cfg.search_turn_moves, True
             else:
@@ -141,6 +145,7 @@ class TargetSearch:
     def give_up_frontier(self, goal: np.ndarray) -> None:
         """The field found no move toward this frontier: count it as searched."""
         self.searched |= goal
+        self.aim = None
 
     def _begin_scan(self, now: float) -> None:
         self.phase = "head_scan"
@@ -172,7 +177,16 @@ class TargetSearch:
         n, labels, stats, centroids = cv2.connectedComponentsWithStats(
             frontier.astype(np.uint8), connectivity=8)
         r, c = grid.to_cell(grid.pose[0], grid.pose[1])
+        if self.aim is not None:  # keep heading for the frontier chosen before (no dithering)
+            ai, aj = self.aim
+            near = np.argwhere(labels[max(0, ai - 8): ai + 9, max(0, aj - 8): aj + 9] > 0)
+            if len(near):
+                k = int(labels[near[0][0] + max(0, ai - 8), near[0][1] + max(0, aj - 8)])
+                if stats[k, cv2.CC_STAT_AREA] >= self.config.search_frontier_min_cells:
+                    return labels == k
+            self.aim = None
         best, best_cost = -1, math.inf
+        best_cell = (0, 0)
         th = grid.pose[2]
         for k in range(1, n):
             if stats[k, cv2.CC_STAT_AREA] < self.config.search_frontier_min_cells:
@@ -186,8 +200,10 @@ class TargetSearch:
             cost = float(d[i]) * grid.resolution + 0.06 * bearing / math.radians(16.0)
             if cost < best_cost:
                 best, best_cost = k, cost
+                best_cell = (int(members[i, 0]), int(members[i, 1]))
         if best < 0:
             return None
+        self.aim = best_cell
         return labels == best
 
 
