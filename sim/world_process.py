@@ -71,15 +71,25 @@ def body(rt: AgentRuntime) -> None:
     replay = ValveReplay(segment)
     valves = tuple(bool(v) for v in lines[0:4])
     scale = rt.clock.time_scale
+    # Integration step: at most 1 % of a stroke, whatever the time scale and the machine's
+    # load. The mechanics' bumper probe looks 2 % of a step ahead of a blocked body; a longer
+    # step would leave the body stopped short of a wall with the bumper open (silent push).
+    max_dt = drive_time(cfg) * 0.01
+
+    def advance(valves, dt: float):
+        while dt > max_dt:
+            mech.step(valves, max_dt)
+            dt -= max_dt
+        return mech.step(valves, max(dt, 0.0))
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
         for at, new_valves in replay.since():  # each valve phase for its true length
             at = min(max(at, last), now)
-            mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
+            advance(valves, (at - last) * scale)
             sim_time += (at - last) * scale
             last, valves = at, new_valves
-        st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
+        st = advance(valves, (now - last) * scale)
         sim_time += (now - last) * scale
         last = now
         lines[BUMPER_LINE] = 1 if st.bumper else 0
