@@ -71,16 +71,19 @@ def body(rt: AgentRuntime) -> None:
     replay = ValveReplay(segment)
     valves = tuple(bool(v) for v in lines[0:4])
     scale = rt.clock.time_scale
-    # Integration step: at most 1 % of a stroke, whatever the time scale and the machine's
-    # load. The mechanics' bumper probe looks 2 % of a step ahead of a blocked body; a longer
-    # step would leave the body stopped short of a wall with the bumper open (silent push).
-    max_dt = drive_time(cfg) * 0.01
-
     def advance(valves, dt: float):
-        while dt > max_dt:
-            mech.step(valves, max_dt)
-            dt -= max_dt
-        return mech.step(valves, max(dt, 0.0))
+        """One mechanics step; a body stopped short of a solid while driving forward closes
+        the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
+        a loaded machine at a high time scale moves, which left the body pushing at a wall
+        with the bumper open; here the probe is as long as this step's stroke."""
+        st = mech.step(valves, dt)
+        v1, v2, v3, v4 = valves
+        if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
+            probe = min(1.0, mech.rate * dt) * cfg.robot.step_m
+            c, s_ = math.cos(st.theta), math.sin(st.theta)
+            if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
+                st.bumper = True
+        return st
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
