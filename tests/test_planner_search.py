@@ -1,0 +1,188 @@
+"""The planner's behaviours without the bus: search, target memory, contacts, the footprint."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from pneurob.agents.planner.config import PlannerConfig
+from pneurob.agents.planner.moves import MoveEvaluator
+from pneurob.agents.planner.planner import Planner
+from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+
+CFG = PlannerConfig(rows=150, cols=150, search_head_scan_s=4.0, search_turn_moves=3,
+                    search_scan_every_moves=2, search_max_moves=12, target_memory_moves=3)
+NONE = AbstractReading(source="fusion", valid=False, status="lost")
+
+
+def reading(d: float, a: float) -> AbstractReading:
+    return AbstractReading(source="fusion", valid=True, distance=d, sigma_distance=0.05, angle=a,
+                           sigma_angle=0.05)
+
+
+def seen(d: float, a: float) -> FusionEstimate:
+    return FusionEstimate(target=reading(d, a), obstacle=NONE,
+                          weights={"target_angle": {"camera": 0.8, "sonar": 0.0}})
+
+
+def predicted(d: float, a: float) -> FusionEstimate:
+    return FusionEstimate(target=reading(d, a), obstacle=NONE,
+                          weights={"target_angle": {"camera": 0.0, "predicted_target": 0.6}})
+
+
+def nothing() -> FusionEstimate:
+    return FusionEstimate(target=NONE, obstacle=NONE)
+
+
+def done(p: Planner, cmd, outcome: str = "completed", **kw) -> None:
+    p.on_motion_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome=outcome, **kw))
+
+
+def test_search_scans_with_the_head_then_turns_the_body_then_explores():
+    p = Planner(CFG)
+    p.on_estimate(nothing())
+    cmd, st = p.plan(now=0.0)
+    assert cmd is None and st.state == "searching" and "head scan" in st.detail
+    cmd, st = p.plan(now=3.9)
+    assert cmd is None and "head scan" in st.detail  # the head has not finished its scan
+    turns = []
+    now = 4.0
+    for _ in range(CFG.search_turn_moves):
+        cmd, st = p.plan(now=now)
+        assert cmd is not None and st.state == "searching" and "body turn" in st.detail
+        turns.append(cmd.move)
+        done(p, cmd)
+        now += 1.0
+    assert turns == ["left"] * CFG.search_turn_moves
+    cmd, st = p.plan(now=now)
+    assert cmd is None and "head scan" in st.detail  # a scan facing the other way
+    cmd, st = p.plan(now=now + CFG.search_head_scan_s)
+    assert st.state == "searching" and "frontier" in st.detail and cmd is not None
+    assert p.search.searched.any()
+    # the searched cells are what a head scan sees: around the robot, not far beyond 2 m
+    g = p.grid
+    far = g.cell_of(-1.46, -1.46)  # 2.06 m away, beyond the 2 m view range
+    assert not p.search.searched[far]
+
+
+def test_search_ends_in_not_found_when_the_budget_is_spent():
+    p = Planner(CFG)
+    p.on_estimate(nothing())
+    now = 0.0
+    states = []
+    for _ in range(200):
+        cmd, st = p.plan(now=now)
+        states.append(st.state)
+        if st.state == "not_found":
+            break
+        if cmd is not None:
+            done(p, cmd)
+        now += 2.0
+    assert states[-1] == "not_found" and "target not found" in st.detail
+    assert p.search.moves <= CFG.search_max_moves
+
+
+def test_a_sighting_ends_the_search_and_the_planner_walks_to_the_target():
+    p = Planner(CFG)
+    p.on_estimate(nothing())
+    p.plan(now=0.0)
+    p.on_estimate(seen(2.0, 0.3))
+    cmd, st = p.plan(now=1.0)
+    assert st.state == "planning" and cmd is not None
+    assert p.search.phase == "idle"
+
+
+def test_target_memory_keeps_the_target_then_forgets_it_after_a_long_absence():
+    p = Planner(CFG)
+    p.on_estimate(seen(2.0, 0.0))
+    target = (p.grid.get("target_x"), p.grid.get("target_y"))
+    cmd, _ = p.plan(now=0.0)
+    for k in range(CFG.target_memory_moves):
+        done(p, cmd)
+        p.on_estimate(nothing())  # out of view: no sensor, fusion's prediction expired
+        cmd, st = p.plan(now=float(k))
+        assert st.state == "planning" and cmd is not None, st
+        assert f"out of view for {k + 1} moves" in st.detail
+        assert (p.grid.get("target_x"), p.grid.get("target_y")) == target
+    done(p, cmd)
+    assert p.grid.get("target_valid") == 0.0  # forgotten: searching again
+    p.on_estimate(predicted(1.0, 0.0))  # a stale prediction does not bring it back
+    assert p.plan(now=50.0)[1].state == "searching"
+
+
+def test_a_prediction_moves_the_remembered_target_but_does_not_count_as_seen():
+    p = Planner(CFG)
+    p.on_estimate(seen(2.0, 0.0))
+    cmd, _ = p.plan(now=0.0)
+    done(p, cmd)
+    p.on_estimate(predicted(1.9, 0.05))
+    assert p.unseen_moves == 1
+    p.on_estimate(seen(1.8, 0.0))
+    assert p.unseen_moves == 0
+
+
+def test_a_bumper_contact_is_stamped_in_front_and_blocks_that_step():
+    p = Planner(CFG)
+    p.on_estimate(seen(2.5, 0.0))
+    cmd, _ = p.plan(now=0.0)
+    assert cmd.move == "forward"
+    pose = p.grid.pose
+    # a real collision: the move reversed, three steps back (thesis ch. 3)
+    done(p, cmd, outcome="reversed", bumper_events=1, dx=-3 * 0.23)
+    assert p.contacts == 1
+    g, geo = p.grid, RobotGeometry()
+    ahead = g.cell_of(pose[0] + geo.bumper_offset_m + CFG.contact_depth_m, pose[1])
+    assert g.occupancy[ahead] >= CFG.occupancy_threshold
+    assert p.grid.pose[0] < pose[0] - 0.6  # the recovery steps were dead-reckoned after it
+    ev = p._evaluator(g.blocked(), g.potential)
+    assert not ev.step_free(pose, "forward")  # the step that hit is blocked from now on
+
+
+def test_a_recovered_move_stamps_nothing():
+    p = Planner(CFG)
+    p.on_estimate(seen(2.5, 0.0))
+    cmd, _ = p.plan(now=0.0)
+    done(p, cmd, outcome="recovered", bumper_events=1)
+    assert p.contacts == 0 and not p.grid.obstacle.any()
+
+
+def test_the_run_stops_short_of_the_ball_without_touching_it():
+    p = Planner(CFG)
+    p.on_estimate(seen(0.74, 0.0))  # beyond goal_reached_m, but one step would touch it
+    cmd, st = p.plan(now=0.0)
+    assert cmd is None and st.state == "reached" and "bumper" in st.detail
+    geo = RobotGeometry()
+    ev = MoveEvaluator(np.zeros((150, 150), bool), p.grid.to_cell, p.grid.potential,
+                       p.grid.resolution, geo, ball=(0.74, 0.0, 0.16))
+    assert not ev.bumper_free((0.0, 0.0, 0.0), (0.23, 0.0, 0.0))
+    # beside the robot's width the ball does not block the step
+    ev.ball = (0.74, 0.6, 0.16)
+    assert ev.bumper_free((0.0, 0.0, 0.0), (0.23, 0.0, 0.0))
+
+
+def test_straight_ahead_never_drives_the_bumper_into_a_mapped_low_box():
+    """A box 0.45 m ahead: the grown map lets the reference point step, the bumper would hit."""
+    p = Planner(CFG)
+    g = p.grid
+    i0, j0 = g.cell_of(0.45, -0.1)
+    i1, j1 = g.cell_of(0.55, 0.1)
+    g.occupancy[i0:i1 + 1, j0:j1 + 1] = 255
+    g.rebuild(p.growth_cells, CFG.occupancy_threshold)
+    est = msgspec.structs.replace(seen(2.5, 0.0), behaviour="straight_ahead")
+    p.on_estimate(est)
+    cmd, st = p.plan(now=0.0)
+    assert st.state != "straight_ahead"
+    assert cmd is None or cmd.move != "forward"
+
+
+def test_steps_back_are_taken_only_when_nothing_forward_improves():
+    p = Planner(CFG)
+    p.on_estimate(seen(1.5, math.pi))  # the target straight behind
+    cmd, st = p.plan(now=0.0)
+    assert cmd is not None and cmd.move in ("left", "right"), st
+    p2 = Planner(msgspec.structs.replace(CFG, prefer_forward=False))
+    p2.on_estimate(seen(1.5, math.pi))
+    assert p2.plan(now=0.0)[0].move == "backward"
