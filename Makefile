@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# the doorway-turn room needs a turn and a doorway; the picture and recording go to run/last/
 run: $(STAMP)
-	$(BIN)/pneurob-supervisor run
+	$(BIN)/pneurob-supervisor run --scenario doorway-turn --out run/last
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -318,6 +318,12 @@ def _autonomous(args, config: Config, scenario: Scenario, watch: RunWatch,
         if moves >= args.max_moves:
             last_state = last_state or "max_moves"
             break
+    time.sleep(0.2)  # a result still on its way is part of the report
+    with watch.lock:
+        new, watch.new_results = watch.new_results, []
+    for r in new:
+        moves += 1
+        _progress(moves, r, watch.states[-1] if watch.states else None, watch.truth)
     return last_state or "no_answer"
 
 
