@@ -86,7 +86,7 @@ class SupervisorConfig(_Table):
     # stage again from a fresh measurement: the robot waits, it never moves on stale data.
     sense_deadline_s: float = 8.0
     fuse_deadline_s: float = 3.0
-    plan_deadline_s: float = 10.0
+    plan_deadline_s: float = 5.0
     move_deadline_s: float = 20.0
     continuous_period_s: float = 2.0  # robot s between looks once reached (continuous mode)
     nice: int = -5  # the supervisor's own priority: it carries the router (best effort)

@@ -107,6 +107,7 @@ class Supervisor:
         self.measure_pending = False
         self.measure_seq = 0
         self.next_look = 0.0
+        self._cycle_ready = False
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
@@ -373,8 +374,13 @@ class Supervisor:
                     self.measure_pending = True
                 else:
                     self.cycle.since = now  # report each stall once per deadline
+            ready = self._cycle_agents_ready()
+            if ready and not self._cycle_ready and self._serial() \
+                    and self.cycle.stage not in ("move", "done", "idle"):
+                self.measure_pending = True  # an agent is back: start the stage afresh
+            self._cycle_ready = ready
             if (self.measure_pending and self._serial() and self.cycle.stage != "move"
-                    and self._cycle_agents_ready()):  # never measure while the robot walks
+                    and ready):  # never measure while the robot walks or an agent restarts
                 self.measure_pending = False
                 self.cycle.restart_sense(now)
                 self._publish_cycle(phase="measure", stage="sense")
