@@ -365,11 +365,15 @@ class Supervisor:
                            and self.children[n].state != "running"]
                 why = (f"agents restarting: {', '.join(waiting)}" if waiting
                        else "no answer in time")
-                action = "measuring again; the robot waits" if self._serial() else "reported"
+                # a running sonar that is only slow (a loaded machine) keeps its measurement:
+                # asking again would queue a second one behind it
+                again = self._serial() and stage in ("fuse", "plan")
+                action = ("measuring again; the robot waits" if again else
+                          "the robot waits" if self._serial() else "reported")
                 self.log.warning("cycle stage missed its deadline", stage=stage, why=why,
                                  action=action)
                 self._publish_cycle(phase="missed", stage=stage, detail=f"{why}; {action}")
-                if self._serial() and stage != "move":
+                if again:
                     self.cycle.restart_sense(now)
                     self.measure_pending = True
                 else:
