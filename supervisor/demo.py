@@ -131,8 +131,9 @@ def run_demo(args: argparse.Namespace) -> int:
         sup = subprocess.Popen([sys.executable, "-m", "pneurob.supervisor.cli", "up",
                                 *_common(config_path, config)], stdout=sink, stderr=sink,
                                stdin=subprocess.DEVNULL)
+    result: dict[str, RunSummary] = {}
     try:
-        return _drive(args, config, scenario, sup, out_file, started)
+        return _drive(args, config, scenario, sup, out_file, started, result)
     finally:
         subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down",
                         *_common(config_path, config)], check=False, capture_output=True,
@@ -143,6 +144,8 @@ def run_demo(args: argparse.Namespace) -> int:
             sup.kill()
             sup.wait()
         print("pneurob: robot down, no process or shared memory left", flush=True)
+        if args.json and "summary" in result:  # the last line of stdout
+            print(msgspec.json.encode(result["summary"]).decode(), flush=True)
 
 
 class RunWatch:
@@ -213,7 +216,7 @@ def _tail(path: Path, lines: int = 5) -> str:
 
 
 def _drive(args, config: Config, scenario: Scenario, sup: subprocess.Popen, out_file: Path,
-           started: float) -> int:
+           started: float, result: dict) -> int:
     bus, enabled = _wait_up(config, sup)
     if bus is None:
         print("pneurob: the robot did not come up:", file=sys.stderr)
@@ -266,13 +269,12 @@ def _drive(args, config: Config, scenario: Scenario, sup: subprocess.Popen, out_
         summary = msgspec.structs.replace(summary, picture=str(picture),
                                           recording=str(out_dir / "run.mcap"))
     _report(summary, watch)
+    result["summary"] = summary
     if sup.poll() is not None:
         print(f"pneurob: the supervisor stopped on its own (exit code {sup.returncode}):",
               file=sys.stderr)
         print(_tail(out_file), file=sys.stderr)
         return 1
-    if args.json:
-        print(msgspec.json.encode(summary).decode(), flush=True)
     return 0
 
 
