@@ -175,7 +175,7 @@ def test_flat_field_is_reported_not_followed():
 def test_thesis_mode_plans_when_iterated_enough():
     cfg = PlannerConfig(rows=100, cols=100, mode="thesis", thesis_first_iterations=1500)
     p = Planner(cfg)
-    p.on_estimate(estimate(reading(0.8, 0.0)))
+    p.on_estimate(estimate(reading(0.9, 0.0)))
     cmd, st = p.plan()
     assert st.state == "planning" and cmd.move == "forward"
 

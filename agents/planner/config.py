@@ -116,5 +116,7 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # The run stops short of the ball: a forward step whose bumper would come within the
     # ball radius (0.12 m, ch. 1) plus this margin of the target is not taken; the target
     # counts as reached when it lies ahead within the body's width.
+    # margin: three times the 2 cm slip σ of a step (ch. 4) plus a few cm of the fused
+    # distance's error near the ball (ours; 4 cm let a run touch the ball now and then)
     ball_radius_m: float = 0.12
-    ball_margin_m: float = 0.04
+    ball_margin_m: float = 0.10
