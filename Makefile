@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 
 # the doorway-turn room needs a turn and a doorway; the picture and recording go to run/last/
 run: $(STAMP)
-	$(BIN)/pneurob-supervisor run --scenario doorway-turn --out run/last
+	$(BIN)/pneurob-supervisor run --scenario doorway-turn --mode automatic --out run/last
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -79,7 +79,9 @@ class SupervisorConfig(_Table):
     # and after the target is reached the robot keeps looking (every continuous_period_s)
     # and walks again when the ball moves; "blackboard" = every agent runs on its own (the
     # sonar measures whenever the robot stands), the supervisor only watches the cycle.
-    mode: Literal["automatic", "continuous", "blackboard"] = "automatic"
+    # The default is the blackboard (the project's architecture; every agent as it was);
+    # `make run` asks for automatic, whose serial cycle is the shorter one (docs/autonomy.md).
+    mode: Literal["automatic", "continuous", "blackboard"] = "blackboard"
     # Stage deadlines (ours): sense and move in robot seconds (one sonar reading is ~48
     # pings of 50 ms, ch. 4 Fig. 26; one move ~2 s of valves, ch. 6), fuse and plan in real
     # seconds (CPU work does not speed up with the time scale). A missed deadline starts the

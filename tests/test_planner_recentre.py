@@ -179,7 +179,7 @@ def test_restart_after_re_centre_attaches_at_the_moved_origin(robot_id):
         a = planner_on_segment(seg, grid_on_segment(seg, CFG), CFG, RobotGeometry())
         obstacle_xy = (0.9, 0.2)
         a.grid.pose = (0.5, 0.0, 0.0)
-        a.on_estimate(target_estimate(a, 1.6, 0.0, obstacle=toward(a, *obstacle_xy)))
+        a.on_estimate(target_estimate(a, 1.7, 0.0, obstacle=toward(a, *obstacle_xy)))
         cmd, st = a.plan()
         assert a.recentred == 0 and cmd is not None
         done(a, cmd)
