@@ -7,10 +7,7 @@ camera (the hardware stand-ins, not the agents' logic) read it here.
 from __future__ import annotations
 
 from pneurob.blackboard import shm
-from pneurob.sim.scenario import Ball, Scenario
-
-# truth layout (written by the world): x, y, theta, sim time, ball x, ball y, ball moves
-# made, valid
+from pneurob.sim.scenario import Ball, Scenario, load_scenario
 
 
 class TruePose:
@@ -26,9 +23,18 @@ class TruePose:
 
     def __call__(self) -> tuple[float, float, float]:
         truth = self.segment.snapshot(("truth",))["truth"]
-        if truth[7] != 1.0:  # the world has not written a pose yet
+        if truth[shm.TRUTH_VALID] != 1.0:  # the world has not written a pose yet
             raise RuntimeError("the world process has not published the robot pose yet")
         s = self.scenario
-        if s is not None and truth[6] >= 1.0 and (s.ball.x, s.ball.y) != (truth[4], truth[5]):
-            s.ball = Ball(float(truth[4]), float(truth[5]), s.ball.radius)
-        return float(truth[0]), float(truth[1]), float(truth[2])
+        bx, by = float(truth[shm.TRUTH_BALL_X]), float(truth[shm.TRUTH_BALL_Y])
+        if s is not None and truth[shm.TRUTH_BALL_MOVES] >= 1.0 and (s.ball.x, s.ball.y) != (bx, by):
+            s.ball = Ball(bx, by, s.ball.radius)
+        return (float(truth[shm.TRUTH_X]), float(truth[shm.TRUTH_Y]),
+                float(truth[shm.TRUTH_THETA]))
+
+
+def simulated_world(scenario: str, robot_id: str) -> tuple[Scenario, TruePose]:
+    """The room and the true pose a simulated sensor works from (ScenarioError, ShmLayoutError);
+    the pose follows a ball the world moved (scenario ``ball_moves``)."""
+    room = load_scenario(scenario)
+    return room, TruePose(robot_id, room)
