@@ -19,7 +19,10 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult
+import msgspec
+
+from pneurob.blackboard.config import ConfigError, check_table
+from pneurob.blackboard.schemas import AbstractReading, FusionEstimate, MoveResult, reading_problem
 
 from .config import FusionConfig
 from .fuzzy import FuzzyError, FuzzySystem
@@ -47,8 +50,16 @@ class FusionError(ValueError):
     """Bad input to the fusion (a reading, a move result, a rule file, the clock)."""
 
 
+def checked(config: FusionConfig) -> FusionConfig:
+    """A table built in code, checked against the rules written on its fields (FusionError)."""
+    try:
+        return check_table(config, "fusion")
+    except ConfigError as exc:
+        raise FusionError(str(exc)) from None
+
+
 def check_reading(r: AbstractReading) -> None:
-    """Raise FusionError unless a valid reading has finite numbers, σ > 0, |angle| ≤ π, d ≥ 0.
+    """Raise FusionError unless the reading obeys the schema's rules (schemas.reading_problem).
 
     Decoded messages are already checked by the schema; this protects direct API use
     (fields can be assigned after construction).
@@ -57,20 +68,9 @@ def check_reading(r: AbstractReading) -> None:
         raise FusionError(f"expected an AbstractReading, got {type(r).__name__}")
     if not isinstance(r.stamp, int | float) or not math.isfinite(r.stamp):
         raise FusionError(f"{r.source}: stamp must be finite, got {r.stamp!r}")
-    if not r.valid:
-        return
-    vals = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
-            "sigma_angle": r.sigma_angle}
-    for k, v in vals.items():
-        if v is None or not isinstance(v, int | float) or not math.isfinite(v):
-            raise FusionError(f"{r.source}: {k} must be a finite number, got {v!r}")
-    if r.distance < 0:
-        raise FusionError(f"{r.source}: distance must be >= 0, got {r.distance}")
-    if r.sigma_distance <= 0 or r.sigma_angle <= 0:
-        raise FusionError(f"{r.source}: sigma must be > 0, got sigma_distance="
-                          f"{r.sigma_distance}, sigma_angle={r.sigma_angle}")
-    if abs(r.angle) > math.pi:
-        raise FusionError(f"{r.source}: angle {r.angle} rad is outside [-pi, pi]")
+    problem = reading_problem(r)
+    if problem:
+        raise FusionError(f"{r.source}: {problem}")
 
 
 def overlap(a: AbstractReading, b: AbstractReading, k: float, field: str = "distance") -> bool:
@@ -95,10 +95,22 @@ class Gate:
         return dict(self.__dict__)
 
 
+def as_target(sonar: AbstractReading | None, radius: float) -> AbstractReading | None:
+    """The sonar reading as a target distance: the echo comes from the ball's near surface,
+    the camera (and so the target) measures to its centre, ``radius`` further on."""
+    if sonar is None or not sonar.valid or radius <= 0.0:
+        return sonar
+    return msgspec.structs.replace(sonar, distance=sonar.distance + radius)
+
+
 def decide_gate(
-    readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float
+    readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float,
+    target_radius: float = 0.0,
 ) -> Gate:
-    """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds)."""
+    """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds).
+
+    The sonar is compared with the target readings as ``as_target`` puts it (ball centre),
+    with the obstacle readings as it is."""
     s, c = readings.get(SONAR), readings.get(CAMERA)
     pt, po = readings.get(SOURCE_TARGET), readings.get(SOURCE_OBSTACLE)
     s = s if s is not None and s.valid else None
@@ -106,6 +118,7 @@ def decide_gate(
     pt = pt if pt is not None and pt.valid else None
     po = po if po is not None and po.valid else None
     g = Gate(camera_sees_target=c is not None)
+    st = as_target(s, target_radius)
 
     def in_sonar_view(r: AbstractReading) -> bool:
         return abs(r.angle) - k * r.sigma_angle <= sonar_max_angle
@@ -116,15 +129,15 @@ def decide_gate(
         # the robot stuck) leaves the distance right and the bearing wrong by 16° a turn
         g.predicted_target_kept = (overlap(pt, c, k) and overlap(pt, c, k, "angle")) \
             if c is not None else True
-    if s is not None:
+    if s is not None and st is not None:
         if c is not None:
-            g.sonar_on_target = overlap(s, c, k) and in_sonar_view(c)
+            g.sonar_on_target = overlap(st, c, k) and in_sonar_view(c)
         elif pt is not None:
-            g.sonar_on_target = overlap(s, pt, k) and in_sonar_view(pt)
+            g.sonar_on_target = overlap(st, pt, k) and in_sonar_view(pt)
         g.sonar_on_obstacle = not g.sonar_on_target
-    if pt is not None and c is None and s is not None and not g.sonar_on_target \
+    if pt is not None and c is None and st is not None and not g.sonar_on_target \
             and abs(pt.angle) + k * pt.sigma_angle <= sonar_max_angle \
-            and s.distance - k * s.sigma_distance > pt.distance + k * pt.sigma_distance:
+            and st.distance - k * st.sigma_distance > pt.distance + k * pt.sigma_distance:
         # the sonar looks straight through where the target should be (surely inside the
         # beam) and its first echo comes from beyond: the target is not there. A nearer
         # echo only hides the target (an obstacle in the way), so the memory stays.
@@ -154,10 +167,7 @@ class FusionCore:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        if cfg.aggregation not in ("sum", "max"):
-            raise FusionError(f"aggregation must be 'sum' or 'max', got {cfg.aggregation!r}")
-        if not (math.isfinite(cfg.gate_sigma_factor) and cfg.gate_sigma_factor > 0):
-            raise FusionError(f"gate_sigma_factor must be > 0, got {cfg.gate_sigma_factor}")
+        checked(cfg)
         if systems is None:
             systems = {}
             for q in QUANTITIES:
@@ -209,7 +219,9 @@ class FusionCore:
     def fuse(self, readings: Mapping[str, AbstractReading | None], stamp: float = 0.0
              ) -> FusionEstimate:
         cfg = self.config
-        gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg))
+        gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg),
+                           cfg.target_radius_m)
+        as_ball = {**readings, SONAR: as_target(readings.get(SONAR), cfg.target_radius_m)}
         usable_target = {
             SONAR: gate.sonar_on_target,
             CAMERA: gate.camera_sees_target,
@@ -242,7 +254,8 @@ class FusionCore:
                 w = {s: (1.0 if s in present else 0.0) for s in ALLOWED[q]}
                 gate.fallback_weights = True
             weights[q] = w
-            values[q] = _weighted(readings, w, field) if present else None
+            source = as_ball if q.startswith("target") else readings
+            values[q] = _weighted(source, w, field) if present else None
         target = _reading("target", values["target_distance"], values["target_angle"], stamp)
         obstacle = _reading("obstacle", values["obstacle_distance"], values["obstacle_angle"],
                             stamp)
@@ -286,10 +299,7 @@ class Fusion:
                  systems: Mapping[str, FuzzySystem] | None = None) -> None:
         self.config = config or FusionConfig()
         cfg = self.config
-        for name in ("max_reading_age_s", "sonar_hold_s"):
-            v = getattr(cfg, name)
-            if not (math.isfinite(v) and v > 0):
-                raise FusionError(f"{name} must be > 0, got {v}")
+        checked(cfg)
         self.core = FusionCore(cfg, systems)
         kw = dict(geometry=cfg.geometry, sigma_m=cfg.prediction_sigma_m,
                   sigma_growth_m=cfg.prediction_sigma_growth_m,
