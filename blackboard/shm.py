@@ -90,6 +90,8 @@ DAQ_ARRAYS = (
 
 # The "truth" array of the simulated board: the world's pose and its simulated time.
 TRUTH_X, TRUTH_Y, TRUTH_THETA, TRUTH_TIME = 0, 1, 2, 3
+TRUTH_BALL_X, TRUTH_BALL_Y = 4, 5  # where the world has put the ball (scenario ball_moves)
+TRUTH_BALL_MOVES = 6  # how many scenario ball moves the world has made
 TRUTH_VALID = 7  # 1.0 once the world has written a pose
 
 
