@@ -150,6 +150,20 @@ class SonarReading(AbstractReading, kw_only=True):
     cycle_seq: int = -1
 
 
+class CameraReading(AbstractReading, kw_only=True):
+    """The camera as an abstract sensor, with how sure the segmentation is (docs/camera.md).
+
+    ``quality`` is the chosen candidate's score (0..1); ``reason`` says why a reading is
+    invalid (or what widened its σ); ``zoom`` is the VISCA zoom position it was taken at.
+    """
+
+    quality: float = 0.0
+    reason: str = ""
+    candidates: int = 0
+    radius_px: float | None = None
+    zoom: int = 0
+
+
 class SonarPing(Message, kw_only=True):
     """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
 
@@ -298,7 +312,7 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "supervisor/estop": EStop,
     "supervisor/cycle": Cycle,
     "supervisor/command": SupervisorCommand,
-    "camera/reading": AbstractReading,
+    "camera/reading": CameraReading,
     "camera/state": CameraState,
     "camera/frame": CameraFrame,
     "sonar/reading": SonarReading,

@@ -13,7 +13,8 @@ _POSITIVE = (
     "ball_diameter_m", "sigma_distance_floor_m", "sigma_angle_floor_deg", "hue_halfwidth_min",
     "hue_sigma_k", "max_area_frac", "min_range_m", "window_scale", "kalman_q_dps2",
     "kalman_r_deg", "rate_control_max_period_s", "kalman_max_dt_s", "frame_publish_hz",
-    "loop_hz",
+    "loop_hz", "round_fit_rms_rel", "colour_sat_sigma", "gate_sigma", "zoom_max_mag",
+    "switch_ratio",
 )
 # Fields that must be finite and >= 0 (0 means "derive" or "off").
 _NON_NEGATIVE = (
@@ -24,8 +25,13 @@ _NON_NEGATIVE = (
 _AT_LEAST_ONE = (
     "baudrate", "image_width", "image_height", "blur_ksize", "morph_ksize", "median_ksize",
     "min_area_px", "training_frames", "lock_frames", "lost_frames", "search_dwell_frames",
+    "partial_acquire_inliers", "acquire_inliers",
 )
-_FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial")  # in [0, 1]
+_FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial", "min_aspect", "min_solidity",
+              "round_coverage", "partial_coverage_min", "min_score", "acquire_min_score",
+              "min_quality", "max_clipped",
+              "learn_min_score", "zoom_in_radius_frac", "zoom_target_radius_frac",
+              "zoom_out_radius_frac", "zoom_centre_frac")  # in [0, 1]
 
 
 class CameraConfigError(ValueError):
@@ -79,6 +85,22 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     ground_check: bool = True
     sigma_angle_floor_deg: float = 0.5  # pan readback (0.11°/unit) and centroid noise
 
+    # --- zoom (thesis ch. 7 "Zooming target tracking", future work; appendix C CAM_Zoom) --
+    # The lens is a 12x zoom, f = 5.4 to 64.8 mm, 48.8° to 4.3° horizontal (appendix C).
+    # The datasheet gives only the ends; the magnification between them is modelled as
+    # exponential in the VISCA zoom position 0000h..03FFh (the ends match the datasheet);
+    # zoom_table, when given, replaces it with measured [position, magnification] pairs.
+    zoom_enabled: bool = True
+    zoom_max_mag: float = 12.0  # 64.8 mm / 5.4 mm (appendix C)
+    zoom_table: list[list[float]] = msgspec.field(default_factory=list)
+    # zoom in when the locked ball's radius is below this share of the image width, to the
+    # target share; zoom out (wide) above the out share or when the ball is lost
+    zoom_in_radius_frac: float = 0.012
+    zoom_target_radius_frac: float = 0.03
+    zoom_out_radius_frac: float = 0.06
+    zoom_centre_frac: float = 0.25  # zoom only with the ball this close to the image centre
+    zoom_limit: int = 0x3FF  # highest zoom position used (VISCA tele end 03FFh)
+
     # --- hue classification (ch. 4 "Colour classification") ------------------------------
     # OpenCV hue is 0..179 (degrees / 2); red wraps around 0/180.
     hue_center: float = 0.0  # prior for red before any training
@@ -101,11 +123,36 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     morph_ksize: int = 3  # opening then closing
     min_area_px: int = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
     max_area_frac: float = 0.45  # a blob larger than this is a red wall, not the ball
-    min_fill: float = 0.45  # area / area of the bounding circle: rejects streaks and floors
+    # --- choosing the ball among the candidates (docs/camera.md "Choosing the ball"; ours) --
+    # A full ball: area / area of the fitted circle, second-moment aspect, convexity, and the
+    # share of the circumference on which the outline follows the fitted circle.
+    min_fill: float = 0.65  # a square fills 0.64 of its circle, a disc ~0.9
+    min_aspect: float = 0.55  # a rolling ball smears along its motion; a 2:1 plank is 0.5
+    min_solidity: float = 0.85
+    round_coverage: float = 0.8  # below this the blob is a cut ball (or not a ball)
+    partial_coverage_min: float = 0.4  # a cut ball keeps a circular arc at least this long
+    round_fit_rms_rel: float = 0.12  # rms of the outline about the circle, share of radius
+    colour_sat_sigma: float = 45.0  # saturation spread of the ball between frames
+    gate_sigma: float = 4.0  # Kalman/size gate once a track exists
+    min_score: float = 0.02  # below this a candidate is too doubtful to be the ball
+    acquire_min_score: float = 0.08  # shape × colour × area needed to start a track
+    # A cut ball starts a track only with this many outline points on its arc (a short arc
+    # fits a circle to almost anything); a smaller one may only continue a track.
+    partial_acquire_inliers: int = 30
+    acquire_inliers: int = 12  # the same for a full blob (a ball of radius ~3 px and up)
+    # A locked track hands over to a full round candidate outside its gate that looks this
+    # many times more like the ball than the one inside it (a wrong first lock heals).
+    switch_ratio: float = 4.0
+    # A reading whose quality (candidate score) is below this is reported invalid.
+    min_quality: float = 0.05
+    # A ball with more than this share of its disc outside the image gives no distance.
+    max_clipped: float = 0.5
+    # Hue and saturation are learned only from full, round detections scored at least this.
+    learn_min_score: float = 0.3
     # Nearest possible ball: the robot's front (RobotGeometry.body_front_m); a blob larger
     # than the ball would look from there is not the ball.
     min_range_m: float = 0.36
-    min_fill_partial: float = 0.2  # a ball cut by the robot body or the image border
+    min_fill_partial: float = 0.5  # a ball cut by the robot body or the image border
     # Fit a circle to the visible outline of a cut ball instead of taking its chord: removes
     # most of the thesis's short-range over-estimate (ch. 4 Fig. 13). Ours.
     partial_circle_fit: bool = True
@@ -186,6 +233,20 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise bad("median_ksize", "a median filter needs an odd size")
         if not self.hue_halfwidth_min <= self.hue_halfwidth <= self.hue_halfwidth_max:
             raise bad("hue_halfwidth", "must lie within [hue_halfwidth_min, hue_halfwidth_max]")
+        if not 0 <= self.zoom_limit <= 0x3FF:
+            raise bad("zoom_limit", "a VISCA zoom position is 0000h..03FFh")
+        if self.zoom_max_mag < 1:
+            raise bad("zoom_max_mag", "must be >= 1")
+        if self.zoom_table:
+            from .zoom import ZoomError, ZoomOptics
+
+            try:
+                ZoomOptics.from_config(self)
+            except ZoomError as exc:
+                raise bad("zoom_table", str(exc)) from None
+        if not self.zoom_in_radius_frac < self.zoom_target_radius_frac < self.zoom_out_radius_frac:
+            raise bad("zoom_target_radius_frac",
+                      "needs zoom_in_radius_frac < zoom_target_radius_frac < zoom_out_radius_frac")
         if self.hue_halfwidth_max >= 90:
             raise bad("hue_halfwidth_max", "must be < 90 (OpenCV hue is 0..179)")
         if not 0 <= self.hue_center < 180:

@@ -51,6 +51,16 @@ class HueModel:
     prior_center: float = 0.0
     max_shift: float = 12.0  # the learned centre stays this close to red (ours)
     samples: int = 0  # detections learned from so far
+    # the ball's own saturation and value (running means over accepted detections; 0 = none)
+    sat_mean: float = 0.0
+    val_mean: float = 0.0
+    # bounds of the exposure adaptation of sat_min / val_min (ours)
+    sat_min_lo: int = 55
+    sat_min_hi: int = 140
+    val_min_lo: int = 20
+    val_min_hi: int = 70
+    sat_min_base: int = 90
+    val_min_base: int = 35
     _lut: np.ndarray | None = field(default=None, repr=False)
 
     def lut(self) -> np.ndarray:
@@ -95,10 +105,28 @@ class HueModel:
         self.halfwidth += w * (target - self.halfwidth)
         self._lut = None
 
+    def learn_colour(self, sat: float, val: float, rate: float) -> None:
+        """Running mean of the accepted ball's saturation and value; sat_min follows it.
+
+        In dim light or glare the ball's saturation falls: the limit goes down with it (never
+        below ``sat_min_lo``), so the ball stays segmented without letting grey in.
+        """
+        w = max(rate, 1.0 / max(self.samples, 1))
+        self.sat_mean = sat if self.sat_mean <= 0 else self.sat_mean + w * (sat - self.sat_mean)
+        self.val_mean = val if self.val_mean <= 0 else self.val_mean + w * (val - self.val_mean)
+        target = min(self.sat_min_base, 0.6 * self.sat_mean)
+        self.sat_min = int(round(max(self.sat_min_lo, min(self.sat_min_hi, target))))
+
+    def adapt_exposure(self, scene_value: float) -> None:
+        """val_min scales with the scene's median brightness (auto exposure, AGC), bounded."""
+        target = self.val_min_base * scene_value / 128.0
+        self.val_min = int(round(max(self.val_min_lo, min(self.val_min_hi, target))))
+
     # --- system constants file --------------------------------------------------------
     def to_dict(self) -> dict:
         return {"center": round(self.center, 3), "halfwidth": round(self.halfwidth, 3),
-                "sat_min": self.sat_min, "val_min": self.val_min, "samples": self.samples}
+                "sat_min": self.sat_min, "val_min": self.val_min, "samples": self.samples,
+                "sat_mean": round(self.sat_mean, 2), "val_mean": round(self.val_mean, 2)}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(tomli_w.dumps({"hue": self.to_dict()}))
@@ -115,4 +143,6 @@ class HueModel:
         self.center, self.halfwidth = center % HUE_PERIOD, halfwidth
         self.sat_min, self.val_min = sat_min, val_min
         self.samples = max(int(data.get("samples", 0)), 1)
+        self.sat_mean = float(data.get("sat_mean", 0.0))
+        self.val_mean = float(data.get("val_mean", 0.0))
         self._lut = None

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -20,13 +20,15 @@ import numpy as np
 import tomli_w
 
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
-from pneurob.blackboard.schemas import AbstractReading, CameraState
+from pneurob.blackboard.schemas import CameraReading, CameraState
 
 from .config import CameraConfig
 from .controller import PIAxis
+from .detect import BallDetector, Candidate, Detection, Prior
 from .hue import HueModel
 from .kalman import BearingKalman
 from .units import PAN_MAX_RAD_S, TILT_MAX_RAD_S
+from .zoom import ZoomOptics
 
 
 class TrackerError(ValueError):
@@ -77,10 +79,14 @@ class DistanceModel:
     def slant(self, width_px: float, f: float) -> float:
         return self.a / (width_px / f) + self.b
 
-    def sigma(self, distance: float, width_px: float, partial: bool) -> float:
+    def sigma(self, distance: float, width_px: float, partial: bool,
+              radius_rel: float = 0.0) -> float:
+        """1σ of the distance: calibration floor and drift, width quantisation, and the
+        radius's own uncertainty from the fit (d ∝ 1/w, so σ_d/d = σ_r/r)."""
         quant = distance * self.sigma_width_px / max(width_px, 1.0)
-        s = math.sqrt(self.sigma_floor ** 2 + (self.sigma_rel * distance) ** 2 + quant ** 2)
-        return s * (3.0 if partial else 1.0)
+        s = math.sqrt(self.sigma_floor ** 2 + (self.sigma_rel * distance) ** 2 + quant ** 2
+                      + (distance * radius_rel) ** 2)
+        return s * (1.5 if partial else 1.0)
 
     @classmethod
     def from_config(cls, cfg: CameraConfig) -> DistanceModel:
@@ -111,138 +117,13 @@ class DistanceModel:
         self.sigma_width_px = float(d.get("sigma_width_px", self.sigma_width_px))
 
 
-# --- segmentation -----------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Detection:
-    u: float  # blob centre, full-image pixels
-    v: float
-    radius: float  # px
-    area: int
-    fill: float
-    partial: bool  # touching a border or visibly cut (short range, robot body in view)
-
-
-class BallDetector:
-    """Hue classification, noise reduction, morphology and blob choice on one window."""
-
-    def __init__(self, cfg: CameraConfig, hue: HueModel, camera_height_m: float = 0.45) -> None:
-        self.cfg = cfg
-        self.hue = hue
-        self.camera_height_m = camera_height_m
-        k = max(1, cfg.morph_ksize)
-        self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-
-    def detect(self, frame: np.ndarray, window: tuple[int, int, int, int] | None,
-               predicted: tuple[float, float] | None = None, learn: bool = True,
-               ) -> Detection | None:
-        H, W = frame.shape[:2]
-        x0, y0, x1, y1 = window if window else (0, 0, W, H)
-        roi = frame[y0:y1, x0:x1]
-        if roi.size == 0:
-            return None
-        k = round(self.cfg.blur_ksize * W / self.cfg.image_width)  # same blur in angle
-        if k > 1:
-            roi = cv2.blur(roi, (k, k))
-        hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
-        mask = self.hue.classify(hsv)
-        if self.cfg.median_ksize > 1:
-            mask = cv2.medianBlur(mask, self.cfg.median_ksize)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self.kernel)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        best, best_score = -1, 0.0
-        max_area = self.cfg.max_area_frac * W * H
-        for i in range(1, n):
-            bx, by, bw, bh, area = stats[i]
-            if area < self.cfg.min_area_px or area > max_area:
-                continue
-            r = max(bw, bh) / 2
-            fill = area / (math.pi * r * r)
-            cut = (bx + x0 <= 0 or by + y0 <= 0 or bx + x0 + bw >= W or by + y0 + bh >= H
-                   or min(bw, bh) < 0.85 * max(bw, bh))
-            if fill < (self.cfg.min_fill_partial if cut else self.cfg.min_fill):
-                continue
-            score = area * fill
-            if predicted is not None:
-                du, dv = cents[i][0] + x0 - predicted[0], cents[i][1] + y0 - predicted[1]
-                score /= 1.0 + math.hypot(du, dv) / max(r, 4.0)
-            if score > best_score:
-                best, best_score = i, score
-        if best < 0:
-            return None
-        bx, by, bw, bh, area = (int(v) for v in stats[best])
-        comp = (labels[by:by + bh, bx:bx + bw] == best).astype(np.uint8)
-        border = (bx + x0 <= 0 or by + y0 <= 0 or bx + x0 + bw >= W or by + y0 + bh >= H)
-        aspect = min(bw, bh) / max(bw, bh)
-        partial = border or aspect < 0.85
-        contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        c = max(contours, key=len)
-        if partial:
-            # the chord of the visible part is a lower bound of the diameter
-            radius = max(bw, bh) / 2
-            u, v = bx + x0 + bw / 2, by + y0 + bh / 2
-            fit = _fit_visible_circle(c[:, 0, :], bw, bh) if self.cfg.partial_circle_fit \
-                else None
-            if fit is not None and radius * 0.95 <= fit[2] <= radius * 3:
-                u, v, radius = fit[0] + bx + x0 + 0.5, fit[1] + by + y0 + 0.5, fit[2]
-        else:
-            filled = cv2.contourArea(c) + len(c) / 2 + 1  # Pick's theorem: pixels incl. holes
-            radius = math.sqrt(filled / math.pi)
-            m = cv2.moments(comp, binaryImage=True)
-            u = bx + x0 + m["m10"] / m["m00"] + 0.5
-            v = by + y0 + m["m01"] / m["m00"] + 0.5
-        f = self.cfg.focal_length_px() * W / self.cfg.image_width
-        drop = self.camera_height_m - self.cfg.ball_diameter_m / 2
-        nearest = math.hypot(self.cfg.min_range_m, drop)
-        if radius > 1.2 * f * self.cfg.ball_diameter_m / (2 * nearest):
-            return None  # bigger than the ball can look: a red wall or the floor
-        fill = min(1.0, area / (math.pi * radius * radius))
-        if learn and not partial and fill > 0.7:
-            sel = hsv[by:by + bh, bx:bx + bw, 0][comp.astype(bool)]
-            if sel.size > 2000:
-                sel = sel[:: sel.size // 2000]
-            self.hue.update(sel, self.cfg.hue_adapt_rate, self.cfg.hue_sigma_k,
-                            self._background(hsv, labels == best, bx, by, bw, bh))
-        return Detection(float(u), float(v), float(radius), area, float(fill), partial)
-
-    def _background(self, hsv: np.ndarray, comp: np.ndarray, bx: int, by: int, bw: int,
-                    bh: int) -> np.ndarray:
-        """Saturated, bright-enough hues in a ring around the blob (not the blob itself)."""
-        H, W = comp.shape
-        m = max(bw, bh) // 2 + 4
-        x0, y0, x1, y1 = max(0, bx - m), max(0, by - m), min(W, bx + bw + m), min(H, by + bh + m)
-        ring = ~cv2.dilate(comp[y0:y1, x0:x1].astype(np.uint8), self.kernel, iterations=2
-                           ).astype(bool)
-        sub = hsv[y0:y1, x0:x1]
-        ok = ring & (sub[..., 1] >= self.hue.sat_min) & (sub[..., 2] >= self.hue.val_min)
-        bg = sub[..., 0][ok]
-        return bg[:: max(1, bg.size // 4000)]
-
-
-def _fit_visible_circle(pts: np.ndarray, bw: int, bh: int) -> tuple[float, float, float] | None:
-    """Least-squares circle through the outline, leaving out the straight cut edges."""
-    x, y = pts[:, 0].astype(float), pts[:, 1].astype(float)
-    keep = (x > 1) & (x < bw - 2) & (y > 1) & (y < bh - 2)
-    if keep.sum() < 12:
-        return None
-    x, y = x[keep], y[keep]
-    A = np.column_stack([x, y, np.ones_like(x)])
-    sol, *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
-    cx, cy = sol[0] / 2, sol[1] / 2
-    r2 = sol[2] + cx * cx + cy * cy
-    if not (r2 > 0 and math.isfinite(r2)):
-        return None
-    return float(cx), float(cy), math.sqrt(r2)
-
-
 # --- tracker ----------------------------------------------------------------------------
 
 @dataclass
 class TrackResult:
     """Everything one frame produced; ``reading``/``state`` go straight onto the bus."""
 
-    reading: AbstractReading
+    reading: CameraReading
     state: CameraState
     detection: Detection | None
     pan_rate: float  # rad/s command for the head (robot frame, + left); 0 when fixed
@@ -254,6 +135,7 @@ class TrackResult:
     # absolute robot-frame pan/tilt (rad) to go to; None = use the rates above.
     pan_target: float | None = None
     tilt_target: float | None = None
+    candidates: list[Candidate] = field(default_factory=list)  # every blob scored, best first
 
 
 class HueTracker:
@@ -271,11 +153,14 @@ class HueTracker:
                                    sat_min=c.sat_min, val_min=c.val_min,
                                    halfwidth_min=c.hue_halfwidth_min,
                                    halfwidth_max=c.hue_halfwidth_max,
-                                   prior_center=c.hue_center, max_shift=c.hue_max_shift)
+                                   prior_center=c.hue_center, max_shift=c.hue_max_shift,
+                                   sat_min_base=c.sat_min, val_min_base=c.val_min)
         if hue is None and c.constants_file and Path(c.constants_file).is_file():
             self.hue.load(c.constants_file)
-        self.detector = BallDetector(c, self.hue, camera_height_m)
+        self.detector = BallDetector(c, self.hue)
         self.distance = distance_model or DistanceModel.from_config(c)
+        self.optics = ZoomOptics.from_config(c)
+        self.zoom = 0  # VISCA zoom position of the frames being processed
         self.geometry_height = camera_height_m
         self.kf = BearingKalman(math.radians(c.kalman_q_dps2), math.radians(c.kalman_r_deg))
         db = math.radians(c.pi_deadband_deg)
@@ -285,6 +170,10 @@ class HueTracker:
         self.misses = 0
         self.locked = False
         self.last_radius = 0.0
+        self._log_r: float | None = None  # radius track: ln(radius px) and its variance
+        self._log_r_var = 0.0
+        self.last_seen: float | None = None  # tracker time of the last accepted detection
+        self.candidates: list[Candidate] = []
         self._last_t: float | None = None
         self._saved = False
         self.period = 0.0  # smoothed nominal frame period (s): picks rate or position control
@@ -297,7 +186,14 @@ class HueTracker:
         self.tilt_pi.reset()
         self.hits = self.misses = 0
         self.locked = False
+        self._log_r = None
         self._last_t = None
+
+    def focal(self, width: int, zoom: float | None = None) -> float:
+        """Focal length in pixels for a frame ``width`` px wide at a zoom position."""
+        z = self.zoom if zoom is None else zoom
+        return (self.cfg.focal_length_px() * width / self.cfg.image_width
+                * self.optics.magnification(z))
 
     def _update_period(self, dt: float) -> None:
         """Smoothed frame period with hysteresis, so one late frame does not flip the mode."""
@@ -320,11 +216,11 @@ class HueTracker:
         return frame
 
     def _window(self, W: int, H: int, f: float, pan: float, tilt: float):
-        if not (self.cfg.use_window and self.kf.initialised and self.last_radius > 0):
+        if not (self.kf.initialised and self.last_radius > 0):
             return None, None
         uv = angles_to_pixel(self.kf.az.angle, self.kf.el.angle, pan, tilt, f, W / 2, H / 2)
-        if uv is None:
-            return None, None
+        if uv is None or not self.cfg.use_window:
+            return None, uv
         sig_px = f * math.hypot(self.kf.az.sigma, self.kf.el.sigma)
         half = self.cfg.window_scale * self.last_radius + self.cfg.window_margin_px + 2 * sig_px
         x0, y0 = int(max(0, uv[0] - half)), int(max(0, uv[1] - half))
@@ -333,15 +229,54 @@ class HueTracker:
             return None, uv
         return (x0, y0, x1, y1), uv
 
+    def _prior(self, uv, f: float, dt: float) -> Prior:
+        """The track's prediction: position gate once locked, radius from the radius track."""
+        drop = self.geometry_height - self.cfg.ball_diameter_m / 2
+        nearest = math.hypot(self.cfg.min_range_m, drop)
+        r_max = 1.2 * f * self.cfg.ball_diameter_m / (2 * nearest)
+        if uv is None or not self.kf.initialised:
+            return Prior(radius_max=r_max)
+        sig_px = f * math.hypot(self.kf.az.sigma, self.kf.el.sigma)
+        radius = sig_lr = None
+        if self._log_r is not None:
+            # ln r wanders with motion toward or away, plus segmentation noise (ours)
+            self._log_r_var += (0.3 ** 2) * dt + 0.06 ** 2
+            radius = math.exp(self._log_r)
+            sig_lr = math.hypot(math.sqrt(self._log_r_var), max(0.1, 0.8 / radius))
+        step = f * math.hypot(self.kf.az.rate, self.kf.el.rate) * dt
+        return Prior(uv=uv, sigma_px=sig_px, radius=radius, sigma_log_radius=sig_lr or 0.3,
+                     step_px=step, gate=self.locked, radius_max=r_max)
+
+    def _track_radius(self, radius: float, partial: bool) -> None:
+        # a small blob's radius is uncertain by about a pixel whatever its size
+        z, r_var = math.log(max(radius, 0.5)), max(0.25 if partial else 0.1, 0.8 / radius) ** 2
+        if self._log_r is None:
+            self._log_r, self._log_r_var = z, r_var
+            return
+        k = self._log_r_var / (self._log_r_var + r_var)
+        self._log_r += k * (z - self._log_r)
+        self._log_r_var *= 1 - k
+
+    def set_zoom(self, zoom: int) -> None:
+        """The frames now come at another zoom: the radius track scales with the focal length."""
+        if zoom == self.zoom:
+            return
+        ratio = self.optics.magnification(zoom) / self.optics.magnification(self.zoom)
+        if self._log_r is not None:
+            self._log_r += math.log(ratio)
+        self.last_radius *= ratio
+        self.zoom = int(zoom)
+
     def step(self, frame: np.ndarray | None, pan: float = 0.0, tilt: float = 0.0,
              now: float = 0.0, robot_turn: float = 0.0, head_rate: float = 0.0,
-             head_motion: float | None = None) -> TrackResult:
+             head_motion: float | None = None, zoom: int | None = None) -> TrackResult:
         """Process one frame taken with the head at (pan, tilt) rad at time ``now`` (s).
 
-        ``robot_turn`` is the robot's rotation since the last frame (rad, + left), from the
-        motion agent; ``head_rate`` the pan rate at exposure time, which widens σ_angle.
-        ``head_motion`` (rad), when given, bounds how far the head can have moved between the
-        pan readback and the exposure instead (a positional move has a known remaining travel).
+        ``robot_turn`` is the robot's rotation since the last frame that the measurements
+        have not seen (rad, + left; see :class:`TurnLedger`); ``head_rate`` the pan rate at
+        exposure time, which widens σ_angle. ``head_motion`` (rad), when given, bounds how
+        far the head can have moved between the pan readback and the exposure instead.
+        ``zoom`` is the VISCA zoom position the frame was taken at (None: unchanged).
         """
         if self._last_t is None:
             dt = 1.0 / max(self.cfg.loop_hz, 1e-3)
@@ -349,68 +284,144 @@ class HueTracker:
             dt = max(1e-3, min(self.cfg.kalman_max_dt_s, now - self._last_t))
             self._update_period(dt)
         self._last_t = now
+        if zoom is not None:
+            self.set_zoom(zoom)
         self.kf.predict(dt, robot_turn)
         if frame is None:
             return self._miss(now, pan, tilt, dt, None, "no frame")
         frame = self._check(frame)
         H, W = frame.shape[:2]
-        f = self.cfg.focal_length_px() * W / self.cfg.image_width
+        f = self.focal(W)
+        # auto exposure and gain move the whole scene: val_min follows its median brightness
+        self.hue.adapt_exposure(float(np.median(frame[::16, ::16].max(axis=2))))
         window, uv = self._window(W, H, f, pan, tilt)
-        det = self.detector.detect(frame, window, uv)
+        prior = self._prior(uv, f, dt)
+        det, cands = self.detector.detect(frame, window, prior)
         if det is None and window is not None:
-            det = self.detector.detect(frame, None, uv)  # the window lost it: one full look
+            det, cands = self.detector.detect(frame, None, prior)  # one full look
             window = None
+        det = self._maybe_switch(det, cands)
+        self.candidates = cands
         if det is None:
-            return self._miss(now, pan, tilt, dt, window, "no target in view")
+            refused = next((c.reason for c in cands if c.reason), "")
+            why = "no target in view" + (f" (best refused: {refused})" if refused else "")
+            return self._miss(now, pan, tilt, dt, window, why)
         az, el = pixel_to_angles(det.u, det.v, pan, tilt, f, W / 2, H / 2)
         self.kf.update(az, el)
+        self._track_radius(det.radius, det.partial)
         self.hits += 1
         self.misses = 0
         self.last_radius = det.radius
+        self.last_seen = now
         if self.hits >= self.cfg.lock_frames:
             self.locked = True
+        if self.locked and det.round and det.score >= self.cfg.learn_min_score:
+            self._learn(det)
         self._maybe_save()
+        pr, tr, pt, tt = self._control(pan, tilt, dt)
+        reading, detail = self._reading(det, az, el, f, W, H, dt, head_rate, head_motion, now,
+                                        len(cands))
+        state_name = "tracking" if self.locked else "searching"
+        state = CameraState(stamp=now, state=state_name, pan=pan, tilt=tilt, detail=detail)
+        slant = self.distance.slant(2 * det.radius, f)
+        return TrackResult(reading, state, det, pr, tr, window, self.locked, slant, pt, tt,
+                           cands)
+
+    def _maybe_switch(self, det: Detection | None, cands: list[Candidate]) -> Detection | None:
+        """Leave a track for a much better round ball outside its gate (a wrong lock heals)."""
+        if not self.locked:
+            return det
+        rivals = [c for c in cands if c.reason.startswith(("outside the track", "size "))
+                  and not c.partial and c.factors.get("alone", 0.0) >= 0.3]
+        if not rivals:
+            return det
+        best = max(rivals, key=lambda c: c.factors["alone"])
+        mine = 0.0 if det is None else det.score
+        if best.factors["alone"] < self.cfg.switch_ratio * mine:
+            return det
+        self.reset()
+        best.reason = ""
+        best.score = best.factors["alone"]
+        return Detection(best.u, best.v, best.radius, best.area, best.fill, best.partial,
+                         best.score, best.coverage, best.fit_rms, best.clipped, best.sat,
+                         best.val, best.hue, True, int(best.factors.get("inliers", 0)),
+                         best.chord_radius)
+
+    def _learn(self, det: Detection) -> None:
+        """Hue, saturation from the disc core of an accepted, round detection only."""
+        hsv = self.detector.last_hsv
+        x0, y0 = self.detector.last_origin
+        if hsv is None:
+            return
+        h, w = hsv.shape[:2]
+        u, v, r = det.u - x0, det.v - y0, det.radius
+        m = int(math.ceil(2 * r)) + 2
+        bx0, by0 = max(0, int(u) - m), max(0, int(v) - m)
+        bx1, by1 = min(w, int(u) + m + 1), min(h, int(v) + m + 1)
+        sub = hsv[by0:by1, bx0:bx1]
+        yy, xx = np.mgrid[by0:by1, bx0:bx1]
+        d2 = ((xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2) / max(r * r, 1.0)
+        ok = (sub[..., 1] >= self.hue.sat_min) & (sub[..., 2] >= self.hue.val_min)
+        core = sub[..., 0][(d2 <= 0.64) & ok]
+        ring = sub[..., 0][(d2 >= 1.7) & (d2 <= 4.0) & ok]
+        if core.size > 2000:
+            core = core[:: core.size // 2000]
+        self.hue.update(core, self.cfg.hue_adapt_rate, self.cfg.hue_sigma_k, ring)
+        self.hue.learn_colour(det.sat, det.val, self.cfg.hue_adapt_rate)
+
+    def _reading(self, det: Detection, az: float, el: float, f: float, W: int, H: int,
+                 dt: float, head_rate: float, head_motion: float | None, now: float,
+                 n_cands: int) -> tuple[CameraReading, str]:
+        """Distance and angle with σ from what was seen, or invalid with the reason."""
+        c = self.cfg
+        common = {"stamp": now, "source": "camera", "quality": round(det.score, 4),
+                  "candidates": n_cands, "radius_px": det.radius, "zoom": self.zoom}
+
+        def invalid(status: str, why: str) -> tuple[CameraReading, str]:
+            return CameraReading(valid=False, status=status, reason=why, **common), why
+
+        if not self.locked:
+            return invalid("lost", "acquiring")
+        if det.score < c.min_quality:
+            return invalid("invalid", f"doubtful candidate (quality {det.score:.2f})")
+        if det.clipped > c.max_clipped:
+            return invalid("invalid", f"ball {det.clipped:.0%} outside the image")
         # an off-axis sphere images as an ellipse ~1/cos θ wider and 1/cos² θ longer
         cos_off = f / math.sqrt(f * f + (det.u - W / 2) ** 2 + (det.v - H / 2) ** 2)
-        width = 2 * det.radius * cos_off ** 1.5
+        radius = det.radius
+        if det.partial and not c.partial_circle_fit:
+            radius = det.chord_radius  # the thesis's measure: the visible chord
+        width = 2 * radius * cos_off ** 1.5
         slant = self.distance.slant(width, f)
         dist = slant * math.cos(el)
-        pr, tr, pt, tt = self._control(pan, tilt, dt)
         blur = abs(head_rate) * dt if head_motion is None else abs(head_motion)
-        sig_a = math.sqrt(math.radians(self.cfg.sigma_angle_floor_deg) ** 2
-                          + (1.0 / f) ** 2 + blur ** 2
-                          + ((det.radius / f) if det.partial else 0.0) ** 2)
-        sig_d = self.distance.sigma(dist, width, det.partial)
-        trained = min(1.0, self.hue.samples / max(1, self.cfg.training_frames))
+        sig_a = math.sqrt(math.radians(c.sigma_angle_floor_deg) ** 2 + (1.0 / f) ** 2
+                          + blur ** 2 + ((det.radius / f) * (1 - det.coverage) if det.partial
+                                         else 0.0) ** 2)
+        sig_d = self.distance.sigma(dist, width, det.partial, radius_rel=_radius_rel(det))
+        trained = min(1.0, self.hue.samples / max(1, c.training_frames))
         sig_d *= 1.0 + 4.0 * (1.0 - trained)  # the hue interval is still being learned
-        consistent = True
-        if self.cfg.ground_check and el < -0.02:
-            drop = self.geometry_height - self.cfg.ball_diameter_m / 2
+        notes = []
+        if det.partial:
+            notes.append(f"partial view ({det.coverage:.0%} of the outline)")
+        if c.ground_check and el < -0.02 and not self.fixed:
+            drop = self.geometry_height - c.ball_diameter_m / 2
             d_ground = drop / math.tan(-el)
             sig_g = drop / math.sin(el) ** 2 * sig_a
             gap = abs(d_ground - dist)
             base = math.hypot(sig_d, sig_g)
             if gap > 3 * base:
-                # wildly apart: the blob is not the ball alone (floor, red clutter)
-                consistent = gap < 0.5 * min(dist, d_ground) + 3 * base
+                if gap >= 0.5 * min(dist, d_ground) + 3 * base:
+                    # wildly apart: the blob is not the ball alone (floor, red clutter)
+                    return invalid("invalid", "size and elevation disagree")
                 sig_d = max(sig_d, gap)
-        if not consistent:
-            reading = AbstractReading(stamp=now, source="camera", valid=False, status="invalid")
-            state = CameraState(stamp=now, state="tracking" if self.locked else "searching",
-                                pan=pan, tilt=tilt, detail="size and elevation disagree")
-            return TrackResult(reading, state, det, pr, tr, window, self.locked, slant, pt, tt)
-        if self.locked and math.isfinite(dist) and dist > 0 and math.isfinite(sig_d):
-            reading = AbstractReading(
-                stamp=now, source="camera", valid=True, status="ok", distance=dist,
-                sigma_distance=sig_d,
-                angle=wrap_angle(az), sigma_angle=sig_a)
-            state = CameraState(stamp=now, state="tracking", pan=pan, tilt=tilt,
-                                detail="partial view" if det.partial else "")
-        else:
-            reading = AbstractReading(stamp=now, source="camera", valid=False, status="lost")
-            state = CameraState(stamp=now, state="searching" if not self.locked else "lost",
-                                pan=pan, tilt=tilt, detail="acquiring")
-        return TrackResult(reading, state, det, pr, tr, window, self.locked, slant, pt, tt)
+                notes.append("size and elevation differ: σ widened")
+        if not (math.isfinite(dist) and dist > 0 and math.isfinite(sig_d)):
+            return invalid("invalid", "no finite distance")
+        detail = "; ".join(notes)
+        return CameraReading(valid=True, status="ok", distance=dist, sigma_distance=sig_d,
+                             angle=wrap_angle(az), sigma_angle=sig_a, reason=detail,
+                             **common), detail
 
     def _control(self, pan: float, tilt: float, dt: float,
                  ) -> tuple[float, float, float | None, float | None]:
@@ -441,16 +452,31 @@ class HueTracker:
             self.locked = False
         pr, tr, pt, tt = self._control(pan, tilt, dt) if coasting else (0.0, 0.0, None, None)
         status = "fault" if why == "no frame" else "lost"
-        reading = AbstractReading(stamp=now, source="camera", valid=False, status=status)
+        reading = CameraReading(stamp=now, source="camera", valid=False, status=status,
+                                reason=why, candidates=len(self.candidates), zoom=self.zoom)
         state = CameraState(stamp=now, state="lost", pan=pan, tilt=tilt,
                             detail=f"{why} (coasting {self.misses})" if coasting else why)
-        return TrackResult(reading, state, None, pr, tr, window, False, None, pt, tt)
+        return TrackResult(reading, state, None, pr, tr, window, False, None, pt, tt,
+                           list(self.candidates))
 
     def _maybe_save(self) -> None:
         c = self.cfg
         if c.constants_file and not self._saved and self.hue.samples >= c.training_frames:
             self.hue.save(c.constants_file)
             self._saved = True
+
+
+def _radius_rel(det: Detection) -> float:
+    """Relative 1σ of the radius from the fit: outline noise over the inliers, plus what an
+    arc of limited length and a disc cut by the image edge leave unknown (ours, checked
+    against rendered cut views in tests/test_camera_confidence.py)."""
+    r = max(det.radius, 0.5)
+    n = max(det.inliers, 4)
+    rel = det.fit_rms / r / math.sqrt(n / 4)
+    if det.partial:
+        missing = 1.0 - det.coverage
+        rel = math.hypot(rel, 0.35 * missing ** 2 + 0.5 * det.clipped ** 2)
+    return rel
 
 
 def annotate(frame: np.ndarray, result: TrackResult) -> np.ndarray:
