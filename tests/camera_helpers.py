@@ -57,3 +57,35 @@ def write_video(path: Path, frames: int = 40, w: int = 320, h: int = 240,
         truth.append((u, v, r))
     out.release()
     return truth
+
+
+def wooden_fence(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, seed: int = 4,
+                 bgr=(35, 45, 115), plank_px: int = 0, gap_px: int = 2) -> None:
+    """A dark-brown plank fence with wood grain and dark gaps, drawn in place (synthetic).
+
+    Dark red-brown wood has a red-orange hue (OpenCV ~3-10) and a high saturation at low value: the
+    colour alone passes a red prior, so only shape can keep it out.
+    """
+    rng = np.random.default_rng(seed)
+    h, w = y1 - y0, x1 - x0
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    plank_w = plank_px or max(12, w // 7)
+    grain = 0.8 + 0.2 * np.sin(xx * 0.9 + 6 * np.sin(yy * 0.05 + rng.random() * 6)) \
+        + 0.08 * rng.standard_normal((h, w))
+    base = np.asarray(bgr, np.float32)[None, None, :] * grain[..., None]
+    gap = (xx.astype(int) % plank_w) < gap_px
+    base[gap] *= 0.35
+    img[y0:y1, x0:x1] = np.clip(base, 0, 255).astype(np.uint8)
+
+
+def red_strip(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, bgr=(35, 30, 190)) -> None:
+    """A long, straight red edge strip (tape on a board)."""
+    cv2.rectangle(img, (x0, y0), (x1, y1), bgr, -1)
+
+
+def skin_blob(img: np.ndarray, u: int, v: int, seed: int = 2) -> None:
+    """A hand-like skin-toned region: an elongated palm with fingers (synthetic)."""
+    col = (120, 150, 215)  # light skin, OpenCV hue ~10, low-moderate saturation
+    cv2.ellipse(img, (u, v), (38, 26), 20, 0, 360, col, -1)
+    for k in range(4):
+        cv2.ellipse(img, (u + 30 + 6 * k, v - 30 + 12 * k), (22, 6), 20 - 8 * k, 0, 360, col, -1)

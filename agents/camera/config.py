@@ -104,7 +104,9 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # --- hue classification (ch. 4 "Colour classification") ------------------------------
     # OpenCV hue is 0..179 (degrees / 2); red wraps around 0/180.
     hue_center: float = 0.0  # prior for red before any training
-    hue_halfwidth: float = 10.0  # prior half-width, OpenCV hue units
+    # prior half-width, OpenCV hue units: red balls measured 173..5; skin and brown wood sit
+    # at 8..15 (ours, tests/data/trackball and the synthetic cases in tests/camera_helpers.py)
+    hue_halfwidth: float = 8.0
     hue_halfwidth_min: float = 4.0
     hue_halfwidth_max: float = 18.0
     # The learned centre may move this far from the prior: the brown floor sits ~12 units
@@ -130,12 +132,12 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     min_aspect: float = 0.55  # a rolling ball smears along its motion; a 2:1 plank is 0.5
     min_solidity: float = 0.85
     round_coverage: float = 0.8  # below this the blob is a cut ball (or not a ball)
-    partial_coverage_min: float = 0.4  # a cut ball keeps a circular arc at least this long
+    partial_coverage_min: float = 0.3  # a cut ball keeps a circular arc at least this long
     round_fit_rms_rel: float = 0.12  # rms of the outline about the circle, share of radius
     colour_sat_sigma: float = 45.0  # saturation spread of the ball between frames
     gate_sigma: float = 4.0  # Kalman/size gate once a track exists
     min_score: float = 0.02  # below this a candidate is too doubtful to be the ball
-    acquire_min_score: float = 0.08  # shape × colour × area needed to start a track
+    acquire_min_score: float = 0.1  # shape × colour × area needed to start a track
     # A cut ball starts a track only with this many outline points on its arc (a short arc
     # fits a circle to almost anything); a smaller one may only continue a track.
     partial_acquire_inliers: int = 30

@@ -213,18 +213,28 @@ class BallDetector:
         if fit is None:
             return None
         fx, fy, fr = fit
-        tol = max(0.9, 0.12 * fr)
+        # A straight cut (robot body, an occluder) lies inside the ball's circle: drop the
+        # points well inside and refit, a few times, so the cut does not bend the circle.
+        keep = np.ones(px.size, bool)
+        for _ in range(4):
+            tol = max(0.9, 0.06 * fr)
+            d = np.hypot(px - fx, py - fy)
+            new_keep = d >= fr - 2 * tol
+            if new_keep.sum() < 6 or (new_keep == keep).all():
+                break
+            keep = new_keep
+            refit = fit_circle(px[keep], py[keep])
+            if refit is None or not 0.5 * fr < refit[2] < 3.0 * fr:
+                break
+            fx, fy, fr = refit
         d = np.hypot(px - fx, py - fy)
+        tol = max(0.9, 0.06 * fr)
         inl = np.abs(d - fr) <= tol
-        if inl.sum() >= 6:  # refit on the inliers: a straight cut must not bend the circle
-            refit = fit_circle(px[inl], py[inl])
-            if refit is not None and 0.5 * fr < refit[2] < 2.0 * fr:
-                fx, fy, fr = refit
-                d = np.hypot(px - fx, py - fy)
-                inl = np.abs(d - fr) <= max(0.9, 0.12 * fr)
         coverage = (_arc_coverage(np.arctan2(py[inl] - fy, px[inl] - fx), int(2 * math.pi * fr))
                     if inl.any() else 0.0)
         fit_rms = float(np.sqrt(np.mean((d[inl] - fr) ** 2))) if inl.any() else fr
+        # a cut ball's outline leaves the circle only inwards (the cut); corners stick out
+        outside = float(np.mean(d > fr + 2 * tol)) if d.size else 1.0
         # share of the fitted disc outside the image (sampled on a coarse grid)
         gu, gv = fx + bx + x0, fy + by + y0
         clipped = _clipped_share(gu, gv, fr, W, H)
@@ -234,13 +244,19 @@ class BallDetector:
             u, v, radius = cu + bx + x0 + 0.5, cv_ + by + y0 + 0.5, r_eq
         else:
             u, v, radius = gu, gv, fr
-        circle_area = math.pi * (fr + 0.5) ** 2 * max(1e-3, 1.0 - clipped)
-        fill = min(1.0, (area + len(c) / 2) / circle_area)
+        if full_round:  # against the enclosing circle: a square fills 0.64 of it, a disc ~1
+            _, r_enc = cv2.minEnclosingCircle(c)
+            fill = min(1.0, (area + len(c) / 2) / (math.pi * (r_enc + 0.5) ** 2))
+        else:  # a cut ball against the part of its fitted circle that can be visible
+            share = (1.0 - clipped) if clipped > 0 else _segment_share(coverage)
+            circle_area = math.pi * (fr + 0.5) ** 2 * max(1e-3, share)
+            fill = min(1.0, (area + len(c) / 2) / circle_area)
         hue, sat, val = self._colour(hsv, comp, bx, by)
         cand = Candidate(float(u), float(v), float(radius), area, float(fill), float(aspect),
                          float(solidity), float(coverage), fit_rms, hue, sat, val, partial,
                          float(clipped), max(bw, bh) / 2)
         cand.factors["inliers"] = float(inl.sum())
+        cand.factors["outside"] = outside
         return cand
 
     @staticmethod
@@ -262,6 +278,8 @@ class BallDetector:
                 c.reason = f"not round: circular arc over {c.coverage:.0%} of the outline"
             elif c.fit_rms > cfg.round_fit_rms_rel * c.radius + 0.6:
                 c.reason = "not round: outline off the fitted circle"
+            elif c.factors.get("outside", 0.0) > 0.05:
+                c.reason = "not round: corners outside the fitted circle"
             elif c.fill < cfg.min_fill_partial:
                 c.reason = f"not round: fills {c.fill:.0%} of its circle"
         else:
@@ -271,6 +289,8 @@ class BallDetector:
                 c.reason = f"not round: aspect {c.aspect:.2f}"
             elif c.solidity < cfg.min_solidity:
                 c.reason = f"not round: solidity {c.solidity:.2f}"
+            elif c.fit_rms > 0.5 * cfg.round_fit_rms_rel * c.radius + 0.6:
+                c.reason = "not round: outline off the fitted circle"
         if c.radius > prior.radius_max:
             c.reason = c.reason or "bigger than the ball can look"
         if c.reason:
@@ -327,6 +347,13 @@ def _ramp(x: float, lo: float, hi: float) -> float:
     if hi <= lo:
         return 1.0
     return min(1.0, max(0.0, (x - lo) / (hi - lo))) * 0.9 + 0.1
+
+
+def _segment_share(coverage: float) -> float:
+    """Area share of a disc cut by one chord whose remaining arc is ``coverage`` of the
+    circumference (half-angle θ = π·coverage: (θ − sin θ cos θ) / π)."""
+    t = math.pi * min(max(coverage, 0.0), 1.0)
+    return (t - math.sin(t) * math.cos(t)) / math.pi
 
 
 def _clipped_share(u: float, v: float, r: float, W: int, H: int) -> float:
