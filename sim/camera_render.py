@@ -138,8 +138,17 @@ class CameraRenderer:
         return T[rows, idx], heights[idx], SH[rows, idx], idx
 
     # --- frame ------------------------------------------------------------------------
-    def render(self, pose: tuple[float, float, float], pan: float, tilt: float) -> np.ndarray:
-        """BGR frame for robot pose (x, y, θ) and head pan/tilt (robot frame, radians)."""
+    def render(self, pose: tuple[float, float, float], pan: float, tilt: float,
+               hfov_deg: float | None = None) -> np.ndarray:
+        """BGR frame for robot pose (x, y, θ) and head pan/tilt (robot frame, radians).
+
+        ``hfov_deg`` narrows the horizontal field of view (the zoom lens, appendix C: 48.8°
+        wide to 4.3° tele); None keeps the intrinsics' own.
+        """
+        f = self.k.focal_px if hfov_deg is None else \
+            (self.k.width / 2) / math.tan(math.radians(hfov_deg) / 2)
+        if self._fwd[0, 0] != np.float32(f):
+            self._fwd[:] = f
         px, py, theta = pose
         h = self.geometry.camera_height_m
         yaw = theta + pan
@@ -252,7 +261,7 @@ class CameraRenderer:
 
 
 def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,
-              tilt: float | None = None) -> np.ndarray:
+              tilt: float | None = None, hfov_deg: float | None = None) -> np.ndarray:
     """A view with the ball straight ahead at ``distance`` (horizontal, from the socle).
 
     Used by calibration and benchmarks: the robot is placed on the line through the ball.
@@ -264,7 +273,7 @@ def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,
     h = renderer.geometry.camera_height_m
     if tilt is None:
         tilt = max(-math.radians(25), math.atan2(b.radius - h, distance))
-    return renderer.render((x, y, bearing), 0.0, tilt)
+    return renderer.render((x, y, bearing), 0.0, tilt, hfov_deg)
 
 
 PoseFn = Callable[[], tuple[float, float, float]]

@@ -10,6 +10,10 @@ Emulator choices the datasheet leaves open: a new pan/tilt motion supersedes a r
 (the old socket completes at once); continuous drive commands complete immediately; an
 absolute or relative target outside the limits answers "not executable"; every pan/tilt
 command is "not executable" while the power is off or the head is initialising (Reset).
+Zoom (appendix C CAM_Zoom): Direct runs to its position at ``ZOOM_RATE`` and completes when
+there; Tele/Wide (standard or variable speed 2..7) complete at once and run until Stop or
+the end of the range; a new zoom command supersedes a running Direct move, whose socket then
+completes; CAM_ZoomPosInq reports the position at any time.
 """
 
 from __future__ import annotations
@@ -43,6 +47,13 @@ VENDOR_SONY = 0x0020
 MODEL_EMULATED = 0x0402  # emulator's own model code (not taken from a datasheet)
 ROM_VERSION = 0x0100
 ZOOM_RATE = 0x3FF / 2.0  # units per second: wide to tele in about 2 s (ours)
+# CAM_Zoom Tele/Wide variable speed Z = 2 (low) .. 7 (high); the standard speed is Z = 4 (ours)
+ZOOM_STANDARD_SPEED = 4
+
+
+def zoom_speed(z: int) -> float:
+    """Zoom drive rate (units/s) of speed parameter Z: Z = 7 is the Direct command's rate."""
+    return ZOOM_RATE * z / 7.0
 
 
 @dataclass
@@ -87,8 +98,9 @@ class _Motion:
 
 @dataclass
 class _Zoom:
-    socket: int
-    target: float
+    socket: int | None  # None: a Tele/Wide drive (completes at once, runs until Stop)
+    target: float | None  # None: drive at ``rate`` until the end or a Stop
+    rate: float = ZOOM_RATE  # units/s, signed for a drive
 
 
 @dataclass
@@ -128,6 +140,7 @@ class ViscaEmulator:
         self._motion: _Motion | None = None
         self._zoom: _Zoom | None = None
         self._busy: set[int] = set()
+        self._pending_done: list[int] = []  # superseded zoom moves: completion sent first
         self._last = now()
         self.received: list[bytes] = []  # every packet received, for tests
 
@@ -203,6 +216,10 @@ class ViscaEmulator:
             self._advance()
             return HeadState(self._pan, self._tilt, self._zoom_pos, self._power,
                              self._motion is not None)
+
+    def zoom_position(self) -> float:
+        """The lens's zoom position 0..03FFh now (what the renderer's field of view follows)."""
+        return self.state().zoom
 
     def pan_tilt(self) -> tuple[float, float]:
         """Robot-frame pan and tilt in radians: what the renderer needs."""
@@ -297,13 +314,25 @@ class ViscaEmulator:
                 self._motion = None
         z = self._zoom
         if z is not None:
-            self._zoom_pos, zdone = _step(self._zoom_pos, z.target, ZOOM_RATE, dt, 0, 0x3FF)
-            if zdone:
+            self._zoom_pos, zdone = _step(self._zoom_pos, z.target, z.rate, dt, 0, 0x3FF)
+            if z.target is None:  # a drive stops at the end of the range
+                if self._zoom_pos in (0.0, float(0x3FF)):
+                    self._zoom = None
+            elif zdone:
                 self._zoom = None
-                done.append(z.socket)
+                if z.socket is not None:
+                    done.append(z.socket)
         for s in done:
             self._busy.discard(s)
         return done
+
+    def _supersede_zoom(self) -> None:
+        """A new zoom command replaces a running Direct move, which completes where it is."""
+        z = self._zoom
+        if z is not None and z.socket is not None:
+            self._busy.discard(z.socket)
+            self._pending_done.append(z.socket)
+        self._zoom = None
 
     def _reply(self, second: int, *data: int) -> bytes:
         return bytes([0x80 | (self.address << 4), second, *data, 0xFF])
@@ -386,6 +415,11 @@ class ViscaEmulator:
                 self._motion = None
                 pre = [self._reply(0x50 | sock)]
                 return pre + self._run(kind, action, sock)
+            if kind == "zoom" and self._zoom is not None and self._zoom.socket:
+                sock = self._zoom.socket  # a new zoom command replaces the running one
+                self._busy.discard(sock)
+                self._zoom = None
+                return [self._reply(0x50 | sock)] + self._run(kind, action, sock)
             return [self._error(0, 0x03)]
         return self._run(kind, action, sock)
 
@@ -402,6 +436,8 @@ class ViscaEmulator:
             self._motion = None
             pre.append(self._reply(0x50 | old))
         result = action(sock)
+        pre += [self._reply(0x50 | s) for s in self._pending_done]
+        self._pending_done.clear()
         if result is False:
             return pre + [self._error(sock, 0x41)]
         ack = self._reply(0x40 | sock)
@@ -433,9 +469,28 @@ class ViscaEmulator:
             def zoom(s: int) -> bool:
                 if not self._power:
                     return False
+                self._supersede_zoom()
                 self._zoom = _Zoom(s, float(target))
                 return True
             return "zoom", zoom
+        if len(b) == 4 and b[:3] == b"\x01\x04\x07":
+            code = b[3]
+            if code == 0x00:
+                rate = 0.0
+            elif code in (0x02, 0x03):
+                rate = (1 if code == 0x02 else -1) * zoom_speed(ZOOM_STANDARD_SPEED)
+            elif code >> 4 in (2, 3) and 2 <= code & 0x0F <= 7:
+                rate = (1 if code >> 4 == 2 else -1) * zoom_speed(code & 0x0F)
+            else:
+                return None
+
+            def zoom_drive(_s: int) -> bool | None:
+                if not self._power:
+                    return False
+                self._supersede_zoom()
+                self._zoom = None if rate == 0 else _Zoom(None, None, rate)
+                return None
+            return "zoom", zoom_drive
         if len(b) == 7 and b[:3] == b"\x01\x06\x01":
             vv, ww, px, ty = b[3], b[4], b[5], b[6]
             if not (1 <= vv <= PAN_SPEED_MAX and 1 <= ww <= TILT_SPEED_MAX):

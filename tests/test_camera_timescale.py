@@ -14,6 +14,7 @@ import pytest
 
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import CameraRig
+from pneurob.agents.camera.turns import TurnLedger
 from pneurob.agents.camera.visca import ViscaTimeoutError
 from pneurob.sim.scenario import load_scenario
 
@@ -43,15 +44,11 @@ def run_nominal(period: float, seconds: float, turning: bool, ball_left_deg: flo
     pose = [s.start.x + 1.0, s.start.y, 0.0]
     pose[2] = truth_bearing(s, pose) - math.radians(ball_left_deg)
     clock = StepClock()
-    reported = [0.0]  # motion/result reports a turn once the move is over
-
-    def robot_turn() -> float:
-        turn, reported[0] = reported[0], 0.0
-        return turn
+    ledger = TurnLedger(clock)  # motion/result reports a turn once the move is over
 
     records = []
     with CameraRig(CFG, scenario=s, pose=lambda: tuple(pose), now=clock) as rig:
-        loop = rig.loop(robot_turn=robot_turn)
+        loop = rig.loop(robot_turn=ledger)
         loop.start()
         for _ in range(round(60 / period)):  # lock within a minute of robot time
             clock.t += period
@@ -74,7 +71,7 @@ def run_nominal(period: float, seconds: float, turning: bool, ball_left_deg: flo
                     pose[2] += sign * step
                     turned += step
                     if clock.t >= moving_until:  # the move is over: motion reports it
-                        reported[0] += sign * turned
+                        ledger.report(sign * turned, TURN_TIME)
                         moving_until, next_move = -1.0, clock.t + TURN_TIME
             time.sleep(0.002)
             out = loop.step()

@@ -14,7 +14,7 @@ _POSITIVE = (
     "hue_sigma_k", "max_area_frac", "min_range_m", "window_scale", "kalman_q_dps2",
     "kalman_r_deg", "rate_control_max_period_s", "kalman_max_dt_s", "frame_publish_hz",
     "loop_hz", "round_fit_rms_rel", "colour_sat_sigma", "gate_sigma", "zoom_max_mag",
-    "switch_ratio",
+    "switch_ratio", "zoom_steady_dps",
 )
 # Fields that must be finite and >= 0 (0 means "derive" or "off").
 _NON_NEGATIVE = (
@@ -25,7 +25,7 @@ _NON_NEGATIVE = (
 _AT_LEAST_ONE = (
     "baudrate", "image_width", "image_height", "blur_ksize", "morph_ksize", "median_ksize",
     "min_area_px", "training_frames", "lock_frames", "lost_frames", "search_dwell_frames",
-    "partial_acquire_inliers", "acquire_inliers",
+    "partial_acquire_inliers", "acquire_inliers", "zoom_steady_frames",
 )
 _FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial", "min_aspect", "min_solidity",
               "round_coverage", "partial_coverage_min", "min_score", "acquire_min_score",
@@ -95,9 +95,13 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     zoom_table: list[list[float]] = msgspec.field(default_factory=list)
     # zoom in when the locked ball's radius is below this share of the image width, to the
     # target share; zoom out (wide) above the out share or when the ball is lost
-    zoom_in_radius_frac: float = 0.012
-    zoom_target_radius_frac: float = 0.03
-    zoom_out_radius_frac: float = 0.06
+    # (at the wide end a 24 cm ball's radius is 0.03 of the width at 4.1 m, 0.06 at 2 m)
+    zoom_in_radius_frac: float = 0.03
+    zoom_target_radius_frac: float = 0.06
+    zoom_out_radius_frac: float = 0.12
+    # zoom in only on a steady ball: locked this many frames, bearing rate below this
+    zoom_steady_frames: int = 10
+    zoom_steady_dps: float = 2.0
     zoom_centre_frac: float = 0.25  # zoom only with the ball this close to the image centre
     zoom_limit: int = 0x3FF  # highest zoom position used (VISCA tele end 03FFh)
 

@@ -75,16 +75,19 @@ class SimSource:
     """Renders what the emulated head sees: pose from the world, pan/tilt from the emulator."""
 
     def __init__(self, renderer, pose: Callable[[], tuple[float, float, float]],
-                 pan_tilt: Callable[[], tuple[float, float]]) -> None:
+                 pan_tilt: Callable[[], tuple[float, float]],
+                 hfov: Callable[[], float] | None = None) -> None:
         self.renderer = renderer
         self.pose = pose
         self.pan_tilt = pan_tilt
+        self.hfov = hfov  # the zoom lens's horizontal field of view now (degrees)
         self.last_pan_tilt: tuple[float, float] = (0.0, 0.0)
 
     def read(self) -> np.ndarray | None:
         pan, tilt = self.pan_tilt()
         self.last_pan_tilt = (pan, tilt)
-        return self.renderer.render(self.pose(), pan, tilt)
+        fov = self.hfov() if self.hfov is not None else None
+        return self.renderer.render(self.pose(), pan, tilt, fov)
 
     def close(self) -> None:
         pass

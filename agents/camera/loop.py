@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pneurob.blackboard.schemas import AbstractReading, CameraFrame, CameraState
+from pneurob.blackboard.schemas import CameraFrame, CameraReading, CameraState
 
 from .config import CameraConfig
 from .frames import FrameSource, OpenCVSource, SimSource
@@ -33,6 +33,7 @@ from .visca import (
     ViscaReplyError,
     ViscaTimeoutError,
 )
+from .zoom import ZOOM_WIDE, ZoomController, ZoomOptics
 
 
 class SearchProcedure:
@@ -74,7 +75,7 @@ class SearchProcedure:
 
 @dataclass
 class LoopOutput:
-    reading: AbstractReading
+    reading: CameraReading
     state: CameraState
     result: TrackResult | None
     frame: np.ndarray | None
@@ -107,6 +108,10 @@ class CameraLoop:
         self.locked_at: float | None = None
         self.refused = 0  # "not executable" answers seen
         self._scan_pending = False
+        self.zoom_ctrl = ZoomController(cfg, self.tracker.optics)
+        self.zoom_pos = 0  # last zoom position read back (VISCA 0000h..03FFh)
+        self._zoom_socket: int | None = None  # a Direct zoom still running
+        self.zoom_commands = 0
 
     # --- link -------------------------------------------------------------------------
     def start(self) -> None:
@@ -122,7 +127,7 @@ class CameraLoop:
             try:
                 if not self.camera.power_on():
                     self.camera.power(True)
-                self.camera.zoom(0, wait=False)  # wide end: the tracker's 48.8° intrinsics
+                self._zoom_to(ZOOM_WIDE)  # wide end: the search needs the 48.8° view
             except ViscaReplyError as exc:  # the camera answers but refuses: link is up
                 self.refused += isinstance(exc, ViscaNotExecutableError)
                 self.link_detail = str(exc)
@@ -141,7 +146,27 @@ class CameraLoop:
         if isinstance(exc, ViscaLinkError):
             self.camera.close()
 
+    def _zoom_to(self, position: int) -> None:
+        """CAM_Zoom Direct without waiting; the readings are invalid until it completes."""
+        self._zoom_socket = self.camera.zoom(position, wait=False)
+        self.zoom_commands += 1
+
+    def _read_zoom(self) -> bool:
+        """Follow a running zoom; True while the lens moves (its frames have no sure scale)."""
+        if self._zoom_socket is None:
+            return False
+        moving = self._zoom_socket in self.camera.pending
+        self.zoom_pos = self.camera.zoom_position()
+        if not moving:
+            self._zoom_socket = None
+        return moving
+
     def _begin_search(self, near: float | None) -> None:
+        if self.zoom_pos != ZOOM_WIDE or self._zoom_socket is not None:
+            try:
+                self._zoom_to(ZOOM_WIDE)
+            except ViscaReplyError as exc:
+                self.link_detail = str(exc)
         self.mode = "searching"
         self.search.reset(near)
         self.tracker.reset()
@@ -185,24 +210,35 @@ class CameraLoop:
         try:
             self.camera.drain()
             pan, tilt = self.camera.position()
+            zooming = self._read_zoom()
         except ViscaError as exc:
             if isinstance(exc, ViscaTimeoutError):
                 # one lost reply is not a dead link; report it and try again next frame
                 self.link_detail = f"position inquiry: {exc}"
                 return LoopOutput(
-                    AbstractReading(stamp=t, source="camera", valid=False, status="fault"),
+                    CameraReading(stamp=t, source="camera", valid=False, status="fault"),
                     CameraState(stamp=t, state="lost" if self.mode == "tracking" else self.mode,
                                 link_ok=False, detail=self.link_detail), None, None)
             self._link_down(exc)
             return self._down_output(t)
         frame = self.frames.read()
-        turn = self.robot_turn()
+        # a TurnLedger gives only the part of a reported turn the tracker has not seen
+        unseen = getattr(self.robot_turn, "unseen", None)
+        turn = unseen(self.tracker.last_seen) if unseen else self.robot_turn()
         motion = None
         if self._last_target is not None:  # positional move: at most the remaining travel
             motion = abs(self._last_target[0] - pan) if self.camera.pending else 0.0
-        result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate, motion)
+        result = self.tracker.step(frame, pan, tilt, t, turn, self._pan_rate, motion,
+                                   zoom=self.zoom_pos)
+        if zooming and result.reading.valid:
+            # the lens moved during the exposure: the size, hence the distance, is unsure
+            result.reading = CameraReading(stamp=t, source="camera", valid=False,
+                                           status="invalid", reason="zoom moving",
+                                           quality=result.reading.quality, zoom=self.zoom_pos)
         try:
             self._act(result, pan, tilt, t)
+            if self.mode == "tracking" and not zooming:
+                self._zoom_decision(result, frame)
             if self.mode == "tracking" and not self._scan_pending:
                 self.link_detail = ""
         except ViscaNotExecutableError as exc:
@@ -241,6 +277,23 @@ class CameraLoop:
                 self._begin_search(pan)
                 return
             self._command(result, pan, tilt)
+
+    def _zoom_decision(self, result: TrackResult, frame: np.ndarray | None) -> None:
+        """Zoom in on a small, centred ball; back out when it grows or is being lost."""
+        det = result.detection
+        width = frame.shape[1] if frame is not None else self.cfg.image_width
+        offset = None
+        if det is not None and frame is not None:
+            offset = math.hypot(det.u - width / 2, det.v - frame.shape[0] / 2)
+        lost = not result.locked and self.tracker.misses >= 2
+        kf = self.tracker.kf
+        steady = (self.tracker.hits >= self.cfg.zoom_steady_frames and kf.initialised
+                  and math.hypot(kf.az.rate, kf.el.rate) < math.radians(self.cfg.zoom_steady_dps))
+        target = self.zoom_ctrl.target(self.zoom_pos, result.locked and steady,
+                                       det.radius if det is not None else None, offset, width,
+                                       lost)
+        if target is not None and abs(target - self.zoom_pos) >= 16:
+            self._zoom_to(target)
 
     def _command(self, result: TrackResult, pan: float, tilt: float) -> None:
         if result.pan_target is not None and result.tilt_target is not None:
@@ -287,7 +340,7 @@ class CameraLoop:
 
     def _down_output(self, t: float) -> LoopOutput:
         return LoopOutput(
-            AbstractReading(stamp=t, source="camera", valid=False, status="fault"),
+            CameraReading(stamp=t, source="camera", valid=False, status="fault"),
             CameraState(stamp=t, state="link_down", link_ok=False, detail=self.link_detail),
             None, None)
 
@@ -358,7 +411,10 @@ class CameraRig:
             renderer = CameraRenderer(
                 self._scenario, Intrinsics(cfg.image_width, cfg.image_height, cfg.hfov_deg),
                 light=self._light, glare=self._glare)
-            self.frames = SimSource(renderer, self._pose, self.emulator.pan_tilt)
+            optics, emulator = ZoomOptics.from_config(cfg), self.emulator
+            self.frames = SimSource(renderer, self._pose, emulator.pan_tilt,
+                                    lambda: optics.hfov_deg(cfg.hfov_deg,
+                                                            emulator.zoom_position()))
         else:
             self.frames = OpenCVSource(cfg.frame_source, cfg.image_width, cfg.image_height)
 

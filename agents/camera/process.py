@@ -10,36 +10,18 @@ so that they are not taken for target motion.
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 import msgspec
 
 from pneurob.agents.camera.config import CameraConfigError
 from pneurob.agents.camera.loop import CameraRig
+from pneurob.agents.camera.turns import TurnLedger
 from pneurob.agents.camera.visca import ViscaError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
-from pneurob.blackboard.schemas import MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.sim.true_pose import TruePose
-
-
-class TurnAccumulator:
-    """Robot rotation reported by motion since the tracker last asked."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.pending = 0.0
-
-    def on_result(self, result: MoveResult) -> None:
-        with self.lock:
-            self.pending += result.dtheta
-
-    def __call__(self) -> float:
-        with self.lock:
-            turn, self.pending = self.pending, 0.0
-        return turn
 
 
 def body(rt: AgentRuntime) -> None:
@@ -63,7 +45,7 @@ def body(rt: AgentRuntime) -> None:
         except (ScenarioError, shm.ShmLayoutError) as exc:
             print(f"camera: {exc}", file=sys.stderr)
             raise SystemExit(4) from None
-    turns = TurnAccumulator()
+    turns = TurnLedger(now)  # reported turns minus what the tracker already saw
     rt.subscribe("motion/result", turns.on_result)
     try:
         # driver time-outs guard real serial I/O: real time, whatever the time scale

@@ -506,10 +506,29 @@ class ViscaCamera:
         return self.command(b"\x01\x06\x05", wait=wait)
 
     def zoom(self, position: int, *, wait: bool = True) -> int:
-        """CAM_Zoom Direct: 0000h (wide) .. 03FFh (tele)."""
+        """CAM_Zoom Direct ``8x 01 04 47 0p 0q 0r 0s FF``: 0000h (wide) .. 03FFh (tele)."""
         if not 0 <= position <= 0x3FF:
             raise ValueError(f"zoom must be 0..03FFh, got {position:#x}")
         return self.command(b"\x01\x04\x47" + encode_nibbles(position), wait=wait)
+
+    def zoom_drive(self, direction: str, speed: int | None = None) -> None:
+        """CAM_Zoom Tele/Wide/Stop (appendix C): ``8x 01 04 07 XX FF``.
+
+        ``direction`` is "tele", "wide" or "stop"; without ``speed`` the standard speed
+        (02h tele, 03h wide), with it the variable form 2Zh / 3Zh, Z = 2 (low) .. 7 (high).
+        """
+        if direction == "stop":
+            code = 0x00
+        elif direction in ("tele", "wide"):
+            if speed is None:
+                code = 0x02 if direction == "tele" else 0x03
+            elif 2 <= speed <= 7:
+                code = (0x20 if direction == "tele" else 0x30) | speed
+            else:
+                raise ValueError(f"zoom speed must be 2..7, got {speed}")
+        else:
+            raise ValueError(f"zoom direction must be tele, wide or stop, got {direction!r}")
+        self.command(bytes((0x01, 0x04, 0x07, code)))
 
     # --- inquiries --------------------------------------------------------------------
     def position_units(self) -> tuple[int, int]:
@@ -530,6 +549,7 @@ class ViscaCamera:
         return data[0], data[1]
 
     def zoom_position(self) -> int:
+        """CAM_ZoomPosInq ``8x 09 04 47 FF`` -> ``y0 50 0p 0q 0r 0s FF`` (appendix C)."""
         data = self.inquiry(b"\x09\x04\x47", 4)
         try:
             return decode_nibbles(data, signed=False)

@@ -76,16 +76,17 @@ class ZoomController:
 
     def target(self, position: int, locked: bool, radius_px: float | None,
                offset_px: float | None, width_px: int, lost: bool) -> int | None:
+        """``locked``: a steady lock (zooming in needs one); ``lost``: the track is going."""
         c = self.cfg
         if not c.zoom_enabled:
             return None
-        if lost or not locked or radius_px is None:
+        if lost or radius_px is None:
             return ZOOM_WIDE if position > ZOOM_WIDE and lost else None
         frac = radius_px / width_px
         if frac > c.zoom_out_radius_frac and position > ZOOM_WIDE:
             want = self.optics.magnification(position) * c.zoom_target_radius_frac / frac
             return self.optics.position_for(want)
-        if frac < c.zoom_in_radius_frac and position < c.zoom_limit \
+        if locked and frac < c.zoom_in_radius_frac and position < c.zoom_limit \
                 and offset_px is not None and offset_px < c.zoom_centre_frac * width_px:
             want = self.optics.magnification(position) * c.zoom_target_radius_frac / frac
             return min(c.zoom_limit, self.optics.position_for(want))
