@@ -39,7 +39,10 @@ def load_labels(path: str | Path) -> list[Label]:
     try:
         with open(path, newline="") as fh:
             for row in csv.DictReader(fh):
-                vis = row["visible"].strip() == "1"
+                flag = row["visible"].strip()
+                if flag not in ("0", "1"):
+                    raise ValueError(f"frame {row['frame']}: visible must be 0 or 1, got {flag!r}")
+                vis = flag == "1"
                 out.append(Label(int(row["frame"]), vis,
                                  float(row["u"]) if vis else math.nan,
                                  float(row["v"]) if vis else math.nan,
@@ -109,3 +112,31 @@ def score(labels: list[Label], locks: Iterable[tuple[float, float] | None]) -> S
         else:
             run = 0
     return s
+
+
+def track_clip(path: str | Path, cfg=None, *, results: list | None = None,
+               max_frames: int = 0) -> list[tuple[float, float] | None]:
+    """Run a fresh fixed-camera tracker over a video; the locked centre per frame (or None).
+
+    ``results``, when given, receives every frame's TrackResult (for annotated frames).
+    """
+    from .frames import OpenCVSource
+    from .tracking import HueTracker
+
+    source = OpenCVSource(str(path))
+    fps = source.fps if source.fps > 0 else 25.0
+    tracker = HueTracker(cfg, fixed=True)
+    locks: list[tuple[float, float] | None] = []
+    try:
+        while not max_frames or len(locks) < max_frames:
+            frame = source.read()
+            if frame is None:
+                break
+            res = tracker.step(frame, 0.0, 0.0, now=len(locks) / fps)
+            det = res.detection
+            locks.append((det.u, det.v) if res.locked and det is not None else None)
+            if results is not None:
+                results.append(res)
+    finally:
+        source.close()
+    return locks
