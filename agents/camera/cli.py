@@ -12,6 +12,7 @@ import cv2
 
 from .calibrate import calibrate_sim
 from .config import CameraConfig, CameraConfigError
+from .evaluate import LabelError, load_labels, score
 from .frames import FrameSourceError, OpenCVSource
 from .hue import HueModelError
 from .tracking import HueTracker, TrackerError, annotate
@@ -28,6 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     cal.add_argument("--min", dest="dmin", type=float, default=0.8, help="nearest distance, m")
     cal.add_argument("--max", dest="dmax", type=float, default=4.0, help="farthest distance, m")
     cal.add_argument("--step", type=float, default=0.2, help="distance step, m")
+    cal.add_argument("--source", default="", help="also learn the ball's colour from this "
+                     "video (the tracker runs over it and stores what it learned)")
+    cal.add_argument("--constants", default="camera-constants.toml",
+                     help="hue constants file written with --source")
     cal.set_defaults(func=cmd_calibrate)
 
     trk = sub.add_parser("track", help="run the hue tracker on a video or device (no pan/tilt)")
@@ -37,6 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     trk.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
     trk.add_argument("--constants", default="", help="hue constants file to load/store")
     trk.add_argument("--calibration", default="", help="distance calibration TOML")
+    trk.add_argument("--labels", type=Path, default=None,
+                     help="CSV of hand-checked labels: print the score against them")
     trk.set_defaults(func=cmd_track)
     return cam
 
@@ -57,6 +64,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except TrackerError as exc:
         print(f"camera calibrate: {exc}", file=sys.stderr)
         return 1
+    if args.source:
+        learned = learn_colour(args.source, cfg, args.constants)
+        if learned is None:
+            return 1
     res.model.save(args.out, {
         "light": args.light, "distances_m": res.distances, "measured_m": res.measured,
         "rms_pinhole_m": res.rms_before, "rms_fitted_m": res.rms_after,
@@ -65,6 +76,36 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
           f"rms pinhole {res.rms_before * 100:.1f} cm -> fitted {res.rms_after * 100:.1f} cm; "
           f"wrote {args.out}")
     return 0
+
+
+def learn_colour(source: str, cfg: CameraConfig, out: str) -> dict | None:
+    """Run the tracker over a video and store the hue interval it learned (ch. 4 "In
+    practice": the trained system constants are stored and loaded at start-up)."""
+    try:
+        src = OpenCVSource(source)
+    except FrameSourceError as exc:
+        print(f"camera calibrate: {exc}", file=sys.stderr)
+        return None
+    tracker = HueTracker(cfg, fixed=True)
+    i = 0
+    try:
+        while (frame := src.read()) is not None:
+            tracker.step(frame, now=i / 25.0)
+            i += 1
+    except TrackerError as exc:
+        print(f"camera calibrate: {exc}", file=sys.stderr)
+        return None
+    finally:
+        src.close()
+    if tracker.hue.samples == 0:
+        print(f"camera calibrate: no round ball accepted in {i} frames of {source}; "
+              "nothing learned", file=sys.stderr)
+        return None
+    tracker.hue.save(out)
+    d = tracker.hue.to_dict()
+    print(f"learned from {d['samples']} detections in {i} frames: hue {d['center']:.1f} "
+          f"± {d['halfwidth']:.1f}, saturation ≥ {d['sat_min']}; wrote {out}")
+    return d
 
 
 def cmd_track(args: argparse.Namespace) -> int:
@@ -83,7 +124,15 @@ def cmd_track(args: argparse.Namespace) -> int:
     fps = source.fps if source.fps > 0 else 25.0
     if args.show_out:
         args.show_out.mkdir(parents=True, exist_ok=True)
+    labels = None
+    if args.labels:
+        try:
+            labels = load_labels(args.labels)
+        except LabelError as exc:
+            print(f"camera track: {exc}", file=sys.stderr)
+            return 1
     i = locked_frames = 0
+    locks: list = []
     try:
         while not args.max_frames or i < args.max_frames:
             frame = source.read()
@@ -92,14 +141,18 @@ def cmd_track(args: argparse.Namespace) -> int:
             res = tracker.step(frame, 0.0, 0.0, now=i / fps)
             det = res.detection if res.locked else None
             locked_frames += det is not None
+            locks.append((det.u, det.v) if det else None)
             if args.json:
-                dist = res.reading.distance if res.reading.valid else None
+                r = res.reading
+                dist = r.distance if r.valid else None
                 print(json.dumps({
                     "frame": i, "locked": det is not None,
                     "u": round(det.u, 2) if det else None, "v": round(det.v, 2) if det else None,
                     "radius": round(det.radius, 2) if det else None,
                     "distance": round(dist, 4) if dist is not None and math.isfinite(dist)
-                    else None}), flush=True)
+                    else None,
+                    "valid": r.valid, "quality": r.quality, "reason": r.reason,
+                    "candidates": [c.as_dict() for c in res.candidates[:5]]}), flush=True)
             if args.show_out:
                 cv2.imwrite(str(args.show_out / f"frame_{i:05d}.jpg"), annotate(frame, res))
             i += 1
@@ -107,6 +160,15 @@ def cmd_track(args: argparse.Namespace) -> int:
         source.close()
     if not args.json:
         print(f"{i} frames, locked on {locked_frames}")
+    if labels is not None:
+        sc = score(labels, locks)
+        summary = {k: (round(v, 4) if isinstance(v, float) else v)
+                   for k, v in sc.as_dict().items()}
+        print(json.dumps({"score": summary}) if args.json else
+              f"against {args.labels}: locked on the ball in {sc.locked_on_ball}/"
+              f"{sc.ball_frames} ball frames ({sc.locked_share:.1%}), centre error median "
+              f"{sc.median_error:.3f} / p95 {sc.p95_error:.3f} radii, {sc.false_locks} "
+              f"frames locked on something else (longest run {sc.longest_false_run})")
     return 0
 
 
