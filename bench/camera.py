@@ -1,9 +1,12 @@
-"""Camera benchmarks: tracker speed, distance error vs light (thesis Fig. 13), lock time,
-centring while the robot turns. ``python -m bench.camera`` writes docs/camera.md + PNGs."""
+"""Camera benchmarks: tracker speed at 640×480 and 320×240, real footage against its labels,
+synthetic hard cases, the range gained with zoom, distance error vs light (thesis Fig. 13),
+lock time, centring while the robot turns. ``python -m bench.camera`` writes
+docs/camera_bench.md and the PNGs; ``--quick`` runs only speed, footage and zoom."""
 
 from __future__ import annotations
 
 import math
+import os
 import platform
 import sys
 import time
@@ -14,16 +17,21 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pneurob.agents.camera.calibrate import calibrate_sim, range_scenario  # noqa: E402
 from pneurob.agents.camera.config import CameraConfig  # noqa: E402
+from pneurob.agents.camera.evaluate import load_labels, score, track_clip  # noqa: E402
 from pneurob.agents.camera.loop import CameraRig  # noqa: E402
-from pneurob.agents.camera.tracking import HueTracker  # noqa: E402
-from pneurob.sim.camera_render import CameraRenderer, ball_view  # noqa: E402
-from pneurob.sim.scenario import load_scenario  # noqa: E402
+from pneurob.agents.camera.tracking import HueTracker, annotate  # noqa: E402
+from pneurob.agents.camera.zoom import ZoomController, ZoomOptics  # noqa: E402
+from pneurob.sim.camera_render import CameraRenderer, Intrinsics, ball_view  # noqa: E402
+from pneurob.sim.scenario import Ball, Scenario, StartPose, load_scenario  # noqa: E402
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+TRACKBALL = ROOT / "tests" / "data" / "trackball"
 H_CAM, R_BALL = 0.45, 0.12
 
 
@@ -31,23 +39,142 @@ def tilt_for(d: float) -> float:
     return max(-math.radians(25), math.atan2(R_BALL - H_CAM, d))
 
 
-def bench_fps(n_window: int = 2000, n_full: int = 400) -> dict:
+def bench_fps(sizes=((640, 480), (320, 240)), n_window: int = 1500, n_full: int = 300) -> dict:
+    """Frames per second of the tracker (window and full frame) on one OpenCV thread."""
     cv2.setNumThreads(1)  # one core, as the goal says
-    r = CameraRenderer(range_scenario(1.0))
-    frame = ball_view(r, 2.0, tilt=tilt_for(2.0))
     out = {}
-    for label, use_window, n in (("window", True, n_window), ("full frame", False, n_full)):
-        tr = HueTracker(CameraConfig(use_window=use_window), fixed=True)
-        for i in range(15):
-            tr.step(frame, 0.0, tilt_for(2.0), now=i * 0.04)
-        t0 = time.perf_counter()
-        for i in range(n):
-            res = tr.step(frame, 0.0, tilt_for(2.0), now=(15 + i) * 0.04)
-        dt = time.perf_counter() - t0
-        assert res.locked
-        out[label] = n / dt
+    for w, h in sizes:
+        cfg = CameraConfig(image_width=w, image_height=h)
+        r = CameraRenderer(range_scenario(1.0), Intrinsics(w, h, cfg.hfov_deg))
+        frame = ball_view(r, 2.0, tilt=tilt_for(2.0))
+        for label, use_window, n in (("window", True, n_window), ("full frame", False, n_full)):
+            tr = HueTracker(msgspec.structs.replace(cfg, use_window=use_window), fixed=True)
+            for i in range(15):
+                tr.step(frame, 0.0, tilt_for(2.0), now=i * 0.04)
+            t0, c0 = time.perf_counter(), time.process_time()
+            for i in range(n):
+                res = tr.step(frame, 0.0, tilt_for(2.0), now=(15 + i) * 0.04)
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            assert res.locked
+            # CPU time of this process: what one core does, whatever else shares the machine
+            out[(f"{w}×{h}", label)] = (n / dc, n / dt)
     cv2.setNumThreads(-1)
     return out
+
+
+def bench_clip(path: Path, labels_path: Path, png: Path, frame_no: int) -> dict:
+    """Score the tracker on a clip against its labels; save one annotated frame."""
+    labels = load_labels(labels_path)
+    results: list = []
+    t0 = time.perf_counter()
+    locks = track_clip(path, results=results)
+    elapsed = time.perf_counter() - t0
+    sc = score(labels, locks)
+    cap = cv2.VideoCapture(str(path))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, frame_no)
+    ok, frame = cap.read()
+    cap.release()
+    if ok:
+        img = annotate_candidates(frame, results[frame_no], labels[frame_no])
+        cv2.imwrite(str(png), img)
+    return {"score": sc, "fps": len(locks) / elapsed, "frames": len(locks)}
+
+
+def annotate_candidates(frame, result, label) -> np.ndarray:
+    """The tracker's drawing plus every candidate (red: refused, with its reason) and the
+    label (white dashed circle)."""
+    img = annotate(frame, result)
+    for c in result.candidates[1:6]:
+        if c.radius < 0.4 * frame.shape[1]:
+            cv2.circle(img, (round(c.u), round(c.v)), max(2, round(c.radius)), (0, 0, 255), 1)
+        cv2.putText(img, c.reason[:40] or f"score {c.score:.2f}",
+                    (max(0, min(frame.shape[1] - 260, round(c.u) - 60)),
+                     max(40, min(frame.shape[0] - 5, round(c.v + c.radius) + 14))),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 255), 1)
+    if label.visible:
+        for k in range(0, 360, 30):
+            cv2.ellipse(img, (round(label.u), round(label.v)),
+                        (round(label.radius) + 3, round(label.radius) + 3), 0, k, k + 15,
+                        (255, 255, 255), 1)
+    return img
+
+
+def synthetic_clip(path: Path, labels_path: Path, frames: int = 150) -> None:
+    """SYNTHETIC footage (not real): a dark red-brown plank fence, red edge strips and a hand
+    beside a small red ball rolling across; the labels are exact (the ball as drawn)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from camera_helpers import draw_ball, red_strip, skin_blob, wooden_fence
+
+    rng = np.random.default_rng(11)
+    scene = np.full((480, 640, 3), (170, 176, 182), np.uint8)
+    wooden_fence(scene, 0, 40, 260, 480, plank_px=36, gap_px=4)
+    red_strip(scene, 620, 0, 636, 480)
+    red_strip(scene, 270, 20, 630, 32)
+    skin_blob(scene, 430, 400)
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    rows = ["frame,visible,blurred,u,v,radius"]
+    for i in range(frames):
+        t = i / frames
+        u, v, r = 300 + 280 * t, 150 + 120 * math.sin(math.pi * t), 9 + 4 * t
+        img = scene.astype(np.float32) + rng.normal(0, 3, scene.shape)
+        img = np.clip(img, 0, 255).astype(np.uint8)
+        draw_ball(img, u, v, r)
+        out.write(img)
+        rows.append(f"{i},1,0,{u:.2f},{v:.2f},{r:.2f}")
+    out.release()
+    labels_path.write_text("\n".join(rows) + "\n")
+
+
+def far_hall(light: float = 1.0) -> Scenario:
+    return Scenario(name="far", width=20.0, height=5.0, start=StartPose(1.0, 2.5, 0.0),
+                    ball=Ball(18.5, 2.5, 0.12), light=light, description="long hall (ours)")
+
+
+def bench_zoom(distances, w: int = 320, h: int = 240) -> list[dict]:
+    """Distance error and σ at the wide end and with the zoom the controller picks."""
+    cfg = CameraConfig(image_width=w, image_height=h)
+    r = CameraRenderer(far_hall(), Intrinsics(w, h, cfg.hfov_deg), seed=3)
+    optics = ZoomOptics.from_config(cfg)
+    ctrl = ZoomController(cfg, optics)
+    rows = []
+    for d in distances:
+        tilt = math.atan2(R_BALL - H_CAM, d)
+        row = {"d": d}
+        wide_radius = None
+        for label in ("wide", "zoom"):
+            zoom = 0
+            if label == "zoom":
+                zoom = cfg.zoom_limit if wide_radius is None else \
+                    (ctrl.target(0, True, wide_radius, 0.0, w, lost=False) or 0)
+            frames = [ball_view(r, d, tilt=tilt, hfov_deg=optics.hfov_deg(cfg.hfov_deg, zoom))
+                      for _ in range(4)]
+            tr = HueTracker(cfg, fixed=True)
+            errs, sigs = [], []
+            for i in range(16):
+                res = tr.step(frames[i % 4], 0.0, tilt, now=i * 0.04, zoom=zoom)
+                if i >= 10 and res.reading.valid:
+                    errs.append(res.reading.distance - d)
+                    sigs.append(res.reading.sigma_distance)
+                if label == "wide" and res.detection is not None:
+                    wide_radius = res.detection.radius
+            row[label] = {"zoom": zoom, "n": len(errs),
+                          "err": float(np.mean(errs)) if errs else math.nan,
+                          "sd": float(np.std(errs)) if errs else math.nan,
+                          "sigma": float(np.mean(sigs)) if sigs else math.nan}
+        rows.append(row)
+    return rows
+
+
+def useful_range(rows, label: str, rel: float = 0.1) -> float:
+    """Farthest distance up to which every reading's mean error and σ stay within rel·d."""
+    best = 0.0
+    for row in rows:
+        x = row[label]
+        if x["n"] and abs(x["err"]) <= rel * row["d"] and x["sigma"] <= rel * row["d"]:
+            best = row["d"]
+        else:
+            break
+    return best
 
 
 def bench_distance(cfg: CameraConfig, model, distances, series) -> dict:
@@ -129,13 +256,9 @@ def bench_turn(cfg: CameraConfig, rate_dps: float, duration: float = 4.0) -> dic
             "frames": len(px)}
 
 
-def main() -> int:
-    DOCS.mkdir(exist_ok=True)
-    t_start = time.monotonic()
+def full_sections() -> list[str]:
+    """The simulation benchmarks: distance vs light (Fig. 13), lock time, turning."""
     cfg = CameraConfig()
-    print("tracker fps ...", flush=True)
-    fps = bench_fps()
-    print(fps, flush=True)
     print("calibration ...", flush=True)
     cal = calibrate_sim(cfg, [0.8 + 0.2 * i for i in range(17)], light=1.0)
     print(f"a={cal.model.a:.4f} b={cal.model.b:+.4f} rms {cal.rms_after * 100:.1f} cm", flush=True)
@@ -152,7 +275,6 @@ def main() -> int:
     print(lock, flush=True)
     print("centring while turning ...", flush=True)
     turns = [bench_turn(small, 8.0), bench_turn(small, 16.0)]
-    elapsed = time.monotonic() - t_start
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, rows in dist.items():
@@ -183,21 +305,6 @@ def main() -> int:
     plt.close(fig)
 
     lines = [
-        "# Camera agent benchmarks",
-        "",
-        "Produced by `python -m bench.camera` "
-        f"({platform.python_version()}, OpenCV {cv2.__version__}, {platform.machine()}, "
-        f"run took {elapsed:.0f} s).",
-        "",
-        "## Tracker speed (640×480, one OpenCV thread)",
-        "",
-        "| mode | frames/s |",
-        "|---|---|",
-        *[f"| {k} | {v:.0f} |" for k, v in fps.items()],
-        "",
-        f"Ratio window / full frame: {fps['window'] / fps['full frame']:.1f}× (same run). "
-        "Goal: ≥ 300 fps with the window.",
-        "",
         "## Distance error vs distance (simulation, cf. thesis Fig. 13)",
         "",
         f"Distance model fitted by `calibrate_sim` in good light on 0.8–4.0 m: "
@@ -242,7 +349,121 @@ def main() -> int:
         "![turn](camera_turn.png)",
         "",
     ]
-    (DOCS / "camera.md").write_text("\n".join(lines))
+    return lines
+
+
+def footage_sections() -> tuple[list[str], dict]:
+    """Real clip (when present) and the synthetic hard-case clip, scored against labels."""
+    import tempfile
+
+    clips = []
+    real = TRACKBALL / "trackball.mp4"
+    if real.is_file():
+        clips.append(("trackball.mp4 (real)", real, TRACKBALL / "labels.csv",
+                      DOCS / "camera_trackball.png", 200))
+    tmp = Path(tempfile.mkdtemp(prefix="pneurob-cam-"))
+    synth, synth_labels = tmp / "fence.avi", tmp / "fence.csv"
+    synthetic_clip(synth, synth_labels)
+    clips.append(("fence, strips, hand (SYNTHETIC)", synth, synth_labels,
+                  DOCS / "camera_synthetic_fence.png", 60))
+    results = {}
+    for name, path, labels, png, k in clips:
+        print(f"footage {name} ...", flush=True)
+        results[name] = bench_clip(path, labels, png, k) | {"png": png.name}
+    for f in (synth, synth_labels):
+        f.unlink(missing_ok=True)
+    tmp.rmdir()
+    lines = [
+        "## Real footage and synthetic hard cases (fixed camera, cold start, no calibration)",
+        "",
+        "Each clip runs through a fresh tracker (`evaluate.track_clip`, defaults, no "
+        "constants file) and is scored frame by frame against its labels: *locked on the "
+        "ball* = a lock within 2 label radii of the labelled centre; a lock farther away is a "
+        "*false lock*. Errors are in label radii.",
+        "",
+        "| clip | frames | ball frames | locked on the ball | median / p95 centre error "
+        "[radii] | false-lock frames | longest false-lock run | tracker fps (this run) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        sc = r["score"]
+        lines.append(f"| {name} | {sc.frames} | {sc.ball_frames} | {sc.locked_on_ball} "
+                     f"({sc.locked_share:.1%}) | {sc.median_error:.3f} / {sc.p95_error:.3f} | "
+                     f"{sc.false_locks} | {sc.longest_false_run} | {r['fps']:.0f} |")
+    if not real.is_file():
+        lines += ["", f"`{real.relative_to(ROOT)}` was not present: the real clip was not "
+                  "measured in this run (tests/data/trackball/README.md)."]
+    lines += ["", "Goals: ≥ 95 % of ball frames locked, median centre error ≤ 0.15 radius, "
+              "no false lock longer than 5 frames.", ""]
+    for name, r in results.items():
+        lines += [f"![{name}]({r['png']})", ""]
+    return lines, results
+
+
+def zoom_section(distances) -> tuple[list[str], list[dict]]:
+    print("zoom range ...", flush=True)
+    rows = bench_zoom(distances)
+    wide, zoom = useful_range(rows, "wide"), useful_range(rows, "zoom")
+    lines = [
+        "## Range gained with zoom (320×240, simulation, long hall)",
+        "",
+        "Wide: the lens at 0000h. Zoom: the position the zoom controller picks from the wide "
+        "view's ball radius (the tele end when the wide view sees no ball); the tracker is "
+        "told the position and uses f(zoom) for angles and distance. Mean ± std of the error "
+        "of the valid readings among frames 10–15, mean σ alongside.",
+        "",
+        "| distance [m] | wide: error (σ) [cm] | zoom position | zoomed: error (σ) [cm] |",
+        "|---|---|---|---|",
+    ]
+
+    def cell(x):
+        if not x["n"]:
+            return "no valid reading"
+        return f"{x['err'] * 100:+.1f} ± {x['sd'] * 100:.1f} (σ {x['sigma'] * 100:.0f})"
+
+    for row in rows:
+        lines.append(f"| {row['d']:.0f} | {cell(row['wide'])} | {row['zoom']['zoom']:03X}h | "
+                     f"{cell(row['zoom'])} |")
+    lines += ["", f"Useful range (mean error and σ both within 10 % of the distance at every "
+              f"distance up to it): wide {wide:.0f} m, with zoom {zoom:.0f} m.", ""]
+    return lines, rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    quick = "--quick" in (argv if argv is not None else sys.argv[1:])
+    DOCS.mkdir(exist_ok=True)
+    t_start = time.monotonic()
+    print("tracker fps ...", flush=True)
+    fps = bench_fps()
+    print(fps, flush=True)
+    foot_lines, _ = footage_sections()
+    zoom_lines, _ = zoom_section([2, 4, 6, 8, 10, 12, 14, 16])
+    rest = [] if quick else full_sections()
+    elapsed = time.monotonic() - t_start
+    lines = [
+        "# Camera agent benchmarks",
+        "",
+        f"Produced by `python -m bench.camera{' --quick' if quick else ''}` "
+        f"({platform.python_version()}, OpenCV {cv2.__version__}, {platform.machine()}, "
+        f"{os.cpu_count()} cores shared with other work, load average "
+        f"{os.getloadavg()[0]:.1f} at the end; run took {elapsed:.0f} s). The design and "
+        "what the figures mean: [camera.md](camera.md).",
+        "",
+        "## Tracker speed (one OpenCV thread, ball 2 m away, rendered frame)",
+        "",
+        "| frame size | mode | frames per CPU second | frames per wall-clock second |",
+        "|---|---|---|---|",
+        *[f"| {size} | {mode} | {c:.0f} | {w:.0f} |" for (size, mode), (c, w) in fps.items()],
+        "",
+        "Goal: ≥ 300 fps at 640×480 with the window. Frames per CPU second (the process's own "
+        "CPU time) is the figure for one core; the wall-clock rate also counts the time the "
+        "shared machine gave to other work during the run.",
+        "",
+        *foot_lines,
+        *zoom_lines,
+        *rest,
+    ]
+    (DOCS / "camera_bench.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -25,7 +25,7 @@ _NON_NEGATIVE = (
 _AT_LEAST_ONE = (
     "baudrate", "image_width", "image_height", "blur_ksize", "morph_ksize", "median_ksize",
     "min_area_px", "training_frames", "lock_frames", "lost_frames", "search_dwell_frames",
-    "partial_acquire_inliers", "acquire_inliers", "zoom_steady_frames",
+    "partial_acquire_inliers", "acquire_inliers", "zoom_steady_frames", "learn_every",
 )
 _FRACTIONS = ("hue_adapt_rate", "min_fill", "min_fill_partial", "min_aspect", "min_solidity",
               "round_coverage", "partial_coverage_min", "min_score", "acquire_min_score",
@@ -155,6 +155,7 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     max_clipped: float = 0.5
     # Hue and saturation are learned only from full, round detections scored at least this.
     learn_min_score: float = 0.3
+    learn_every: int = 4  # after the learning phase, learn from every 4th accepted frame
     # Nearest possible ball: the robot's front (RobotGeometry.body_front_m); a blob larger
     # than the ball would look from there is not the ball.
     min_range_m: float = 0.36

@@ -261,10 +261,11 @@ class BallDetector:
 
     @staticmethod
     def _colour(hsv, comp, bx, by) -> tuple[float, float, float]:
-        sub = hsv[by:by + comp.shape[0], bx:bx + comp.shape[1]]
-        sel = sub[comp.astype(bool)]
-        if sel.shape[0] > 1500:
-            sel = sel[:: sel.shape[0] // 1500]
+        step = max(1, int(math.sqrt(comp.size / 1500)))  # ~1500 samples are plenty
+        sub = hsv[by:by + comp.shape[0]:step, bx:bx + comp.shape[1]:step]
+        sel = sub[comp[::step, ::step].astype(bool)]
+        if sel.shape[0] == 0:
+            sel = hsv[by:by + comp.shape[0], bx:bx + comp.shape[1]][comp.astype(bool)]
         mean_h, _ = circular_stats(sel[:, 0])
         return mean_h, float(sel[:, 1].mean()), float(sel[:, 2].mean())
 

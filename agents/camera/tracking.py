@@ -315,7 +315,10 @@ class HueTracker:
         self.last_seen = now
         if self.hits >= self.cfg.lock_frames:
             self.locked = True
-        if self.locked and det.round and det.score >= self.cfg.learn_min_score:
+        # learn every frame while training, then every learn_every-th accepted frame
+        if self.locked and det.round and det.score >= self.cfg.learn_min_score and (
+                self.hue.samples < self.cfg.training_frames
+                or self.hits % self.cfg.learn_every == 0):
             self._learn(det)
         self._maybe_save()
         pr, tr, pt, tt = self._control(pan, tilt, dt)
@@ -356,10 +359,11 @@ class HueTracker:
         h, w = hsv.shape[:2]
         u, v, r = det.u - x0, det.v - y0, det.radius
         m = int(math.ceil(2 * r)) + 2
+        step = max(1, int(r / 12))  # a few hundred samples of the disc and the ring
         bx0, by0 = max(0, int(u) - m), max(0, int(v) - m)
         bx1, by1 = min(w, int(u) + m + 1), min(h, int(v) + m + 1)
-        sub = hsv[by0:by1, bx0:bx1]
-        yy, xx = np.mgrid[by0:by1, bx0:bx1]
+        sub = hsv[by0:by1:step, bx0:bx1:step]
+        yy, xx = np.ogrid[by0:by1:step, bx0:bx1:step]
         d2 = ((xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2) / max(r * r, 1.0)
         ok = (sub[..., 1] >= self.hue.sat_min) & (sub[..., 2] >= self.hue.val_min)
         core = sub[..., 0][(d2 <= 0.64) & ok]
