@@ -360,12 +360,12 @@ def footage_sections() -> tuple[list[str], dict]:
     real = TRACKBALL / "trackball.mp4"
     if real.is_file():
         clips.append(("trackball.mp4 (real)", real, TRACKBALL / "labels.csv",
-                      DOCS / "camera_trackball.png", 200))
+                      DOCS / "camera_trackball.png", 0))
     tmp = Path(tempfile.mkdtemp(prefix="pneurob-cam-"))
     synth, synth_labels = tmp / "fence.avi", tmp / "fence.csv"
     synthetic_clip(synth, synth_labels)
     clips.append(("fence, strips, hand (SYNTHETIC)", synth, synth_labels,
-                  DOCS / "camera_synthetic_fence.png", 60))
+                  DOCS / "camera_synthetic_fence.png", 0))
     results = {}
     for name, path, labels, png, k in clips:
         print(f"footage {name} ...", flush=True)
