@@ -166,7 +166,8 @@ class CameraConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     # --- window, Kalman filter and PI controller (ch. 4 "Camera control", "Window") ------
     use_window: bool = True
-    window_scale: float = 3.0  # window side = scale · ball diameter in px + margin
+    # window side = scale · ball diameter in px + 2·margin (+ the prediction's 4σ)
+    window_scale: float = 2.0
     window_margin_px: int = 24
     kalman_q_dps2: float = 60.0  # process noise (angular acceleration, °/s²)
     kalman_r_deg: float = 0.3  # measurement noise of the pan/tilt bearing

@@ -72,12 +72,9 @@ class HueModel:
 
     def classify(self, hsv: np.ndarray) -> np.ndarray:
         """Target mask (uint8 0/255) of an HSV image."""
-        h, s, v = cv2.split(hsv)
-        mask = cv2.LUT(h, self.lut())
-        _, sm = cv2.threshold(s, self.sat_min - 1, 255, cv2.THRESH_BINARY)
-        _, vm = cv2.threshold(v, self.val_min - 1, 255, cv2.THRESH_BINARY)
-        cv2.bitwise_and(mask, sm, dst=mask)
-        cv2.bitwise_and(mask, vm, dst=mask)
+        mask = cv2.LUT(cv2.extractChannel(hsv, 0), self.lut())
+        sv = cv2.inRange(hsv, (0, self.sat_min, self.val_min), (255, 255, 255))
+        cv2.bitwise_and(mask, sv, dst=mask)
         return mask
 
     def update(self, hues: np.ndarray, rate: float, k: float,
