@@ -58,17 +58,24 @@ def test_search_locks_on_ball_behind_the_robot_side():
 def test_keeps_ball_centred_while_robot_turns():
     s = load_scenario("empty")
     pose = [s.start.x + 1.0, s.start.y, 0.0]
-    with CameraRig(CFG, scenario=s, pose=lambda: tuple(pose)) as rig:
+    clock = [0.0]  # robot time steps at video rate however slow the machine is
+
+    def now() -> float:
+        return clock[0]
+
+    with CameraRig(CFG, scenario=s, pose=lambda: tuple(pose), now=now) as rig:
         loop = rig.loop()
         loop.start()
-        run_until(loop, lambda o: o.reading.valid, 60)
+        for _ in range(60):
+            clock[0] += 0.04
+            if loop.step().reading.valid:
+                break
         rate = math.radians(16) / 2.0  # one 16° turn in the 2 s valve time (ch. 2, ch. 6)
-        t0 = last = time.monotonic()
         errors = []
-        while time.monotonic() - t0 < 2.0:
-            now = time.monotonic()
-            pose[2] += rate * (now - last)
-            last = now
+        for _ in range(50):  # 2 s at 25 frames/s
+            clock[0] += 0.04
+            pose[2] += rate * 0.04
+            time.sleep(0.002)  # let the emulator's tick thread move the head
             out = loop.step()
             assert out.state.state == "tracking", out.state
             if out.reading.valid:
