@@ -12,8 +12,9 @@ absolute or relative target outside the limits answers "not executable"; every p
 command is "not executable" while the power is off or the head is initialising (Reset).
 Zoom (appendix C CAM_Zoom): Direct runs to its position at ``ZOOM_RATE`` and completes when
 there; Tele/Wide (standard or variable speed 2..7) complete at once and run until Stop or
-the end of the range; a new zoom command supersedes a running Direct move, whose socket then
-completes; CAM_ZoomPosInq reports the position at any time.
+the end of the range; a new zoom command given a free socket supersedes a running Direct
+move, whose socket then completes (with both sockets busy it answers "buffer full", as any
+command does); CAM_ZoomPosInq reports the position at any time.
 """
 
 from __future__ import annotations
@@ -415,11 +416,6 @@ class ViscaEmulator:
                 self._motion = None
                 pre = [self._reply(0x50 | sock)]
                 return pre + self._run(kind, action, sock)
-            if kind == "zoom" and self._zoom is not None and self._zoom.socket:
-                sock = self._zoom.socket  # a new zoom command replaces the running one
-                self._busy.discard(sock)
-                self._zoom = None
-                return [self._reply(0x50 | sock)] + self._run(kind, action, sock)
             return [self._error(0, 0x03)]
         return self._run(kind, action, sock)
 
