@@ -444,16 +444,24 @@ def main(argv: list[str] | None = None) -> int:
     print(fps, flush=True)
     foot_lines, _ = footage_sections()
     zoom_lines, _ = zoom_section([2, 4, 6, 8, 10, 12, 14, 16])
-    rest = [] if quick else full_sections()
+    out_file = DOCS / "camera_bench.md"
+    marker = "## Distance error vs distance"
+    if quick:  # keep the simulation sections of the last full run
+        old = out_file.read_text() if out_file.is_file() else ""
+        rest = old[old.index(marker):].split("\n") if marker in old else []
+    else:
+        rest = full_sections()
     elapsed = time.monotonic() - t_start
+    run_note = (f"({platform.python_version()}, OpenCV {cv2.__version__}, {platform.machine()}, "
+                f"{os.cpu_count()} cores shared with other work, load average "
+                f"{os.getloadavg()[0]:.1f} at the end; run took {elapsed:.0f} s)")
+    produced = (f"Speed, footage and zoom by `python -m bench.camera --quick` {run_note}; the "
+                "sections from the distance error on by the last full `python -m bench.camera`."
+                if quick else f"Produced by `python -m bench.camera` {run_note}.")
     lines = [
         "# Camera agent benchmarks",
         "",
-        f"Produced by `python -m bench.camera{' --quick' if quick else ''}` "
-        f"({platform.python_version()}, OpenCV {cv2.__version__}, {platform.machine()}, "
-        f"{os.cpu_count()} cores shared with other work, load average "
-        f"{os.getloadavg()[0]:.1f} at the end; run took {elapsed:.0f} s). The design and "
-        "what the figures mean: [camera.md](camera.md).",
+        produced + " The design and what the figures mean: [camera.md](camera.md).",
         "",
         "## Tracker speed (one OpenCV thread, ball 2 m away, rendered frame)",
         "",
@@ -470,7 +478,7 @@ def main(argv: list[str] | None = None) -> int:
         *zoom_lines,
         *rest,
     ]
-    (DOCS / "camera_bench.md").write_text("\n".join(lines))
+    out_file.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 
