@@ -110,7 +110,8 @@ class CameraLoop:
         self._scan_pending = False
         self.zoom_ctrl = ZoomController(cfg, self.tracker.optics)
         self.zoom_pos = 0  # last zoom position read back (VISCA 0000h..03FFh)
-        self._zoom_socket: int | None = None  # a Direct zoom still running
+        self._zoom_target: int | None = None  # a Direct zoom still on its way
+        self._zoom_still = 0  # inquiries in a row that found the lens where it was
         self.zoom_commands = 0
 
     # --- link -------------------------------------------------------------------------
@@ -147,22 +148,28 @@ class CameraLoop:
             self.camera.close()
 
     def _zoom_to(self, position: int) -> None:
-        """CAM_Zoom Direct without waiting; the readings are invalid until it completes."""
-        self._zoom_socket = self.camera.zoom(position, wait=False)
+        """CAM_Zoom Direct without waiting; the readings are invalid until the lens is there."""
+        self.camera.zoom(position, wait=False)
+        self._zoom_target = position
+        self._zoom_still = 0
         self.zoom_commands += 1
 
     def _read_zoom(self) -> bool:
-        """Follow a running zoom; True while the lens moves (its frames have no sure scale)."""
-        if self._zoom_socket is None:
+        """Follow a running zoom by CAM_ZoomPosInq; True while the lens moves (its frames
+        have no sure scale). The position, not the command socket, says when it is there:
+        a socket number is reused by the next command as soon as it completes."""
+        if self._zoom_target is None:
             return False
-        moving = self._zoom_socket in self.camera.pending
-        self.zoom_pos = self.camera.zoom_position()
-        if not moving:
-            self._zoom_socket = None
-        return moving
+        pos = self.camera.zoom_position()
+        self._zoom_still = self._zoom_still + 1 if pos == self.zoom_pos else 0
+        self.zoom_pos = pos
+        if abs(pos - self._zoom_target) <= 2 or self._zoom_still >= 3:
+            self._zoom_target = None  # there, or the lens stopped short (refused, limit)
+            return False
+        return True
 
     def _begin_search(self, near: float | None) -> None:
-        if self.zoom_pos != ZOOM_WIDE or self._zoom_socket is not None:
+        if self.zoom_pos != ZOOM_WIDE or self._zoom_target not in (None, ZOOM_WIDE):
             try:
                 self._zoom_to(ZOOM_WIDE)
             except ViscaReplyError as exc:
