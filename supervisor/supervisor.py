@@ -139,6 +139,16 @@ class Supervisor:
         if self.config.motion.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
+            agents = self.config.supervisor.agents
+            camera = self.config.camera
+            if camera.frame_source == "sim" and agents["world"].enabled \
+                    and agents["camera"].enabled:
+                # the world renders, the camera's simulated capture driver reads (issue 15)
+                from pneurob.sim import frame_segment
+
+                frame_segment.create_frames(self.robot_id, camera.image_height,
+                                            camera.image_width)
+                self.segments.append(frame_segment.frame_segment_name(self.robot_id))
 
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
@@ -202,7 +212,6 @@ class Supervisor:
         child.ready = False
         child.started_at = time.monotonic()
         child.last_health_at = 0.0
-        child.exit_code = None
         self.log.info("started", child=child.name, child_pid=child.popen.pid)
 
     # --- events from the bus ---------------------------------------------------------------
@@ -212,7 +221,6 @@ class Supervisor:
             child = self.children.get(agent)
             if child is None:
                 return
-            child.alive_token = alive
             if not alive and child.state == "running":
                 self.log.warning("liveliness token lost", child=agent)
 
@@ -225,7 +233,6 @@ class Supervisor:
                 return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
-            child.health_detail = health.detail
             if not child.ready:
                 child.ready = True
                 child.state = "running"
@@ -347,7 +354,6 @@ class Supervisor:
         return None
 
     def _on_exit(self, child: Child, code: int | None, why: str) -> None:
-        child.exit_code = code
         child.last_error = why
         child.ready = False
         self.log.error("agent down", child=child.name, reason=why)

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from pneurob.agents.camera.config import CameraConfig, CameraConfigError
+from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import CameraRig
 from pneurob.agents.camera.tracking import HueTracker
 from pneurob.agents.camera.visca import ViscaCamera, ViscaSyntaxError
@@ -105,8 +105,8 @@ def test_optics_match_the_datasheet_ends():
         assert o.position_for(o.magnification(p)) == pytest.approx(p, abs=1)
     t = ZoomOptics.from_config(CameraConfig(zoom_table=[[0, 1.0], [512, 3.0], [1023, 12.0]]))
     assert t.magnification(512) == pytest.approx(3.0)
-    with pytest.raises(CameraConfigError, match="zoom_table"):
-        CameraConfig(zoom_table=[[0, 1.0], [500, 0.5]]).validate()
+    with pytest.raises(ValueError, match="zoom_table"):
+        CameraConfig(zoom_table=[[0, 1.0], [500, 0.5]])
 
 
 def test_controller_zooms_in_on_a_small_centred_ball_and_out_when_lost():

@@ -9,9 +9,13 @@ import sys
 from pathlib import Path
 
 import cv2
+import msgspec
+
+from pneurob.blackboard.agent import common_arguments
+from pneurob.system.config import config_from_args
 
 from .calibrate import calibrate_sim
-from .config import CameraConfig, CameraConfigError
+from .config import CameraConfig
 from .evaluate import LabelError, load_labels, score
 from .frames import FrameSourceError, OpenCVSource
 from .hue import HueModelError
@@ -33,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                      "video (the tracker runs over it and stores what it learned)")
     cal.add_argument("--constants", default="camera-constants.toml",
                      help="hue constants file written with --source")
-    cal.set_defaults(func=cmd_calibrate)
+    common_arguments(cal)
+    cal.set_defaults(handler=cmd_calibrate)
 
     trk = sub.add_parser("track", help="run the hue tracker on a video or device (no pan/tilt)")
     trk.add_argument("--source", default="0", help="video file, URL or device index")
@@ -44,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     trk.add_argument("--calibration", default="", help="distance calibration TOML")
     trk.add_argument("--labels", type=Path, default=None,
                      help="CSV of hand-checked labels: print the score against them")
-    trk.set_defaults(func=cmd_track)
+    common_arguments(trk)
+    trk.set_defaults(handler=cmd_track)
     return cam
 
 
@@ -52,11 +58,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not (0 < args.dmin < args.dmax) or args.step <= 0:
         print("camera calibrate: need 0 < --min < --max and --step > 0", file=sys.stderr)
         return 2
-    try:
-        cfg = CameraConfig().validate()
-    except CameraConfigError as exc:
-        print(f"camera calibrate: {exc}", file=sys.stderr)
-        return 2
+    cfg = config_from_args(args).camera
     n = int(round((args.dmax - args.dmin) / args.step)) + 1
     distances = [round(args.dmin + i * args.step, 6) for i in range(n)]
     try:
@@ -109,12 +111,9 @@ def learn_colour(source: str, cfg: CameraConfig, out: str) -> dict | None:
 
 
 def cmd_track(args: argparse.Namespace) -> int:
-    try:
-        cfg = CameraConfig(constants_file=args.constants,
-                           calibration_file=args.calibration).validate()
-    except CameraConfigError as exc:
-        print(f"camera track: {exc}", file=sys.stderr)
-        return 2
+    cfg = config_from_args(args).camera
+    cfg = msgspec.structs.replace(cfg, constants_file=args.constants or cfg.constants_file,
+                                  calibration_file=args.calibration or cfg.calibration_file)
     try:
         source = OpenCVSource(args.source)
         tracker = HueTracker(cfg, fixed=True)
@@ -170,14 +169,3 @@ def cmd_track(args: argparse.Namespace) -> int:
               f"{sc.median_error:.3f} / p95 {sc.p95_error:.3f} radii, {sc.false_locks} "
               f"frames locked on something else (longest run {sc.longest_false_run})")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pneurob")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -13,12 +13,16 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
+from pneurob.blackboard.robot import RobotGeometry, result_delta
+from pneurob.blackboard.schemas import MoveResult
+
 
 class TurnLedger:
     """Thread-safe: the bus callback reports, the camera loop takes."""
 
-    def __init__(self, clock: Callable[[], float]) -> None:
+    def __init__(self, clock: Callable[[], float], geometry: RobotGeometry | None = None) -> None:
         self.clock = clock  # the tracker's (robot) clock
+        self.geometry = geometry or RobotGeometry()
         self._lock = threading.Lock()
         self._turns: list[tuple[float, float, float]] = []  # (dtheta, start, end)
 
@@ -28,10 +32,12 @@ class TurnLedger:
         with self._lock:
             self._turns.append((dtheta, end - max(duration, 0.0), end))
 
-    def on_result(self, result) -> None:
-        """motion/result callback (its duration is in robot seconds)."""
-        if result.dtheta:
-            self.report(result.dtheta, result.duration_s)
+    def on_result(self, result: MoveResult) -> None:
+        """motion/result callback: the turn its completed moves made (its duration is in
+        robot seconds)."""
+        turn = result_delta(result, self.geometry)[2]
+        if turn:
+            self.report(turn, result.duration_s)
 
     def unseen(self, last_seen: float | None) -> float:
         """The part of every reported turn after ``last_seen`` (None: all); clears them."""
