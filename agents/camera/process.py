@@ -11,36 +11,15 @@ VISCA emulator) is imported only when the configuration chooses the simulated ba
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 import msgspec
 
 from pneurob.agents.camera.loop import RigError, open_rig
 from pneurob.agents.camera.manifest import MANIFEST
+from pneurob.agents.camera.turns import TurnLedger
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, result_delta
-from pneurob.blackboard.schemas import MoveResult
 from pneurob.system.config import config_from_args
-
-
-class TurnAccumulator:
-    """Robot rotation reported by motion since the tracker last asked."""
-
-    def __init__(self, geometry: RobotGeometry) -> None:
-        self.geometry = geometry
-        self.lock = threading.Lock()
-        self.pending = 0.0
-
-    def on_result(self, result: MoveResult) -> None:
-        turn = result_delta(result, self.geometry)[2]
-        with self.lock:
-            self.pending += turn
-
-    def __call__(self) -> float:
-        with self.lock:
-            turn, self.pending = self.pending, 0.0
-        return turn
 
 
 class CameraAgent:
@@ -52,7 +31,8 @@ class CameraAgent:
         def now() -> float:  # nominal robot seconds: the emulated head moves on robot time
             return time.monotonic() * scale
 
-        self.turns = TurnAccumulator(rt.config.robot)
+        # reported turns minus what the tracker already saw (agents/camera/turns.py)
+        self.turns = TurnLedger(now, rt.config.robot)
         # driver time-outs guard real serial I/O: real time, whatever the time scale
         self.rig = open_rig(self.config, robot_id=rt.config.bus.robot_id,
                             scenario_name=rt.config.world.scenario, now=now,
