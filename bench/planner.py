@@ -29,7 +29,7 @@ from pneurob.agents.planner.solver import flood_from_goal, solve, solve_thesis
 from pneurob.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
-MAPS = Path("/work/shared/maps")
+MAPS = ROOT / "tests" / "data" / "maps"
 DOCS = ROOT / "docs"
 COMMAND = "python -m bench.planner"
 THESIS_FIRST, THESIS_UPDATE = 1000, 200  # PlannerConfig defaults (the thesis prints none)

@@ -15,7 +15,7 @@ from pneurob.agents.planner.maps import MapError, load_map, parse_movingai, rast
 from pneurob.agents.planner.paths import astar_length
 from pneurob.sim.scenario import load_scenario
 
-MAPS = Path("/work/shared/maps")
+MAPS = Path(__file__).resolve().parent / "data" / "maps"
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

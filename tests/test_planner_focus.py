@@ -17,7 +17,7 @@ from pneurob.agents.planner.solver import SolverError, solve
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.sim.scenario import load_scenario
 
-MAPS = Path("/work/shared/maps")
+MAPS = Path(__file__).resolve().parent / "data" / "maps"
 RES = 0.02
 N = 250
 

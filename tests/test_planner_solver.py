@@ -20,7 +20,7 @@ from pneurob.agents.planner.solver import (
     solve_thesis,
 )
 
-MAPS = Path("/work/shared/maps")
+MAPS = Path(__file__).resolve().parent / "data" / "maps"
 
 
 def _direct(blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:

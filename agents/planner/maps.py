@@ -99,3 +99,36 @@ def rasterise_scenario(scenario, resolution: float) -> np.ndarray:
     blocked = img > 0
     blocked[0, :] = blocked[-1, :] = blocked[:, 0] = blocked[:, -1] = True
     return blocked
+
+
+def serpentine(width: int, switchbacks: int, cols: int = 250, rows: int | None = None,
+               ) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]]:
+    """A serpentine: ``switchbacks + 1`` corridors of ``width`` cells joined at alternate ends.
+
+    Returns (blocked, start, goal): the goal at the far end of the first corridor, the start
+    at the far end of the last, so the one path runs the whole serpentine. Why: the harmonic
+    field along a corridor decays like exp(-pi L / w), so this is the map that takes a field
+    below any fixed number range (docs/planner.md). ``rows`` None: the fewest rows with
+    one-cell walls; else the walls share out what is left.
+    """
+    n = switchbacks + 1
+    if width < 1 or switchbacks < 0 or cols < 3 * width + 2:
+        raise MapError(f"serpentine: width {width} / {switchbacks} switchbacks do not fit "
+                       f"{cols} columns")
+    need = n * width + switchbacks + 2
+    rows = need if rows is None else rows
+    if rows < need:
+        raise MapError(f"serpentine: {n} corridors of {width} cells need {need} rows, got {rows}")
+    wall = 1 if switchbacks == 0 else (rows - 2 - n * width) // switchbacks
+    blocked = np.ones((rows, cols), dtype=bool)
+    top = 1
+    for k in range(n):
+        blocked[top : top + width, 1 : cols - 1] = False
+        if k < switchbacks:  # the wall below, open at the right end after even corridors
+            gap = slice(cols - 1 - width, cols - 1) if k % 2 == 0 else slice(1, 1 + width)
+            blocked[top + width : top + width + wall, gap] = False
+        top += width + wall
+    last = top - wall - width
+    goal = (1 + width // 2, 1 + width // 2)
+    start_col = cols - 2 - width // 2 if switchbacks % 2 == 0 else 1 + width // 2
+    return blocked, (last + width // 2, start_col), goal

@@ -24,7 +24,9 @@ from collections import OrderedDict
 import numpy as np
 from numba import njit
 
-COARSEST = 8  # stop coarsening when a side would fall below 2 * COARSEST points
+COARSEST = 8  # coarsen while the longer side has at least 2 * COARSEST points ...
+MIN_SIDE = 5  # ... and the shorter at least this many (a corridor-shaped box: a coarsest
+# grid of 12 x 53 points is no direct solve for 24 Gauss-Seidel sweeps, 3 x 8 is)
 COARSE_SWEEPS = 24  # symmetric Gauss-Seidel sweep pairs on the coarsest grid
 CACHE_SIZE = 8  # hierarchies kept by Hierarchy.for_mask
 
@@ -320,7 +322,7 @@ class Hierarchy:
         self.active: list[np.ndarray] = [self.free0]
         S, level0 = np.zeros((9, 1, 1)), True
         shape = f0.shape
-        while min(shape) >= 2 * COARSEST:
+        while max(shape) >= 2 * COARSEST and min(shape) >= MIN_SIDE:
             shape = (shape[0] // 2 + 1, shape[1] // 2 + 1)
             S = _galerkin(S, f0, level0, shape[0], shape[1])
             level0 = False
@@ -444,7 +446,8 @@ def _direction(p, z, beta):
 
 
 def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
-        hierarchy: Hierarchy | None = None, reuse: float = 0.0) -> tuple[int, float]:
+        hierarchy: Hierarchy | None = None, reuse: float = 0.0,
+        cache: bool = True) -> tuple[int, float]:
     """Solve the Laplace equation on ``free`` in place, Dirichlet data = phi elsewhere.
 
     Stops when the true largest absolute residual is at most ``atol`` (or after max_iter
@@ -452,10 +455,13 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
     hierarchy of a mask that differs in at most that fraction of the cells: its V-cycle M is
     applied as z = Pi M Pi r + r / 4 on cells free now but not then (Pi: the new free cells),
     which is symmetric positive definite on the new free cells, so CG still converges and
-    only pays a few extra cycles for the changed cells.
+    only pays a few extra cycles for the changed cells. ``cache`` False builds a hierarchy
+    for this call only (a mask used once: the deeper magnitude layers).
     """
     if hierarchy is not None:
         h, exact = hierarchy, bool(np.array_equal(hierarchy.mask, free))
+    elif not cache:
+        h, exact = Hierarchy(np.ascontiguousarray(free, dtype=np.uint8)), True
     elif reuse > 0.0:
         h, exact = Hierarchy.near_mask(free, reuse)
     else:
