@@ -304,10 +304,10 @@ def validate(config: Config, source: str) -> None:
                 raise bad(f"motion.moves.{move}[{i}].valves", "valve numbers are 1-4")
             if not math.isfinite(phase.duration_s) or phase.duration_s <= 0:
                 raise bad(f"motion.moves.{move}[{i}].duration_s", "must be > 0")
-    for table in (config.sonar, config.camera):  # the agents' own range checks
+    for table in (config.sonar, config.camera, config.planner):  # the agents' own checks
         try:
             table.validate()
-        except Exception as exc:  # SonarConfigError, CameraConfigError: one line each
+        except Exception as exc:  # SonarConfigError, CameraConfigError, ...: one line each
             raise ConfigError(f"{source}: {exc}") from None
     robot = config.robot
     for key in robot.__struct_fields__:

@@ -24,6 +24,36 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
     return code, out.out, out.err
 
 
+def test_readme_example_reaches_the_goal_cell(capsys):
+    """README: ``pneurob plan random-32-32-10.map --start 1,1 --goal 30,30``: a cell path by
+    default, and "reached" means its last cell is the goal cell (not 11 cells short)."""
+    code, out, err = run(capsys, MAPS / "random-32-32-10.map", "--start", "1,1", "--goal",
+                         "30,30")
+    assert code == 0 and out.startswith("reached:"), (out, err)
+    code, out, _ = run(capsys, MAPS / "random-32-32-10.map", "--start", "1,1", "--goal",
+                       "30,30", "--json")
+    res = json.loads(out)
+    assert res["reached"] is True and res["path"][-1] == [30.0, 30.0]
+    blocked = load_map(MAPS / "random-32-32-10.map")
+    steps = np.diff(np.array(res["path"]), axis=0)
+    assert np.abs(steps).max() <= 1  # neighbouring cells, never through a wall
+    assert all(not blocked[int(y), int(x)] for x, y in res["path"])
+
+
+def test_a_huge_map_is_refused_by_the_size_guard_in_one_line(capsys, tmp_path):
+    big = tmp_path / "big.png"
+    assert cv2.imwrite(str(big), np.full((4000, 4000), 255, np.uint8))
+    code, out, err = run(capsys, big, "--start", "1,1", "--goal", "3998,3998")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and out == ""
+    assert "4002 x 4002 = 16,016,004 cells exceeds the limit of 8,388,608 cells (--max-cells)" in lines[0]
+    assert "MB" in lines[0]
+    # the scaled size counts: a small map blown up by --scale, and a lower --max-cells
+    code, _, err = run(capsys, MAPS / "empty-32-32.map", "--start", "1,1", "--goal", "3,3",
+                       "--max-cells", "1000")
+    assert code == 2 and "1,156 cells exceeds the limit of 1,000 cells" in err
+
+
 def test_grid_path_json_on_a_shared_map(capsys):
     code, out, _ = run(capsys, MAPS / "random-32-32-10.map", "--start", "0,0", "--goal", "31,31",
                        "--grid-path", "--json")
@@ -43,12 +73,12 @@ def test_grid_path_json_on_a_shared_map(capsys):
 def test_discrete_moves_and_png(capsys, tmp_path):
     png = tmp_path / "field.png"
     code, out, _ = run(capsys, MAPS / "empty-32-32.map", "--start", "2,2", "--goal", "25,20",
-                       "--scale", "4", "--out", png, "--json")
+                       "--moves", "--out", png, "--json")
     res = json.loads(out)
-    assert code == 0 and res["reached"] and res["moves"]
+    assert code == 0 and res["reached"] and res["moves"] and res["scale"] == 12
     assert set(res["moves"]) <= {"forward", "backward", "left", "right"}
     end = np.array(res["path"][-1])
-    assert np.hypot(*(end - (25, 20))) * 4 * 0.02 <= 0.23 + 1e-6  # within one step
+    assert np.hypot(*(end - (25, 20))) <= 0.5  # inside the goal's map cell
     img = cv2.imread(str(png))
     assert img is not None and img.shape[0] >= 128
 

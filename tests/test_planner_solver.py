@@ -10,13 +10,17 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pneurob.agents.planner.maps import load_map, scale_map
+from pneurob.agents.planner.config import PlannerConfig
+from pneurob.agents.planner.maps import load_map, scale_map, serpentine
 from pneurob.agents.planner.paths import descent_path, navigation_share
 from pneurob.agents.planner.solver import (
+    SizeError,
     SolverError,
+    check_size,
     flood_from_goal,
     optimal_omega,
     solve,
+    solve_log,
     solve_thesis,
 )
 
@@ -394,3 +398,49 @@ def test_pcg_with_the_hierarchy_of_a_nearby_mask_reaches_the_same_field():
     assert np.max(np.abs(reused - fresh)) < 1e-11
     assert np.all(reused[~reach2] == 0.0)
     clear_cache()
+
+
+@pytest.mark.parametrize("width, switchbacks", [(10, 20), (6, 20)])
+def test_serpentine_has_a_direction_everywhere_far_below_the_smallest_double(width, switchbacks):
+    """Issue 16: the 250-column serpentine with 10- or 6-cell corridors and 20 switchbacks
+    raised OverflowError; its field falls below 1e-600, under any float's range."""
+    blocked, start, goal_cell = serpentine(width, switchbacks)
+    goal = np.zeros_like(blocked)
+    goal[goal_cell] = True
+    lphi = np.zeros(blocked.shape)
+    r = solve_log(lphi, blocked, goal, warm=False)
+    assert r.converged
+    assert lphi[start] < -600 * math.log(10)  # below 1e-600, far under the smallest double
+    reach = np.isfinite(lphi) & ~goal
+    assert reach.sum() == r.reachable
+    assert navigation_share(lphi, reach, goal) == 1.0
+    path, reached = descent_path(lphi, blocked, goal, start)
+    assert reached and path[-1] == goal_cell
+
+
+def test_log_field_agrees_with_the_linear_solve_where_both_exist():
+    raw = load_map(MAPS / "lak103d.map")
+    blocked = np.pad(scale_map(raw, max(1, 120 // max(raw.shape))), 1, constant_values=True)
+    goal = np.zeros_like(blocked)
+    free = np.argwhere(~blocked)
+    goal[tuple(free[len(free) // 2])] = True
+    lphi, phi = np.zeros(blocked.shape), np.zeros(blocked.shape)
+    solve_log(lphi, blocked, goal, warm=False)
+    solve(phi, blocked, goal, warm=False, method="sor")
+    ok = phi > 1e-300
+    rel = np.abs(np.exp(lphi[ok]) - phi[ok]) / phi[ok]
+    assert rel.max() < 1e-4
+    assert np.all(np.isneginf(lphi[blocked]))
+
+
+def test_size_guard_names_the_limit_and_the_estimate():
+    check_size(250, 250, 62500)  # at the limit: fine
+    with pytest.raises(SizeError) as exc:
+        check_size(4000, 4000, 1 << 23, "planner.max_cells")
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert "16,000,000 cells exceeds the limit of 8,388,608 cells (planner.max_cells)" in msg
+    assert "1,709 MB" in msg  # 16e6 cells x 112 B
+    with pytest.raises(ValueError, match="planner.max_cells"):
+        PlannerConfig(rows=4000, cols=4000).validate()
+    PlannerConfig(rows=500, cols=500).validate()

@@ -43,6 +43,10 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     tolerance: float = 1e-6  # stop when no free cell changes by more than tol * its value
     max_iterations: int = 20000  # safety cap of the optimized solver
     check_every: int = 4  # sweeps between convergence tests
+    # size guard (ours): a map with more cells is refused in one line naming this limit and
+    # the estimated memory (solver.PEAK_BYTES_PER_CELL, docs/planner.md) instead of running
+    # the machine out of memory; 2^23 cells is about 0.9 GB
+    max_cells: int = 1 << 23
     # Thesis-faithful mode: omega 1.3 "found by trial and error", short integers, obstacles
     # +32767, target -32768, free cells initialised to 25000, fixed iteration counts. The
     # thesis does not print its counts; these are ours.
@@ -77,3 +81,17 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
     focus_solve: bool = True
     flat_tolerance: float = 1e-4  # improvement below this share of the value is noise
+
+    def validate(self) -> PlannerConfig:
+        """Range checks msgspec cannot express; the grid against the size guard."""
+        from .solver import SolverError, check_size
+
+        if self.max_cells < 9:
+            raise ValueError(f"planner.max_cells: must be >= 9, got {self.max_cells}")
+        if self.rows < 3 or self.cols < 3:
+            raise ValueError(f"planner.rows/cols: at least 3 x 3, got {self.rows} x {self.cols}")
+        try:
+            check_size(self.rows, self.cols, self.max_cells, "planner.max_cells")
+        except SolverError as exc:
+            raise ValueError(f"planner: {exc}") from None
+        return self

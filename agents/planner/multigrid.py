@@ -28,7 +28,9 @@ COARSEST = 8  # coarsen while the longer side has at least 2 * COARSEST points .
 MIN_SIDE = 5  # ... and the shorter at least this many (a corridor-shaped box: a coarsest
 # grid of 12 x 53 points is no direct solve for 24 Gauss-Seidel sweeps, 3 x 8 is)
 COARSE_SWEEPS = 24  # symmetric Gauss-Seidel sweep pairs on the coarsest grid
-CACHE_SIZE = 8  # hierarchies kept by Hierarchy.for_mask
+CACHE_SIZE = 8  # hierarchies kept by Hierarchy.for_mask ...
+CACHE_MAX_CELLS = 1 << 19  # ... of masks up to this size (a 500 x 500 room and less): a
+# large map's hierarchy is not kept, so a solve's memory is its own (docs/planner.md)
 
 
 # --- fine level: the masked 5-point operator -------------------------------------------------
@@ -38,7 +40,7 @@ CACHE_SIZE = 8  # hierarchies kept by Hierarchy.for_mask
 def _gs(e, f, fq, colour, tmp):
     """One red-black Gauss-Seidel half-sweep over the cells with (i + j) % 2 == colour.
 
-    ``fq`` is 0.25 on free cells, 0 on fixed ones. Each row is computed contiguously into
+    ``fq`` is 1 on free cells, 0 on fixed ones. Each row is computed contiguously into
     ``tmp`` (it reads only the other colour) and then copied to its own colour: this
     vectorizes, where the stride-2 update did not (60 instead of 106 us at 250^2)."""
     H, W = e.shape
@@ -46,7 +48,7 @@ def _gs(e, f, fq, colour, tmp):
         row, up, down, fr, ff = e[i], e[i - 1], e[i + 1], fq[i], f[i]
         par = (i + colour) & 1
         for j in range(1, W - 1):
-            tmp[j] = fr[j] * (ff[j] + up[j] + down[j] + row[j - 1] + row[j + 1])
+            tmp[j] = 0.25 * fr[j] * (ff[j] + up[j] + down[j] + row[j - 1] + row[j + 1])
         for j in range(1 + ((par + 1) & 1), W - 1, 2):
             row[j] = tmp[j]
 
@@ -316,7 +318,6 @@ class Hierarchy:
         self.shape = f0.shape
         self.mask = f0
         self.free0 = f0.astype(np.float64)  # 1.0 free, 0.0 fixed
-        self.quarter0 = 0.25 * self.free0
         self.stencils: list[np.ndarray] = []  # levels 1.. (9 planes)
         self.inv: list[np.ndarray] = []  # their inverse diagonals (0 when inactive)
         self.active: list[np.ndarray] = [self.free0]
@@ -332,8 +333,10 @@ class Hierarchy:
             self.stencils.append(S)
             self.inv.append(np.where(act, 1.0 / np.where(act, S[4], 1.0), 0.0))
             self.active.append(act.astype(np.float64))
-        self.e = [np.zeros(a.shape) for a in self.active]
-        self.f = [np.zeros(a.shape) for a in self.active]
+        # level 0 works on the caller's arrays (the V-cycle's rhs and out): no e, f there
+        empty = np.zeros((0, 0))
+        self.e = [empty] + [np.zeros(a.shape) for a in self.active[1:]]
+        self.f = [empty] + [np.zeros(a.shape) for a in self.active[1:]]
         self.r = [np.zeros(a.shape) for a in self.active]
         self.tmp = np.zeros(2 * max(f0.shape) + 4)
 
@@ -345,6 +348,8 @@ class Hierarchy:
         h = _CACHE.get(key)
         if h is None:
             h = cls(f)
+            if f.size > CACHE_MAX_CELLS:
+                return h
             _CACHE[key] = h
             while len(_CACHE) > CACHE_SIZE:
                 _CACHE.popitem(last=False)
@@ -382,7 +387,7 @@ class Hierarchy:
 
     def vcycle(self, rhs: np.ndarray, out: np.ndarray) -> None:
         """out = M^-1 rhs: one symmetric V(nu, nu) cycle from zero (a fixed linear SPD map)."""
-        nu, fq, t = self.nu, self.quarter0, self.tmp
+        nu, fq, t = self.nu, self.free0, self.tmp
         out[...] = 0.0
         if not self.stencils:
             for _ in range(COARSE_SWEEPS):
@@ -480,8 +485,9 @@ def pcg(phi: np.ndarray, free: np.ndarray, atol: float, max_iter: int,
     worst = laplace_residual(phi, fr, r)
     if worst <= atol:
         return 0, worst
-    z = np.zeros(phi.shape)
     q = np.zeros(phi.shape)
+    z = q  # one buffer: q = A p is used up by the update before z = M r is formed, and z
+    # by the new direction before the next q (one full-size array fewer, docs/planner.md)
     precond(r, z)
     p = z.copy()
     rz = _dot(r, z)

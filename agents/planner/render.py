@@ -14,13 +14,20 @@ def field_image(
     goal: tuple[float, float] | None = None,
     log_scale: bool = True,
     min_side: int = 500,
+    values_are_logs: bool = False,
 ) -> np.ndarray:
     """BGR image: the field on a log colour scale, obstacles black, path red.
 
     ``path``, ``start`` and ``goal`` are (row, col) in the array's cells (floats allowed).
+    ``values_are_logs``: ``value`` is the log field of ``solve_log`` (-inf = no value).
     """
     v = value.astype(float)
-    if log_scale:
+    if values_are_logs:
+        finite = v[(~blocked) & np.isfinite(v)]
+        lo = float(finite.min()) if finite.size else -1.0
+        norm = np.where(np.isfinite(v), (v - lo) / max(1e-12, -lo), 0.0) if lo < 0 \
+            else np.zeros_like(v)
+    elif log_scale:
         with np.errstate(divide="ignore"):
             lv = np.log10(np.maximum(v, 1e-300))
         finite = lv[(~blocked) & (v > 0)]

@@ -35,6 +35,30 @@ class SolverError(ValueError):
     """Arrays the solver cannot work on (shape, dtype, missing goal); the message says which."""
 
 
+class SizeError(SolverError):
+    """A map larger than the configured cell limit; the message names limit and estimate."""
+
+
+# Memory of one solve_log, measured as the peak resident-set growth of a cold solve in a
+# fresh process (bench/planner.py, docs/planner.md: 1000^2 and 2000^2 maze and serpentine):
+# the log field 8 B, masks ~6 B, the first layer's linear copy 8 B, CG's three vectors 24 B,
+# the multigrid hierarchy (fine level 17 B, Galerkin 9-point levels ~37 B) and the setup's
+# temporaries. The guard uses this figure, rounded up.
+PEAK_BYTES_PER_CELL = 112
+
+
+def check_size(rows: int, cols: int, max_cells: int, what: str = "max_cells") -> None:
+    """Refuse a map the solver would need too much memory for, in one line (before any
+    allocation): the limit, the map's cells and the estimated peak."""
+    cells = int(rows) * int(cols)
+    if cells > max_cells:
+        need = cells * PEAK_BYTES_PER_CELL
+        raise SizeError(
+            f"map of {rows} x {cols} = {cells:,} cells exceeds the limit of {max_cells:,} "
+            f"cells ({what}); a solve would need about {need / 2**20:,.0f} MB "
+            f"({PEAK_BYTES_PER_CELL} B/cell)")
+
+
 @dataclass(frozen=True)
 class SolveResult:
     iterations: int
