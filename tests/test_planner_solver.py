@@ -442,5 +442,17 @@ def test_size_guard_names_the_limit_and_the_estimate():
     assert "16,000,000 cells exceeds the limit of 8,388,608 cells (planner.max_cells)" in msg
     assert "1,709 MB" in msg  # 16e6 cells x 112 B
     with pytest.raises(ValueError, match="planner.max_cells"):
-        PlannerConfig(rows=4000, cols=4000).validate()
-    PlannerConfig(rows=500, cols=500).validate()
+        PlannerConfig(rows=4000, cols=4000)
+    PlannerConfig(rows=500, cols=500)
+
+
+def test_the_planner_table_refuses_a_grid_beyond_max_cells_in_one_line(tmp_path):
+    from pneurob.blackboard.config import ConfigError
+    from pneurob.system.config import load_config
+
+    bad = tmp_path / "big.toml"
+    bad.write_text("[planner]\nrows = 4000\ncols = 4000\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(bad)
+    msg = str(exc.value)
+    assert "\n" not in msg and "planner.max_cells" in msg and "16,000,000 cells" in msg

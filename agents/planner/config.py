@@ -82,16 +82,16 @@ class PlannerConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     focus_solve: bool = True
     flat_tolerance: float = 1e-4  # improvement below this share of the value is noise
 
-    def validate(self) -> PlannerConfig:
-        """Range checks msgspec cannot express; the grid against the size guard."""
+    def __post_init__(self) -> None:
+        """The grid against the size guard, one line naming the key (config loading)."""
         from .solver import SolverError, check_size
 
         if self.max_cells < 9:
-            raise ValueError(f"planner.max_cells: must be >= 9, got {self.max_cells}")
+            raise ValueError(f"max_cells: must be >= 9, got {self.max_cells}")
         if self.rows < 3 or self.cols < 3:
-            raise ValueError(f"planner.rows/cols: at least 3 x 3, got {self.rows} x {self.cols}")
+            raise ValueError(f"rows: the grid must be at least 3 x 3, got {self.rows} x "
+                             f"{self.cols}")
         try:
             check_size(self.rows, self.cols, self.max_cells, "planner.max_cells")
         except SolverError as exc:
-            raise ValueError(f"planner: {exc}") from None
-        return self
+            raise ValueError(f"max_cells: {exc}") from None
