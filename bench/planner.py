@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from bench import planner_scale
 from pneurob.agents.planner.grid import dilate
 from pneurob.agents.planner.maps import load_map, rasterise_scenario, scale_map
 from pneurob.agents.planner.multigrid import clear_cache
@@ -731,9 +732,17 @@ field after {THESIS_FIRST} iterations.
   "enclosed" is exact; "flat" is reported when the differences around the robot are no larger
   than the field's error, never followed.
 """
+    old = (DOCS / "planner.md").read_text() if (DOCS / "planner.md").exists() else ""
+    notes = ""  # the hand-written building-scale notes after the generated section survive
+    if planner_scale.END in old:
+        notes = old[old.index(planner_scale.END) + len(planner_scale.END):]
+        notes = notes[: notes.index("\n## Navigation-function share")] if (
+            "\n## Navigation-function share" in notes) else notes
+    at = md.index("\n## Navigation-function share")
+    md = md[:at] + "\n" + planner_scale.BEGIN + "\n" + planner_scale.END + notes + md[at:]
     (DOCS / "planner.md").write_text(md)
     print(f"wrote {DOCS / 'planner.md'} and {png} in {total:.0f} s")
-    return 0
+    return planner_scale.main()  # the serpentines and large maps, same run, same page
 
 
 if __name__ == "__main__":
