@@ -502,13 +502,14 @@ def _reset(dist, queue, n):
 
 
 # A deep layer solves a band: the unresolved cells within BAND_FACTOR times the previous
-# layer's resolved depth (graph distance) of the resolved cells, 0 beyond. The band is deep
-# enough when its deepest cells are below RIM_TOL of the layer's scale (the cut then moves
-# a resolved cell, >= LAYER_STEP, by at most ~RIM_TOL absolutely, 1e-6 relative, and along
-# a corridor by (RIM_TOL / LAYER_STEP)^2 relative); otherwise the band doubles. The
-# relative test afterwards is the guarantee either way.
+# layer's resolved depth (graph distance) of the resolved cells, 0 beyond (the first deep
+# layer: all unresolved cells). The band is deep enough when its deepest cells are below
+# RIM_TOL of the layer's scale (the cut then moves a resolved cell, >= LAYER_STEP, by at
+# most ~RIM_TOL absolutely, 1e-6 relative, and along a corridor by (RIM_TOL /
+# LAYER_STEP)^2 relative); otherwise the layer is solved again on all unresolved cells.
+# The relative test afterwards is the guarantee either way.
 BAND_FACTOR = 2.5
-BAND_START = 32
+BAND_MIN = 16
 RIM_TOL = 1e-12
 BAND_MAX_CYCLES = 200  # a band across a one-cell wall converges slower (docs/planner.md)
 
@@ -546,8 +547,9 @@ def _mg_layers(lphi: np.ndarray, free: np.ndarray, reuse: float = 0.0,
     left = now
     fcells = None if focus is None else np.nonzero(focus)
     shift = LOG_STEP
-    depth = BAND_START
     H, W = region.shape
+    unbounded = H * W
+    depth = unbounded  # the first deep layer: all that is left (tells how deep a layer is)
     seeds = (0, H - 1, 0, W - 1)
     dist = np.full(region.shape, -1, dtype=np.int32)
     queue = np.empty(left, dtype=np.int32)
@@ -565,8 +567,8 @@ def _mg_layers(lphi: np.ndarray, free: np.ndarray, reuse: float = 0.0,
             cycles += it
             layers += 1
             if n < left and _band_rim(work, dist, queue, n, r0 - 1, c0 - 1, depth) > RIM_TOL:
-                _reset(dist, queue, n)  # the band is too shallow for its cut: deepen it
-                depth *= 2
+                _reset(dist, queue, n)  # the band is too shallow for its cut: all that is left
+                depth = unbounded
                 continue
             break
         done, deepest = _band_result(work, lphi, region, dist, queue, n, r0 - 1, c0 - 1,
@@ -575,7 +577,7 @@ def _mg_layers(lphi: np.ndarray, free: np.ndarray, reuse: float = 0.0,
             break  # CG did not resolve the band: the relative check decides
         left -= done
         seeds = (r0 - 1, r1 + 1, c0 - 1, c1 + 1)
-        depth = max(BAND_START // 2, int(BAND_FACTOR * deepest) + 4)
+        depth = max(BAND_MIN, int(BAND_FACTOR * deepest) + 4)
         shift += LOG_STEP
     return cycles, layers
 
