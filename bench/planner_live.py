@@ -64,8 +64,40 @@ def run(cycles: int = 80) -> dict:
                 wall=np.array(wall), cpu=np.array(cpu))
 
 
+def warm_250() -> list[str]:
+    """The 250^2 warm re-solve after one new obstacle (bench.planner's worlds), full and
+    focused on the robot's disc: minimum CPU time of 7, with the solver's layers and cycles."""
+    from bench.planner import _disc, maze, new_obstacle, thesis_room
+    from pneurob.agents.planner.solver import solve
+
+    lines = []
+    for name, world in (("thesis room", thesis_room), ("maze (lak103d)", maze)):
+        b, g, start = world(250)
+        phi = np.zeros(b.shape)
+        solve(phi, b, g, warm=False)
+        if start is None:
+            cand = np.argwhere((phi > 0) & ~g)
+            start = tuple(int(v) for v in cand[len(cand) // 3])
+        moved = new_obstacle(b, phi, g)
+        focus = np.argwhere(_disc(b.shape, start, 37))
+        out = []
+        for label, f in (("full", None), ("focused", focus)):
+            best, r = math.inf, None
+            for _ in range(7):
+                p = phi.copy()
+                c0 = time.process_time()
+                r = solve(p, moved, g, warm=True, focus=f)
+                best = min(best, (time.process_time() - c0) * 1e3)
+            out.append(f"{label} {best:.1f} ms CPU ({r.method}, {r.layers} layers, "
+                       f"{r.cycles} cycles)")
+        lines.append(f"250² warm after one obstacle, {name}: " + "; ".join(out))
+    return lines
+
+
 def main() -> int:
     load = os.getloadavg()[0]
+    for line in warm_250():
+        print(line)
     r = run()
     first_wall, first_cpu = r["wall"][0], r["cpu"][0]  # the cold solve (and numba load)
     w, c = r["wall"][1:], r["cpu"][1:]
