@@ -1,12 +1,14 @@
-"""Harmonic potential field: red-black SOR for Laplace's equation (thesis ch. 6).
+"""Harmonic potential field: multigrid in log space, red-black SOR, the thesis's int16 field
+(thesis ch. 6).
 
 Convention of the optimized solver: the goal is held at 1, obstacles, borders and cells
-that cannot reach the goal at 0. Far from the goal the field decays geometrically toward 0,
-where float64 keeps its *relative* precision (down to 1e-308), instead of creeping toward the
-obstacle level 1.0 where it rounds to exactly 1.0 (the thesis convention, DESIGN.md §6).
-The convergence test is relative too: a sweep is converged when no free cell changed by
-more than ``tol`` times its own value, so the tiny values far down a corridor are resolved
-as well as the large ones near the goal.
+that cannot reach the goal at 0. Far from the goal the field decays geometrically toward 0
+(along a corridor of width w like exp(-pi L / w)), so ``solve_log`` holds its natural log:
+no number range ends it, 1e-1909 down a 40-switchback serpentine is an ordinary -4392
+(docs/planner.md). The convergence test is relative: a sweep is converged when no free
+cell changed by more than ``tol`` times its own value, so the tiny values far down a
+corridor are resolved as well as the large ones near the goal. ``solve`` is the linear
+view of the same solve (the live planner's buffer), exact down to the smallest double.
 
 The thesis-faithful mode reproduces ch. 6 "The Gauss-Seidel method": lexicographic
 Gauss-Seidel with ω = 1.3, values rounded to short integers, obstacles +32767, target
