@@ -79,13 +79,23 @@ def _pyamg(blocked, goal):
     return out
 
 
+def _log_check_warmup() -> None:
+    from pneurob.agents.planner.solver import _log_gs
+
+    z = np.zeros((3, 3))
+    _log_gs(z, np.zeros((3, 3), np.uint8), np.zeros((3, 3), np.uint8), 1e-6, 1)
+
+
 def one(kind: str, a: int, b: int, solver: str) -> dict:
     """One case in this process: solve, then measure the field (after the peak is read)."""
     blocked, goal, start = world(kind, a, b)
-    small = np.zeros((40, 40), bool)  # compile / load the numba cache outside the figures
-    sg = np.zeros_like(small)
-    sg[20, 20] = True
-    solve_log(np.zeros(small.shape), small, sg, warm=False)
+    # compile / load the numba cache outside the figures: a small serpentine reaches every
+    # kernel (bands, the log-space check); a one-layer warm-up did not (docs/planner.md)
+    sb, _, sgc = serpentine(3, 6, cols=40)
+    sg = np.zeros_like(sb)
+    sg[sgc] = True
+    solve_log(np.zeros(sb.shape), sb, sg, warm=False)
+    _log_check_warmup()
     try:
         check_size(*blocked.shape, PlannerConfig().max_cells)
     except SizeError as exc:
