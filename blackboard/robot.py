@@ -24,8 +24,8 @@ class RobotGeometry(Table):
     move_time_s: Positive = 2.0  # valve time of one move (thesis ch. 6, "Programming issues")
     sonar_offset_m: Positive = 0.30  # front panel ahead of the reference (front feet ~30 cm, ch. 6)
     sonar_baseline_m: Positive = 0.16  # the two Polaroid sensors 16 cm apart (ch. 4)
-    sonar_height_m: Positive = 0.15
-    camera_height_m: Positive = 0.45  # robot body plus the ~20 cm camera stand (ch. 2)
+    sonar_height_m: Positive = 0.10  # "at a height of 10 cm above the ground level" (ch. 4)
+    camera_height_m: Positive = 0.40  # "about 40cm above the ground level" (ch. 4, camera)
     bumper_offset_m: Positive = 0.36  # bumpers extended in front of the sonar board (ch. 2)
     body_front_m: Positive = 0.36
     body_rear_m: Positive = 0.15
@@ -69,6 +69,19 @@ def completed_moves(result: MoveResult, step_m: float) -> list[MoveResult]:
                                     seq=result.seq if i == 0 else -1,
                                     source=result.source if i == 0 else "recovery")
             for i, move in enumerate(moves)]
+
+
+def result_delta(result: MoveResult, geometry: RobotGeometry) -> tuple[float, float, float]:
+    """Net nominal (forward, left, dtheta) of a motion result: its completed moves summed.
+
+    With ``completed_moves`` and ``RobotGeometry.move_delta`` this is the one reading of
+    what a move did; planner, fusion and camera all go through it (the camera for turns).
+    """
+    fwd = left = dth = 0.0
+    for move in completed_moves(result, geometry.step_m):
+        f, lt, d = geometry.move_delta(move.move)
+        fwd, left, dth = fwd + f, left + lt, dth + d
+    return fwd, left, dth
 
 
 @overload

@@ -20,7 +20,7 @@ from pneurob.system.config import config_from_args
 def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
-    sup = Supervisor(config, args.config)
+    sup = Supervisor(config, args.config, record_path=args.record)
 
     def on_signal(signum: int, _frame: object) -> None:
         # only a flag: Event.set() takes a lock, and a second signal arriving while the
@@ -146,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Start, watch and stop the pneurob agents.")
     sub = parser.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="start every configured agent and supervise them")
+    up.add_argument("--record", metavar="FILE",
+                    help="record every key to this .mcap from before the first agent starts")
     status = sub.add_parser("status", help="each agent's pid, state, restarts, last error")
     status.add_argument("--json", action="store_true", help="one JSON object")
     estop = sub.add_parser("estop", help="engage the latched emergency stop")
@@ -158,16 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
     agents = sub.add_parser("agents", help="the registry: each agent's keys, table, backends")
     agents.add_argument("--json", action="store_true", help="one JSON object")
-    for p in (up, status, estop, release, down, run):
+    handlers = {up: cmd_up, status: cmd_status, estop: cmd_estop, release: cmd_release,
+                down: cmd_down, run: cmd_run, agents: cmd_agents}
+    for p, handler in handlers.items():
         common_arguments(p)
+        p.set_defaults(handler=handler)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
-                "down": cmd_down, "run": cmd_run, "agents": cmd_agents}
-    return run_handler("pneurob-supervisor", handlers[args.command], args)
+    return run_handler("pneurob-supervisor", args.handler, args)
 
 
 if __name__ == "__main__":

@@ -26,10 +26,12 @@ import time
 from pathlib import Path
 
 import cv2
+import msgspec
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.schemas import STEPS, MoveResult
+from pneurob.system.config import config_from_args
 
 from .config import PlannerConfig
 from .grid import Grid
@@ -71,15 +73,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", type=int, default=None,
                    help="grid cells per map cell (default: 1 for a cell path; with --moves the "
                         "cells of one 23 cm step, 12 at 2 cm)")
-    p.add_argument("--resolution", type=float, default=0.02,
+    p.add_argument("--resolution", type=float, default=None,
                    help="metres per grid cell (default 0.02, thesis ch. 6)")
-    p.add_argument("--mode", choices=("optimized", "thesis"), default="optimized")
+    p.add_argument("--mode", choices=("optimized", "thesis"), default=None,
+                   help="solver (default: planner.mode of the configuration)")
     p.add_argument("--grow-m", type=float, default=0.0,
                    help="grow obstacles by this many metres (default 0: the map is final)")
     p.add_argument("--max-moves", type=int, default=2000)
     p.add_argument("--max-cells", type=int, default=PlannerConfig().max_cells,
                    help="refuse a (scaled) map with more cells than this (default %(default)s, "
                         "about 0.9 GB)")
+    common_arguments(p)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -88,7 +92,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(handler=run)
     return p
 
 
@@ -102,17 +106,22 @@ def _map_point(row: float, col: float, k: int) -> list[float]:
     return [round((col - 1 + 0.5) / k - 0.5, 3), round((row - 1 + 0.5) / k - 0.5, 3)]
 
 
-def _scale(args: argparse.Namespace) -> int:
+def _scale(args: argparse.Namespace, step_m: float) -> int:
     if args.scale is not None:
         return args.scale
     if not args.moves:
         return 1
-    return max(1, math.ceil(RobotGeometry().step_m / args.resolution - 1e-9))
+    return max(1, math.ceil(step_m / args.resolution - 1e-9))
 
 
 def plan_on_map(args: argparse.Namespace) -> dict:
     if args.scale is not None and args.scale < 1:
         raise PlanError(f"--scale must be >= 1, got {args.scale}", 2)
+    shared = config_from_args(args)  # the shared configuration's planner and robot tables
+    if args.resolution is None:
+        args.resolution = shared.planner.resolution_m
+    if args.mode is None:
+        args.mode = shared.planner.mode
     if not (math.isfinite(args.resolution) and args.resolution > 0):
         raise PlanError(f"--resolution must be > 0, got {args.resolution}", 2)
     if args.moves and args.grid_path:
@@ -127,16 +136,17 @@ def plan_on_map(args: argparse.Namespace) -> dict:
             raise PlanError(f"{name} ({x:g}, {y:g}) is outside the {mw} x {mh} map", 2)
         if raw[int(y), int(x)]:
             raise PlanError(f"{name} ({x:g}, {y:g}) is in a blocked cell", 2)
-    k = _scale(args)
+    k = _scale(args, shared.robot.step_m)
     try:  # before the scaled copy is made: the guard is there to save the memory
         check_size(mh * k + 2, mw * k + 2, args.max_cells, "--max-cells")
     except SolverError as exc:
         raise PlanError(str(exc), 2) from None
     blocked_raw = np.pad(scale_map(raw, k), 1, constant_values=True)
     goal_reached = 0.5 * k * args.resolution  # inside the goal's map cell
-    config = PlannerConfig(
-        rows=blocked_raw.shape[0], cols=blocked_raw.shape[1], resolution_m=args.resolution,
-        mode=args.mode, growth_m=max(0.0, args.grow_m), goal_reached_m=goal_reached,
+    config = msgspec.structs.replace(
+        shared.planner, rows=blocked_raw.shape[0], cols=blocked_raw.shape[1],
+        resolution_m=args.resolution, mode=args.mode, growth_m=max(0.0, args.grow_m),
+        goal_reached_m=goal_reached,
         target_radius_m=0.5 * args.resolution, clamp_target_to_map=False,
         recentre_margin_m=0.0,  # the map file is the whole world: never shift it
         max_cells=args.max_cells,
@@ -243,15 +253,3 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m pneurob.agents.planner.cli``) until ``pneurob`` has it."""
-    parser = argparse.ArgumentParser(prog="pneurob plan", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -12,13 +12,12 @@ from __future__ import annotations
 import contextlib
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 
 import msgspec
 
 from pneurob.agents.planner.config import PlannerConfig
-from pneurob.agents.planner.grid import Grid, GridError
+from pneurob.agents.planner.grid import STATE_FIELDS, Grid, GridError
 from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
@@ -28,7 +27,6 @@ from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 from pneurob.system.config import config_from_args
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
-MAP_PERIOD_S = 1.0  # wall-clock seconds between planner/map snapshots
 MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the heartbeat
 
 
@@ -46,11 +44,11 @@ def grid_on_segment(segment: shm.Segment, cfg: PlannerConfig) -> Grid:
             f"configuration wants {cfg.rows}x{cfg.cols} at {cfg.resolution_m} m")
     meta = segment["meta"]
     mode = MODE_CODES[cfg.mode]
-    if meta[0] != mode:  # a field solved in the other convention is no warm start
+    if meta[shm.META_MODE] != mode:  # a field solved in the other convention is no warm start
         segment.write_begin()
         segment["potential"][:] = 0.0
-        segment["state"][7] = 0.0  # field_valid
-        meta[0] = mode
+        segment["state"][STATE_FIELDS.index("field_valid")] = 0.0
+        meta[shm.META_MODE] = mode
         segment.write_end()
     return Grid.from_buffers(segment["potential"], segment["occupancy"], segment["visits"],
                              segment["state"], segment.resolution, segment.origin)
@@ -79,11 +77,13 @@ def planner_on_segment(segment: shm.Segment, grid: Grid, cfg: PlannerConfig,
 
 
 class PlannerAgent:
-    def __init__(self, rt: AgentRuntime) -> None:
+    def __init__(self, rt: AgentRuntime, planner: Planner | None = None) -> None:
+        """``planner`` given: a private map (replay); otherwise the shared-memory grid."""
         self.rt = rt
-        self.segment, grid = attach(rt)
-        self.planner = planner_on_segment(self.segment, grid, rt.config.planner,
-                                          rt.config.robot)
+        if planner is None:
+            self.segment, grid = attach(rt)
+            planner = planner_on_segment(self.segment, grid, rt.config.planner, rt.config.robot)
+        self.planner = planner
         self.lock = threading.Lock()
         self.pending: FusionEstimate | None = None
         self.outstanding: int | None = None  # seq of our move not yet reported by motion
@@ -91,13 +91,18 @@ class PlannerAgent:
         self.last_result_at = 0.0
         self.wake = threading.Event()
         self.busy_since: float | None = None
+        self.planned_from = 0.0  # stamp of the estimate behind the last plan
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
     # --- inputs --------------------------------------------------------------------------
 
     def on_estimate(self, estimate: FusionEstimate) -> None:
+        """Keep the *first* estimate sensed after the last move, not the newest: which one
+        a plan uses then depends on the inputs alone, not on how long a solve took."""
         with self.lock:
-            self.pending = estimate
+            pending = self.pending
+            if pending is None or pending.sensed_at <= self.last_result_at:
+                self.pending = estimate
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
@@ -115,63 +120,81 @@ class PlannerAgent:
 
     # --- planning ------------------------------------------------------------------------
 
-    def step(self) -> None:
+    def step(self) -> bool:
         """Plan once if there is a fresh estimate and no move of ours in flight."""
         with self.lock:
             if self.outstanding is not None:
-                if time.monotonic() - self.outstanding_since < self.move_timeout:
-                    return
+                if self.rt.clock.now() - self.outstanding_since < self.move_timeout:
+                    return False
                 self.rt.log.warning("no result for planner move", seq=self.outstanding)
                 self.outstanding = None
             estimate = self.pending
             if estimate is None or estimate.sensed_at <= self.last_result_at:
-                return
+                return False
             self.pending = None
             try:
                 self.planner.on_estimate(estimate)
             except PlannerInputError as exc:
                 self.rt.log.warning("estimate rejected", reason=str(exc))
-                return
+                return False
             command, state = self.planner.plan()
             if command is not None:
                 self.outstanding = command.seq
-                self.outstanding_since = time.monotonic()
-        stamp = time.time()
+                self.outstanding_since = self.rt.clock.now()
+        # stamped with the source time of the estimate it planned from: a move's age is the
+        # age of its evidence (the solve's own time is solve_ms), the same live and replayed
+        stamp = estimate.stamp if estimate.stamp > 0 else self.rt.clock.stamp()
+        self.planned_from = stamp
         self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         if command is not None:
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+        return True
+
+    def tick(self) -> None:
+        """One turn of the worker: plan if there is something to plan; after a plan, the
+        map snapshot for viewers (once per plan, so a replay publishes the same ones)."""
+        clock = self.rt.clock
+        self.busy_since = clock.now()
+        try:
+            if self.step():
+                with self.lock:
+                    snapshot = self.planner.snapshot_map()
+                self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
+                                                                       stamp=self.planned_from))
+        except Exception as exc:  # a planning failure is logged, the agent carries on
+            self.rt.log.error("planning step failed", error=repr(exc))
+        finally:
+            self.busy_since = None
 
     def worker(self) -> None:
-        last_map = 0.0
         while not self.rt.stopping:
             self.wake.wait(0.1)
             self.wake.clear()
-            self.busy_since = time.monotonic()
-            try:
-                self.step()
-                if time.monotonic() - last_map > MAP_PERIOD_S:
-                    last_map = time.monotonic()
-                    with self.lock:
-                        snapshot = self.planner.snapshot_map()
-                    self.rt.publish("planner/map", msgspec.structs.replace(snapshot,
-                                                                           stamp=time.time()))
-            except Exception as exc:  # a planning failure is logged, the agent carries on
-                self.rt.log.error("planning step failed", error=repr(exc))
-            finally:
-                self.busy_since = None
+            self.tick()
+
+    def start(self) -> None:
+        self.rt.subscribe("fusion/estimate", self.on_estimate)
+        self.rt.subscribe("motion/result", self.on_result)
+        self.rt.ready()
 
     def run(self) -> None:
         rt = self.rt
-        rt.subscribe("fusion/estimate", self.on_estimate)
-        rt.subscribe("motion/result", self.on_result)
         thread = threading.Thread(target=self.worker, name="planner", daemon=True)
         thread.start()
-        rt.ready()
+        self.start()
         while not rt.wait(0.02):
             busy = self.busy_since
-            if busy is None or time.monotonic() - busy < MAX_SOLVE_S:
+            if busy is None or rt.clock.now() - busy < MAX_SOLVE_S:
                 rt.beat()
         thread.join(timeout=5)
+
+
+def replay_agent(rt: AgentRuntime, previous: PlannerAgent | None = None) -> PlannerAgent:
+    """The agent on a private map (empty at the start of the recording). A restarted
+    planner keeps the map, as the live one keeps the shared-memory grid."""
+    planner = previous.planner if previous is not None else \
+        Planner(rt.config.planner, rt.config.robot)
+    return PlannerAgent(rt, planner=planner)
 
 
 def main(argv: list[str] | None = None) -> int:
