@@ -7,6 +7,8 @@ real collision the robot takes three steps back; any problem during those is a f
 
 The executor knows nothing of the bus: it reads the bumper and writes the valves through a
 ``DigitalIO`` and asks a ``stop_reason`` callable (e-stop, dead-man, shutdown) every poll.
+Time comes from injectable ``now``/``sleep`` (real monotonic seconds by default), so the
+lock-step benchmark (sim/lockstep.py) runs the same phases on a virtual clock.
 """
 
 from __future__ import annotations
@@ -53,7 +55,11 @@ def _valve_states(valves: Sequence[int]) -> list[bool]:
 class MoveExecutor:
     def __init__(self, dio: DigitalIO, config: MotionConfig, geometry: RobotGeometry,
                  clock: Clock, stop_reason: Callable[[], str | None],
-                 on_phase: Callable[[str, str, list[bool]], None] | None = None) -> None:
+                 on_phase: Callable[[str, str, list[bool]], None] | None = None,
+                 now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self._now = now
+        self._sleep = sleep
         self.dio = dio
         self.config = config
         self.geometry = geometry
@@ -87,11 +93,11 @@ class MoveExecutor:
         self._write(states)
         self.on_phase(move, phase.name, states)
         real = duration if duration is not None else self.clock.seconds(phase.duration_s)
-        start = time.monotonic()
+        start = self._now()
         end = start + real
         was_pressed = self.dio.read_bumper() if watch_bumper else False
         while True:
-            now = time.monotonic()
+            now = self._now()
             if now >= end:
                 return _PhaseResult("ok", now - start)
             reason = self.stop_reason()
@@ -101,9 +107,9 @@ class MoveExecutor:
             if watch_bumper:
                 pressed = self.dio.read_bumper()
                 if pressed and not was_pressed:
-                    return _PhaseResult("bump", time.monotonic() - start, latency=time.monotonic())
+                    return _PhaseResult("bump", self._now() - start, latency=self._now())
                 was_pressed = pressed
-            time.sleep(min(self.poll_s, max(0.0, end - now)))
+            self._sleep(min(self.poll_s, max(0.0, end - now)))
 
     def _reflex(self, move: str, phases: list[ValvePhase], index: int,
                 result: _PhaseResult) -> str | None:
@@ -142,9 +148,9 @@ class MoveExecutor:
     def execute(self, move: str) -> MoveOutcome:
         if move not in MOVES or move not in self.config.moves:
             raise MotionError(f"unknown move {move!r}; expected one of {', '.join(MOVES)}")
-        start = time.monotonic()
+        start = self._now()
         outcome = self._execute(move)
-        outcome.duration_s = self.clock.robot_elapsed(start)
+        outcome.duration_s = (self._now() - start) * self.clock.time_scale  # robot seconds
         return outcome
 
     def _execute(self, move: str) -> MoveOutcome:
@@ -163,7 +169,7 @@ class MoveExecutor:
         # bumper: the reflex first, thinking afterwards
         out.bumper_events += 1
         phase = self.config.moves[move][index]
-        reversed_at = time.monotonic()
+        reversed_at = self._now()
         stop = self._reflex(move, self.config.moves[move], index, result)
         out.reflex_latency_s.append(reversed_at - result.latency if result.latency else 0.0)
         if stop:

@@ -1,0 +1,60 @@
+"""Scenarios back to TOML, in the hand-written format ``sim.scenario`` reads (docs/scenarios.md).
+
+Generated rooms are written out so that a failed benchmark room can be opened, run alone and
+edited by hand. Only keys that differ from the loader's defaults are written.
+"""
+
+from __future__ import annotations
+
+import math
+
+import tomli_w
+
+from .ball_motion import KEY, BallMove
+from .scenario import Scenario
+
+
+def _r(v: float) -> float:
+    return round(float(v), 4)
+
+
+def scenario_table(scenario: Scenario, ball_moves: list[BallMove] | tuple = ()) -> dict:
+    s = scenario
+    data: dict = {"name": s.name}
+    if s.description:
+        data["description"] = s.description
+    if s.light != 1.0:
+        data["light"] = s.light
+    if s.temperature_k != 293.0:
+        data["temperature_k"] = s.temperature_k
+    data["room"] = {"width": _r(s.width), "height": _r(s.height)}
+    data["robot"] = {"x": _r(s.start.x), "y": _r(s.start.y),
+                     "theta_deg": _r(math.degrees(s.start.theta))}
+    data["ball"] = {"x": _r(s.ball.x), "y": _r(s.ball.y), "radius": _r(s.ball.radius)}
+    if s.walls:
+        data["walls"] = [{"x0": _r(w.x0), "y0": _r(w.y0), "x1": _r(w.x1), "y1": _r(w.y1),
+                          "thickness": _r(w.thickness), "height": _r(w.height)} for w in s.walls]
+    if s.polygons:
+        data["polygons"] = [{"points": [[_r(x), _r(y)] for x, y in p.points],
+                             "height": _r(p.height)} for p in s.polygons]
+    if s.circles:
+        data["circles"] = [{"x": _r(c.x), "y": _r(c.y), "radius": _r(c.radius),
+                            "height": _r(c.height)} for c in s.circles]
+    moves = []
+    for m in ball_moves:
+        item = {"x": _r(m.x), "y": _r(m.y)}
+        if m.at_s is not None:
+            item["at_s"] = _r(m.at_s)
+        if m.when_robot_within_m is not None:
+            item["when_robot_within_m"] = _r(m.when_robot_within_m)
+        moves.append(item)
+    if moves:
+        data[KEY] = moves
+    return data
+
+
+def scenario_toml(scenario: Scenario, ball_moves: list[BallMove] | tuple = (),
+                  comment: str = "") -> str:
+    """The scenario as TOML text (with an optional leading comment line)."""
+    head = "".join(f"# {line}\n" for line in comment.splitlines()) if comment else ""
+    return head + tomli_w.dumps(scenario_table(scenario, ball_moves))
