@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pneurob.sim.lockstep import MODES, PLANNERS, LockstepRun, RunResult
+from pneurob.sim.lockstep import MODES, PLANNERS, LockstepRun
 from pneurob.sim.rooms import SIZES, generate_room, shortest_path_m
 from pneurob.sim.scenario import load_scenario
 

@@ -25,10 +25,9 @@ variant give the same room on every machine.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass, field
-
-import heapq
 
 import cv2
 import numpy as np
@@ -41,7 +40,7 @@ from pneurob.agents.planner.maps import rasterise_scenario
 from pneurob.agents.planner.planner import growth_m
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 
-from .ball_motion import BallMove
+from .ball_motion import BallMove, parse_room
 from .camera_reading import CameraReadingModel
 from .scenario import (
     Ball,
@@ -52,6 +51,7 @@ from .scenario import (
     Wall,
     _validate,
 )
+from .scenario_writer import scenario_table
 
 SIZES = (5.0, 10.0)
 VARIANTS = ("open", "hidden")
@@ -340,10 +340,14 @@ def generate_room(seed: int, size: float = 5.0, variant: str = "open") -> Room:
         if variant == "hidden" and in_view:
             continue
         _validate(scenario)
-        room = Room(scenario, [BallMove(moved[0], moved[1], when_robot_within_m=
-                                        planner.goal_reached_m + 0.15)],
-                    int(seed), float(size), variant, doors, in_view)
-        room.shortest_m = shortest_path_m(scenario, ball, start, planner.goal_reached_m)
+        later = [BallMove(moved[0], moved[1], when_robot_within_m=planner.goal_reached_m + 0.15)]
+        # what a TOML file of this room holds (coordinates to 0.1 mm), checked once more
+        scenario, later = parse_room(scenario_table(scenario, later), scenario.name)
+        start = (scenario.start.x, scenario.start.y)
+        if not reach_check(scenario, scenario.ball, start, planner.goal_reached_m):
+            continue
+        room = Room(scenario, later, int(seed), float(size), variant, doors, in_view)
+        room.shortest_m = shortest_path_m(scenario, scenario.ball, start, planner.goal_reached_m)
         return room
     raise RoomError(f"no valid {size:g} m room for seed {seed} in {MAX_TRIES} tries")
 
