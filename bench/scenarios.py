@@ -64,16 +64,15 @@ def _task(args: tuple) -> dict:
     kind, key, size, mode, planner, index, seed = args
     if kind == "room":
         room = generate_room(room_seed(seed, index), size, variant_of(index))
-        scenario, moves, shortest = room.scenario, room.ball_moves, room.shortest_m
+        scenario, shortest = room.scenario, room.shortest_m
         variant, in_view = room.variant, room.ball_in_view
     else:
         scenario = load_scenario(key)
-        moves = []
         s = scenario.start
         shortest = shortest_path_m(scenario, scenario.ball, (s.x, s.y))
         variant, in_view = "thesis", True
     run = LockstepRun(scenario, mode=mode, planner=planner, seed=seed * 7919 + index,
-                      ball_moves=moves, max_moves=max_moves(size), shortest_m=shortest)
+                      max_moves=max_moves(size), shortest_m=shortest)
     result = run.run()
     out = result.summary()
     out.update(size=size, index=index, kind=kind, variant=variant, ball_in_view=in_view,

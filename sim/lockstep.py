@@ -20,8 +20,10 @@ instead of waiting:
 The cycle follows the thesis's Fig. 8: sense (camera, then sonar), fuse, plan, move. In
 ``automatic`` and ``continuous`` mode the stages are serial and the camera head only moves
 in its stage; in ``blackboard`` mode the head keeps tracking or scanning during the sonar
-measurement, the computation and the move. ``continuous`` keeps going after ``reached``
-while the scenario's ``ball_moves`` are still to come.
+measurement, the computation and the move. ``continuous`` plays the scenario's
+``ball_moves`` (``sim.scenario.BallScript``, as the world process does) and, once
+``reached``, keeps looking every ``supervisor.continuous_period_s`` with the head tracking;
+the run ends when it has stayed reached for ``SETTLE_LOOKS`` looks after the last ball move.
 
 Robot time: the sensing and the moves take their nominal durations on the virtual clock;
 the computation (fusion + planner, measured in real seconds) is added to it 1:1, as at time
@@ -49,11 +51,10 @@ from pneurob.blackboard.config import Config
 from pneurob.blackboard.robot import completed_moves, wrap_angle
 from pneurob.blackboard.schemas import MoveResult
 
-from .ball_motion import BallMove
 from .camera_reading import CameraReadingModel
 from .fast_geometry import FastClearance, MemoSonarWorld
 from .mechanics import Mechanics
-from .scenario import Ball, Scenario
+from .scenario import Ball, BallScript, Scenario
 from .world_process import drive_time
 
 Mode = Literal["automatic", "continuous", "blackboard"]
@@ -63,6 +64,7 @@ PLANNERS: tuple[str, ...] = ("harmonic", "thesis", "khatib")
 POLL_HZ = 20.0  # executor poll in the lock-step (nominal); the real agent polls at 1 kHz
 CAMERA_STAGE_S = 1.0  # serial modes: the camera stage's deadline when the ball is not locked
 FINAL_STATES = ("not_found",)
+SETTLE_LOOKS = 3  # continuous mode: looks that must stay 'reached' after the last ball move
 
 
 class VirtualClock:
@@ -171,7 +173,7 @@ class LockstepRun:
 
     def __init__(self, scenario: Scenario, *, mode: str = "automatic",
                  planner: str = "harmonic", config: Config | None = None, seed: int = 1,
-                 ball_moves: list[BallMove] | tuple = (), max_moves: int = 200,
+                 max_moves: int = 200,
                  max_cycles: int | None = None, patience: int = 15,
                  shortest_m: float = math.nan) -> None:
         if mode not in MODES:
@@ -181,6 +183,8 @@ class LockstepRun:
         self.scenario.walls = list(scenario.walls)
         self.scenario.polygons = list(scenario.polygons)
         self.scenario.circles = list(scenario.circles)
+        self.scenario.ball_moves = list(scenario.ball_moves) if mode == "continuous" else []
+        self.script = BallScript(self.scenario.ball_moves)
         self.mode = mode
         self.planner_kind = planner
         self.config = config or Config()
@@ -205,7 +209,6 @@ class LockstepRun:
         self.fusion = Fusion(msgspec.structs.replace(cfg.fusion, geometry=cfg.robot),
                              now=self.clock.now)
         self.planner = make_planner(planner, cfg, self.clock.now)
-        self.ball_moves = list(ball_moves) if mode == "continuous" else []
         self.max_moves = max_moves
         self.max_cycles = max_cycles or 4 * max_moves
         self.patience = patience
@@ -227,15 +230,15 @@ class LockstepRun:
         c, s = math.cos(oth), math.sin(oth)
         return ox + c * x - s * y, oy + s * x + c * y, wrap_angle(oth + th)
 
-    def _maybe_move_ball(self, done: list[int]) -> None:
-        if not self.ball_moves:
-            return
-        nxt = self.ball_moves[0]
+    def pending_ball_moves(self) -> int:
+        return len(self.scenario.ball_moves) - self.script.done
+
+    def _maybe_move_ball(self, balls: list[tuple[float, float]]) -> None:
         x, y, _ = self.true_pose()
-        if nxt.due(self.clock.now(), (x, y), self.scenario.ball):
-            self.ball_moves.pop(0)
-            self.scenario.ball = Ball(nxt.x, nxt.y, self.scenario.ball.radius)
-            done.append(1)
+        moved = self.script.step(self.clock.now(), (x, y), self.scenario.ball)
+        if moved is not None:
+            self.scenario.ball = Ball(moved.x, moved.y, self.scenario.ball.radius)
+            balls.append((moved.x, moved.y))
 
     # --- one cycle -------------------------------------------------------------------------
 
@@ -257,7 +260,7 @@ class LockstepRun:
         t0 = time.perf_counter()
         estimate = self.fusion.estimate(self.clock.now())
         self.planner.on_estimate(estimate)
-        command, state = self.planner.plan()
+        command, state = self.planner.plan(self.clock.now())
         spent = time.perf_counter() - t0
         self.clock.sleep(spent)  # at time scale 1 the computation takes robot time too
         return command, state, spent * 1000.0
@@ -275,13 +278,10 @@ class LockstepRun:
                             stamp=self.clock.now(), duration_s=outcome.duration_s,
                             bumper_events=outcome.bumper_events, recovery=outcome.recovery,
                             dx=dx, dy=dy, dtheta=dth)
-        step = self.config.robot.step_m
-        moves = completed_moves(result, step)
-        for done in moves:
+        for done in completed_moves(result, self.config.robot.step_m):
             self.fusion.on_move_result(done)
         self.fusion.on_motion(False, result.stamp)
-        for done in moves or [result]:
-            self.planner.on_move_result(done)
+        self.planner.on_motion_result(result)  # the contact stamp, then dead reckoning
         end = self.true_pose()
         self.path_m += math.hypot(end[0] - start_pose[0], end[1] - start_pose[1])
         return result
@@ -291,7 +291,6 @@ class LockstepRun:
     def run(self) -> RunResult:
         wall0 = time.perf_counter()
         self.path_m = 0.0
-        moved_ball: list[int] = []
         true_path = [self.true_pose()]
         believed = [self.to_world(*self.planner.grid.pose)]
         balls = [(self.scenario.ball.x, self.scenario.ball.y)]
@@ -299,12 +298,11 @@ class LockstepRun:
         compute_ms: list[float] = []
         moves = 0
         idle = 0
+        settled = looks = 0
         state_name, detail = "no_target", "never planned"
         cycle_start = self.clock.now()
         for _cycle in range(self.max_cycles):
-            self._maybe_move_ball(moved_ball)
-            if len(moved_ball) > len(balls) - 1:
-                balls.append((self.scenario.ball.x, self.scenario.ball.y))
+            self._maybe_move_ball(balls)
             try:
                 self._sense()
                 command, state, ms = self._think()
@@ -314,22 +312,30 @@ class LockstepRun:
             compute_ms.append(ms)
             state_name, detail = state.state, state.detail
             if command is None:
+                if state_name == "reached":
+                    if self.mode != "continuous":
+                        break
+                    looks += 1
+                    settled = settled + 1 if not self.pending_ball_moves() else 0
+                    if settled >= SETTLE_LOOKS or looks >= 4 * SETTLE_LOOKS:
+                        break  # settled, or the ball move never came (robot not close enough)
+                    # keep looking: the head tracks, the ball may be moved meanwhile
+                    wait = self.config.supervisor.continuous_period_s
+                    self.camera.advance(self.true_pose(), self.ball(), wait)
+                    self.clock.sleep(wait)
+                    cycle_start = self.clock.now()
+                    continue
                 idle += 1
-                if state_name == "reached" and not self.ball_moves:
-                    break
                 if state_name in FINAL_STATES or idle >= self.patience:
                     break
                 continue
-            idle = 0
+            idle = settled = looks = 0
             cycles_s.append(self.clock.now() - cycle_start)
             self._move(command)
             moves += 1
             cycle_start = self.clock.now()
             true_path.append(self.true_pose())
             believed.append(self.to_world(*self.planner.grid.pose))
-            self._maybe_move_ball(moved_ball)
-            if len(moved_ball) > len(balls) - 1:
-                balls.append((self.scenario.ball.x, self.scenario.ball.y))
             if moves >= self.max_moves:
                 state_name, detail = "max_moves", f"gave up after {moves} moves"
                 break
@@ -339,7 +345,7 @@ class LockstepRun:
         reach_m = self.config.planner.goal_reached_m
         # reached: the planner says so, no ball move is pending, and it is true (within the
         # fused target's error: a step more than the configured distance)
-        reached = state_name == "reached" and not self.ball_moves and \
+        reached = state_name == "reached" and not self.pending_ball_moves() and \
             final <= reach_m + self.config.robot.step_m
         grid = self.planner.grid
         cells = np.argwhere(grid.obstacle[::3, ::3]) * 3  # every third cell: for pictures
@@ -358,7 +364,7 @@ class LockstepRun:
             contacts=self.io.contacts, final_distance_m=final, path_length_m=self.path_m,
             shortest_m=self.shortest_m, cycle_s=cycles_s, compute_ms=compute_ms,
             robot_s=self.clock.now(), wall_s=time.perf_counter() - wall0,
-            ball_moves_done=len(moved_ball), true_path=true_path, believed_path=believed,
+            ball_moves_done=self.script.done, true_path=true_path, believed_path=believed,
             obstacle_cells=obstacle_xy, balls=balls)
 
 

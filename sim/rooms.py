@@ -1,8 +1,8 @@
 """Random rooms from a seed, for the benchmark of generated rooms (docs/scenarios.md).
 
 ``generate_room(seed, size, variant)`` returns the same ``Scenario`` the TOML loader builds
-(``sim.scenario_writer.scenario_toml`` writes it out), plus the ball's later positions for
-the continuous mode and what the generator checked:
+(it is built from its own TOML table; ``sim.scenario_writer.scenario_toml`` writes it out),
+with what the generator checked:
 
 * a square room of ``size`` m (5 m like the thesis's map, ch. 6 "Grid parameters", or 10 m);
 * inner walls across the room (1 m tall, the camera cannot see over them) with doorways of
@@ -16,8 +16,9 @@ the continuous mode and what the generator checked:
   (a grid search, ``reach_check``); a room that fails is drawn again;
 * variants: ``open`` (the robot faces the ball's side), ``hidden`` (the ball starts out of
   the camera's reach: behind the robot beyond the pan range plus half the image, or out of
-  sight behind a wall), and every room carries one later ball position (``ball_moves``) that
-  is reachable too, used by the continuous mode.
+  sight behind a wall), and every room carries one later ball position
+  (``Scenario.ball_moves``: put there 2 s after the robot came within reach) that is
+  reachable too, used by the continuous mode.
 
 Everything random comes from ``numpy.random.default_rng(seed)``: the same seed, size and
 variant give the same room on every machine.
@@ -40,16 +41,17 @@ from pneurob.agents.planner.maps import rasterise_scenario
 from pneurob.agents.planner.planner import growth_m
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 
-from .ball_motion import BallMove, parse_room
 from .camera_reading import CameraReadingModel
 from .scenario import (
     Ball,
+    BallMove,
     CircleObstacle,
     PolygonObstacle,
     Scenario,
     StartPose,
     Wall,
     _validate,
+    parse_scenario,
 )
 from .scenario_writer import scenario_table
 
@@ -80,8 +82,7 @@ class Door:
 
 @dataclass
 class Room:
-    scenario: Scenario
-    ball_moves: list[BallMove]
+    scenario: Scenario  # with its later ball position in ``scenario.ball_moves``
     seed: int
     size: float
     variant: str
@@ -340,13 +341,14 @@ def generate_room(seed: int, size: float = 5.0, variant: str = "open") -> Room:
         if variant == "hidden" and in_view:
             continue
         _validate(scenario)
-        later = [BallMove(moved[0], moved[1], when_robot_within_m=planner.goal_reached_m + 0.15)]
+        scenario.ball_moves = [BallMove(moved[0], moved[1],
+                                        within_m=planner.goal_reached_m + 0.15, delay_s=2.0)]
         # what a TOML file of this room holds (coordinates to 0.1 mm), checked once more
-        scenario, later = parse_room(scenario_table(scenario, later), scenario.name)
+        scenario = parse_scenario(scenario_table(scenario), scenario.name)
         start = (scenario.start.x, scenario.start.y)
         if not reach_check(scenario, scenario.ball, start, planner.goal_reached_m):
             continue
-        room = Room(scenario, later, int(seed), float(size), variant, doors, in_view)
+        room = Room(scenario, int(seed), float(size), variant, doors, in_view)
         room.shortest_m = shortest_path_m(scenario, scenario.ball, start, planner.goal_reached_m)
         return room
     raise RoomError(f"no valid {size:g} m room for seed {seed} in {MAX_TRIES} tries")

@@ -10,7 +10,6 @@ import math
 
 import tomli_w
 
-from .ball_motion import KEY, BallMove
 from .scenario import Scenario
 
 
@@ -18,7 +17,7 @@ def _r(v: float) -> float:
     return round(float(v), 4)
 
 
-def scenario_table(scenario: Scenario, ball_moves: list[BallMove] | tuple = ()) -> dict:
+def scenario_table(scenario: Scenario) -> dict:
     s = scenario
     data: dict = {"name": s.name}
     if s.description:
@@ -41,20 +40,21 @@ def scenario_table(scenario: Scenario, ball_moves: list[BallMove] | tuple = ()) 
         data["circles"] = [{"x": _r(c.x), "y": _r(c.y), "radius": _r(c.radius),
                             "height": _r(c.height)} for c in s.circles]
     moves = []
-    for m in ball_moves:
+    for m in s.ball_moves:
         item = {"x": _r(m.x), "y": _r(m.y)}
         if m.at_s is not None:
             item["at_s"] = _r(m.at_s)
-        if m.when_robot_within_m is not None:
-            item["when_robot_within_m"] = _r(m.when_robot_within_m)
+        if m.within_m is not None:
+            item["within_m"] = _r(m.within_m)
+        if m.delay_s:
+            item["delay_s"] = _r(m.delay_s)
         moves.append(item)
     if moves:
-        data[KEY] = moves
+        data["ball_moves"] = moves
     return data
 
 
-def scenario_toml(scenario: Scenario, ball_moves: list[BallMove] | tuple = (),
-                  comment: str = "") -> str:
+def scenario_toml(scenario: Scenario, comment: str = "") -> str:
     """The scenario as TOML text (with an optional leading comment line)."""
     head = "".join(f"# {line}\n" for line in comment.splitlines()) if comment else ""
-    return head + tomli_w.dumps(scenario_table(scenario, ball_moves))
+    return head + tomli_w.dumps(scenario_table(scenario))

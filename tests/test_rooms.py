@@ -11,7 +11,6 @@ from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.khatib import KhatibPlanner, khatib_value
 from pneurob.agents.planner.planner import Planner
 from pneurob.blackboard.schemas import MoveResult
-from pneurob.sim.ball_motion import BallMove, parse_room
 from pneurob.sim.camera_reading import CameraReadingModel
 from pneurob.sim.fast_geometry import FastClearance, MemoSonarWorld
 from pneurob.sim.lockstep import LockstepRun
@@ -22,7 +21,7 @@ from pneurob.sim.rooms import (
     reach_check,
     shortest_path_m,
 )
-from pneurob.sim.scenario import Ball, ScenarioError, load_scenario
+from pneurob.sim.scenario import Ball, BallMove, load_scenario, parse_scenario
 from pneurob.sim.scenario_writer import scenario_table, scenario_toml
 from pneurob.sim.sonar_model import SonarWorld
 
@@ -44,7 +43,8 @@ def test_every_ball_is_reachable_for_the_footprint(seed, size, variant):
     start = (s.start.x, s.start.y)
     assert reach_check(s, s.ball, start)
     assert math.isfinite(room.shortest_m) and room.shortest_m > 0
-    for move in room.ball_moves:  # the continuous mode's later ball is reachable too
+    assert s.ball_moves
+    for move in s.ball_moves:  # the continuous mode's later ball is reachable too
         assert reach_check(s, Ball(move.x, move.y, s.ball.radius), start)
 
 
@@ -86,23 +86,13 @@ def test_rooms_have_low_boxes_the_camera_sees_over():
 def test_toml_round_trip_keeps_the_room_and_its_ball_moves():
     import tomllib
     room = generate_room(3, 10.0, "hidden")
-    text = scenario_toml(room.scenario, room.ball_moves, comment="generated")
+    text = scenario_toml(room.scenario, comment="generated")
     assert text.startswith("# generated\n")
-    scenario, moves = parse_room(tomllib.loads(text), "x")
-    assert scenario_table(scenario, moves) == scenario_table(room.scenario, room.ball_moves)
-    assert moves == room.ball_moves
-
-
-def test_ball_moves_bad_input_names_the_problem():
-    base = {"room": {"width": 5, "height": 5}, "robot": {"x": 1, "y": 1}, "ball": {"x": 4, "y": 4}}
-    with pytest.raises(ScenarioError, match="exactly one trigger"):
-        parse_room({**base, "ball_moves": [{"x": 2, "y": 2}]})
-    with pytest.raises(ScenarioError, match="outside the room"):
-        parse_room({**base, "ball_moves": [{"x": 9, "y": 2, "at_s": 3}]})
-    with pytest.raises(ScenarioError, match="unknown key"):
-        parse_room({**base, "ball_moves": [{"x": 2, "y": 2, "at_s": 3, "speed": 1}]})
-    _, moves = parse_room({**base, "ball_moves": [{"x": 2, "y": 2, "at_s": 3}]})
-    assert moves == [BallMove(2.0, 2.0, at_s=3.0)]
+    scenario = parse_scenario(tomllib.loads(text), "x")
+    assert scenario_table(scenario) == scenario_table(room.scenario)
+    assert scenario.ball_moves == room.scenario.ball_moves
+    assert scenario.walls == room.scenario.walls and scenario.ball == room.scenario.ball
+    assert isinstance(scenario.ball_moves[0], BallMove)
 
 
 def test_fast_clearance_equals_the_scenarios():
