@@ -54,7 +54,35 @@ def scenario_table(scenario: Scenario) -> dict:
     return data
 
 
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return tomli_w.dumps({"v": v})[4:].strip()
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as a TOML value")
+
+
 def scenario_toml(scenario: Scenario, comment: str = "") -> str:
-    """The scenario as TOML text (with an optional leading comment line)."""
-    head = "".join(f"# {line}\n" for line in comment.splitlines()) if comment else ""
-    return head + tomli_w.dumps(scenario_table(scenario))
+    """The scenario as TOML text laid out as the hand-written files are (scalars, then the
+    [room], [robot], [ball] tables, then one [[walls]] / [[polygons]] / ... table per item),
+    with an optional leading comment."""
+    data = scenario_table(scenario)
+    out = [f"# {line}" for line in comment.splitlines()] if comment else []
+    tables, arrays = {}, {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            tables[key] = value
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            arrays[key] = value
+        else:
+            out.append(f"{key} = {_value(value)}")
+    for key, table in tables.items():
+        out += ["", f"[{key}]"] + [f"{k} = {_value(v)}" for k, v in table.items()]
+    for key, items in arrays.items():
+        for item in items:
+            out += ["", f"[[{key}]]"] + [f"{k} = {_value(v)}" for k, v in item.items()]
+    return "\n".join(out) + "\n"
