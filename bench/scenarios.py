@@ -76,7 +76,7 @@ def _task(args: tuple) -> dict:
     result = run.run()
     out = result.summary()
     out.update(size=size, index=index, kind=kind, variant=variant, ball_in_view=in_view,
-               cycles=result.cycle_s, compute=result.compute_ms)
+               cycles=result.cycle_s, compute=result.compute_ms, compute_cpu=result.compute_cpu_ms)
     out["_trace"] = result
     return out
 
@@ -107,8 +107,10 @@ def aggregate(rows: list[dict]) -> dict:
               if r["shortest_m"] and r["shortest_m"] > 0.05]
     cycles = [c for r in rows for c in r["cycles"]]
     compute = [c for r in rows for c in r["compute"]]
+    compute_cpu = [c for r in rows for c in r["compute_cpu"]]
     robot = sum(r["robot_s"] for r in rows)
     wall = sum(r["wall_s"] for r in rows)
+    cpu = sum(r["cpu_s"] for r in rows)
     states: dict[str, int] = defaultdict(int)
     for r in rows:
         if not r["reached"]:
@@ -121,7 +123,10 @@ def aggregate(rows: list[dict]) -> dict:
         "path_ratio_p50": pct(ratios, 50), "path_ratio_p90": pct(ratios, 90),
         "cycle_p50": pct(cycles, 50), "cycle_p99": pct(cycles, 99),
         "compute_p50": pct(compute, 50), "compute_p99": pct(compute, 99),
-        "robot_s": robot, "wall_s": wall, "speedup": robot / wall if wall > 0 else math.nan,
+        "compute_cpu_p50": pct(compute_cpu, 50), "compute_cpu_p99": pct(compute_cpu, 99),
+        "robot_s": robot, "wall_s": wall, "cpu_s": cpu,
+        "speedup": robot / wall if wall > 0 else math.nan,
+        "speedup_cpu": robot / cpu if cpu > 0 else math.nan,
         "failures": dict(sorted(states.items(), key=lambda kv: -kv[1])),
     }
 
@@ -133,8 +138,8 @@ def fmt(v: float, spec: str) -> str:
 def table(groups: dict[tuple, dict], title_key: str) -> list[str]:
     lines = [
         f"| {title_key} | mode | planner | runs | reached | contact runs | moves mean (p50) | "
-        "path / shortest p50 (p90) | cycle s p50 / p99 | compute ms p50 / p99 | wall s | "
-        "× real time | not reached: final state |",
+        "path / shortest p50 (p90) | cycle s p50 / p99 | compute ms p50 / p99 (CPU ms) | "
+        "wall s (CPU s) | × real time (per CPU s) | not reached: final state |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (label, mode, planner), a in groups.items():
@@ -145,8 +150,10 @@ def table(groups: dict[tuple, dict], title_key: str) -> list[str]:
             f"{fmt(a['moves_mean'], '.1f')} ({fmt(a['moves_p50'], '.0f')}) | "
             f"{fmt(a['path_ratio_p50'], '.2f')} ({fmt(a['path_ratio_p90'], '.2f')}) | "
             f"{fmt(a['cycle_p50'], '.2f')} / {fmt(a['cycle_p99'], '.2f')} | "
-            f"{fmt(a['compute_p50'], '.1f')} / {fmt(a['compute_p99'], '.1f')} | "
-            f"{fmt(a['wall_s'], '.0f')} | {fmt(a['speedup'], '.0f')} | {fails} |")
+            f"{fmt(a['compute_p50'], '.1f')} / {fmt(a['compute_p99'], '.1f')} "
+            f"({fmt(a['compute_cpu_p50'], '.1f')} / {fmt(a['compute_cpu_p99'], '.1f')}) | "
+            f"{fmt(a['wall_s'], '.0f')} ({fmt(a['cpu_s'], '.0f')}) | "
+            f"{fmt(a['speedup'], '.0f')} ({fmt(a['speedup_cpu'], '.0f')}) | {fails} |")
     return lines
 
 
@@ -165,7 +172,8 @@ def goal_lines(groups: dict[tuple, dict], thesis: dict[tuple, dict]) -> list[str
         out.append(f"| no contact in ≥ 95 % of runs ({label}, {mode}) | {100 * free:.1f} % | "
                    f"{'yes' if free >= 0.95 else 'no'} |")
         out.append(f"| compute p99 ≤ 100 ms ({label}, {mode}) | {fmt(a['compute_p99'], '.1f')} ms "
-                   f"| {'yes' if a['compute_p99'] <= 100 else 'no'} |")
+                   f"real, {fmt(a['compute_cpu_p99'], '.1f')} ms CPU | "
+                   f"{'yes' if a['compute_p99'] <= 100 else 'no'} (real) |")
         if mode == "automatic":
             out.append(f"| cycle ≤ 3 s robot time ({label}, automatic, p50 / p99) | "
                        f"{fmt(a['cycle_p50'], '.2f')} / {fmt(a['cycle_p99'], '.2f')} s | "
@@ -236,6 +244,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--baseline-modes", action="append", choices=MODES,
                    help="modes the baselines (thesis, khatib) run in (default: every --mode)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--budget-s", type=float, default=0.0,
+                   help="stop starting runs after this many wall seconds and report what ran")
     p.add_argument("--no-thesis-rooms", action="store_true")
     p.add_argument("--write-docs", action="store_true",
                    help="write the table and pictures into docs/scenarios.md")
@@ -254,36 +264,40 @@ def main(argv: list[str] | None = None) -> int:
     baseline_modes = args.baseline_modes or modes
     command = "python -m bench.scenarios " + " ".join(sys.argv[1:] if argv is None else argv)
     tasks = []
-    for size in sizes:
-        for mode in modes:
-            for planner in planners:
-                if planner != "harmonic" and mode not in baseline_modes:
-                    continue
-                for i in range(args.rooms):
-                    tasks.append(("room", f"{size:g} m rooms", size, mode, planner, i, args.seed))
+    combos = [(size, mode, planner) for size in sizes for mode in modes for planner in planners
+              if planner == "harmonic" or mode in baseline_modes]
     if not args.no_thesis_rooms:
         for name in THESIS_ROOMS:
-            for mode in modes:
-                for planner in planners:
-                    if planner != "harmonic" and mode not in baseline_modes:
-                        continue
+            for _size, mode, planner in combos:
+                if _size == sizes[0]:
                     tasks.append(("thesis", name, 5.0, mode, planner, 0, args.seed))
+    # room by room, so that a run cut short by --budget-s has every combination alike
+    for i in range(args.rooms):
+        for size, mode, planner in combos:
+            tasks.append(("room", f"{size:g} m rooms", size, mode, planner, i, args.seed))
     load0 = os.getloadavg()[0]
     print(f"{len(tasks)} runs, {args.jobs} job(s), load {load0:.1f}", flush=True)
     t0 = time.perf_counter()
     rows: list[dict] = []
-    if args.jobs > 1:
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(args.jobs, initializer=_init_worker) as pool:
-            for k, row in enumerate(pool.imap_unordered(_task, tasks, chunksize=1)):
-                rows.append(row)
-                _progress(k, len(tasks), row, t0)
-    else:
-        _init_worker()
-        for k, task in enumerate(tasks):
-            row = _task(task)
-            rows.append(row)
-            _progress(k, len(tasks), row, t0)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    dump = RESULTS / f"scenarios-seed{args.seed}.jsonl"
+    cut = False
+    with dump.open("w") as sink:
+        if args.jobs > 1:
+            ctx = multiprocessing.get_context("fork")
+            with ctx.Pool(args.jobs, initializer=_init_worker) as pool:
+                for k, row in enumerate(pool.imap(_task, tasks, chunksize=1)):
+                    _keep(rows, row, sink, k, len(tasks), t0)
+                    if args.budget_s and time.perf_counter() - t0 > args.budget_s:
+                        cut = True
+                        break
+        else:
+            _init_worker()
+            for k, task in enumerate(tasks):
+                _keep(rows, _task(task), sink, k, len(tasks), t0)
+                if args.budget_s and time.perf_counter() - t0 > args.budget_s:
+                    cut = True
+                    break
     elapsed = time.perf_counter() - t0
     groups: dict[tuple, dict] = {}
     thesis: dict[tuple, dict] = {}
@@ -292,15 +306,18 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         label = f"{r['size']:g} m rooms" if r["kind"] == "room" else r["scenario"]
         buckets[(r["kind"], label, r["mode"], r["planner"])].append(r)
-    for (kind, label, mode, planner) in sorted(buckets, key=lambda k: (k[0], k[1],
-                                                                       order[(k[2], k[3])])):
+    for kind, label, mode, planner in sorted(buckets, key=lambda k: (k[0], k[1],
+                                                                     order[(k[2], k[3])])):
         agg = aggregate(buckets[(kind, label, mode, planner)])
         (groups if kind == "room" else thesis)[(label, mode, planner)] = agg
     load1 = os.getloadavg()[0]
+    note = (f" **Cut by --budget-s after {len(rows)} of {len(tasks)} runs** (rooms in order, so "
+            "every combination has about the same rooms)." if cut else "")
     lines = [
         f"Command: `{command}` — {len(rows)} runs in {elapsed:.0f} s wall "
         f"({args.jobs} job(s)), Python {platform.python_version()}, {platform.machine()}, "
-        f"load average {load0:.1f} at the start and {load1:.1f} at the end (2 cores, shared).",
+        f"load average {load0:.1f} at the start and {load1:.1f} at the end (2 cores, shared)."
+        + note,
         "",
         *table(groups, "rooms"),
         "",
@@ -311,12 +328,6 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines)
     print()
     print(text)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    dump = RESULTS / f"scenarios-seed{args.seed}.jsonl"
-    with dump.open("w") as f:
-        for r in rows:
-            f.write(json.dumps({k: v for k, v in r.items() if k not in ("_trace", "cycles",
-                                                                          "compute")}) + "\n")
     print(f"per-run results: {dump.relative_to(ROOT)}")
     if args.write_docs:
         pics = pictures(rows, args.seed)
@@ -327,8 +338,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _keep(rows: list[dict], row: dict, sink, k: int, n: int, t0: float) -> None:
+    """Keep a finished run and write it to the per-run file at once (a cut run keeps it)."""
+    rows.append(row)
+    sink.write(json.dumps({key: v for key, v in row.items()
+                           if key not in ("_trace", "cycles", "compute", "compute_cpu")}) + "\n")
+    sink.flush()
+    _progress(k, n, row, t0)
+
+
 def _progress(k: int, n: int, row: dict, t0: float) -> None:
-    if sys.stdout.isatty() or (k + 1) % 25 == 0 or k + 1 == n:
+    if sys.stdout.isatty() or (k + 1) % 5 == 0 or k + 1 == n:
         print(f"[{k + 1}/{n}] {time.perf_counter() - t0:6.0f} s  {row['scenario']} {row['mode']} "
               f"{row['planner']}: {'reached' if row['reached'] else row['state']} in "
               f"{row['moves']} moves", flush=True)

@@ -130,8 +130,10 @@ class RunResult:
     shortest_m: float
     cycle_s: list[float] = field(default_factory=list)
     compute_ms: list[float] = field(default_factory=list)
+    compute_cpu_ms: list[float] = field(default_factory=list)  # the same, CPU time of the thread
     robot_s: float = 0.0
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the whole run (the machine is shared: wall time is not)
     ball_moves_done: int = 0
     true_path: list[tuple[float, float, float]] = field(default_factory=list)
     believed_path: list[tuple[float, float, float]] = field(default_factory=list)
@@ -152,7 +154,10 @@ class RunResult:
             "cycle_s_p99": round(pct(self.cycle_s, 99), 3),
             "compute_ms_p50": round(pct(self.compute_ms, 50), 2),
             "compute_ms_p99": round(pct(self.compute_ms, 99), 2),
-            "robot_s": round(self.robot_s, 1), "wall_s": round(self.wall_s, 3),
+            "compute_cpu_ms_p50": round(pct(self.compute_cpu_ms, 50), 2),
+            "compute_cpu_ms_p99": round(pct(self.compute_cpu_ms, 99), 2),
+            "robot_s": round(float(self.robot_s), 1), "wall_s": round(self.wall_s, 3),
+            "cpu_s": round(self.cpu_s, 3),
         }
 
 
@@ -257,11 +262,12 @@ class LockstepRun:
             self.fusion.on_reading(cam.reading(pose, self.ball(), self.clock.now()), "camera")
 
     def _think(self):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         estimate = self.fusion.estimate(self.clock.now())
         self.planner.on_estimate(estimate)
         command, state = self.planner.plan(self.clock.now())
         spent = time.perf_counter() - t0
+        self.cpu_ms.append((time.thread_time() - c0) * 1000.0)
         self.clock.sleep(spent)  # at time scale 1 the computation takes robot time too
         return command, state, spent * 1000.0
 
@@ -289,8 +295,9 @@ class LockstepRun:
     # --- the run ---------------------------------------------------------------------------
 
     def run(self) -> RunResult:
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         self.path_m = 0.0
+        self.cpu_ms: list[float] = []
         true_path = [self.true_pose()]
         believed = [self.to_world(*self.planner.grid.pose)]
         balls = [(self.scenario.ball.x, self.scenario.ball.y)]
@@ -363,7 +370,8 @@ class LockstepRun:
             reached=reached, state=state_name, detail=detail, moves=moves,
             contacts=self.io.contacts, final_distance_m=final, path_length_m=self.path_m,
             shortest_m=self.shortest_m, cycle_s=cycles_s, compute_ms=compute_ms,
-            robot_s=self.clock.now(), wall_s=time.perf_counter() - wall0,
+            compute_cpu_ms=self.cpu_ms, robot_s=float(self.clock.now()),
+            wall_s=time.perf_counter() - wall0, cpu_s=time.process_time() - cpu0,
             ball_moves_done=self.script.done, true_path=true_path, believed_path=believed,
             obstacle_cells=obstacle_xy, balls=balls)
 
