@@ -18,9 +18,11 @@ instead of waiting:
   ``blackboard.robot.completed_moves`` as the agents do.
 
 The cycle follows the thesis's Fig. 8: sense (camera, then sonar), fuse, plan, move. In
-``automatic`` and ``continuous`` mode the stages are serial and the camera head only moves
-in its stage; in ``blackboard`` mode the head keeps tracking or scanning during the sonar
-measurement, the computation and the move. ``continuous`` plays the scenario's
+``automatic`` and ``continuous`` mode the stages are serial: a camera stage (until the head
+has centred a locked ball, at most ``CAMERA_STAGE_S`` of scanning otherwise), the sonar
+measurement (the camera agent's head keeps working meanwhile, as its process does), and
+the head stands still while the robot walks; in ``blackboard`` mode there is no camera
+stage and the head also tracks or scans while the robot walks. ``continuous`` plays the scenario's
 ``ball_moves`` (``sim.scenario.BallScript``, as the world process does) and, once
 ``reached``, keeps looking every ``supervisor.continuous_period_s`` with the head tracking;
 the run ends when it has stayed reached for ``SETTLE_LOOKS`` looks after the last ball move.
@@ -250,16 +252,16 @@ class LockstepRun:
     def _sense(self) -> None:
         pose = self.true_pose()
         cam = self.camera
-        if self.mode != "blackboard":
+        if self.mode != "blackboard":  # the serial camera stage: lock and centre, or scan 1 s
             budget = CAMERA_STAGE_S if not cam.tracking else 2 * CAMERA_STAGE_S
             self.clock.sleep(cam.advance(pose, self.ball(), budget))
             self.fusion.on_reading(cam.reading(pose, self.ball(), self.clock.now()), "camera")
         started = self.clock.now()
         result = self.sonar.measure(self.scenario.temperature_k)
         self.fusion.on_reading(result.reading, "sonar", taken_at=started)
-        if self.mode == "blackboard":  # the head worked while the sonar measured
-            cam.advance(pose, self.ball(), self.clock.now() - started)
-            self.fusion.on_reading(cam.reading(pose, self.ball(), self.clock.now()), "camera")
+        # the camera agent is its own process: its head keeps working while the sonar measures
+        cam.advance(pose, self.ball(), self.clock.now() - started)
+        self.fusion.on_reading(cam.reading(pose, self.ball(), self.clock.now()), "camera")
 
     def _think(self):
         t0, c0 = time.perf_counter(), time.thread_time()
