@@ -71,15 +71,28 @@ def body(rt: AgentRuntime) -> None:
     replay = ValveReplay(segment)
     valves = tuple(bool(v) for v in lines[0:4])
     scale = rt.clock.time_scale
+    def advance(valves, dt: float):
+        """One mechanics step; a body stopped short of a solid while driving forward closes
+        the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
+        a loaded machine at a high time scale moves, which left the body pushing at a wall
+        with the bumper open; here the probe is as long as this step's stroke."""
+        st = mech.step(valves, dt)
+        v1, v2, v3, v4 = valves
+        if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
+            probe = min(1.0, mech.rate * dt) * cfg.robot.step_m
+            c, s_ = math.cos(st.theta), math.sin(st.theta)
+            if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
+                st.bumper = True
+        return st
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
         for at, new_valves in replay.since():  # each valve phase for its true length
             at = min(max(at, last), now)
-            mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
+            advance(valves, (at - last) * scale)
             sim_time += (at - last) * scale
             last, valves = at, new_valves
-        st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
+        st = advance(valves, (now - last) * scale)
         sim_time += (now - last) * scale
         last = now
         lines[BUMPER_LINE] = 1 if st.bumper else 0
