@@ -57,7 +57,7 @@ from .camera_reading import CameraReadingModel
 from .fast_geometry import FastClearance, MemoSonarWorld
 from .mechanics import Mechanics
 from .scenario import Ball, BallScript, Scenario
-from .world_process import drive_time
+from .world_process import advance_body, drive_time
 
 Mode = Literal["automatic", "continuous", "blackboard"]
 PlannerKind = Literal["harmonic", "thesis", "khatib"]
@@ -98,7 +98,7 @@ class MechanicsIO:
         now = self.clock.now()
         if now > self.last:
             before = self.mech.state.bumper
-            self.mech.step(self.valves, now - self.last)
+            advance_body(self.mech, self.valves, now - self.last, self.mech.geometry.step_m)
             if self.mech.state.bumper and not before:
                 self.contacts += 1
         self.last = now

@@ -48,6 +48,22 @@ def drive_time(config) -> float:
     return drives[0] if drives else 1.2
 
 
+def advance_body(mech: Mechanics, valves, dt: float, step_m: float):
+    """One mechanics step; a body stopped short of a solid while driving forward closes
+    the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
+    a loaded machine at a high time scale moves, which left the body pushing at a wall
+    with the bumper open; here the probe is as long as this step's stroke. (Also the
+    lock-step runner's integration, sim/lockstep.py.)"""
+    st = mech.step(valves, dt)
+    v1, v2, v3, v4 = valves
+    if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
+        probe = min(1.0, mech.rate * dt) * step_m
+        c, s_ = math.cos(st.theta), math.sin(st.theta)
+        if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
+            st.bumper = True
+    return st
+
+
 def body(rt: AgentRuntime) -> None:
     cfg = rt.config
     try:
@@ -72,18 +88,8 @@ def body(rt: AgentRuntime) -> None:
     valves = tuple(bool(v) for v in lines[0:4])
     scale = rt.clock.time_scale
     def advance(valves, dt: float):
-        """One mechanics step; a body stopped short of a solid while driving forward closes
-        the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
-        a loaded machine at a high time scale moves, which left the body pushing at a wall
-        with the bumper open; here the probe is as long as this step's stroke."""
-        st = mech.step(valves, dt)
-        v1, v2, v3, v4 = valves
-        if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
-            probe = min(1.0, mech.rate * dt) * cfg.robot.step_m
-            c, s_ = math.cos(st.theta), math.sin(st.theta)
-            if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
-                st.bumper = True
-        return st
+        return advance_body(mech, valves, dt, cfg.robot.step_m)
+
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
