@@ -40,7 +40,7 @@ DOCS = ROOT / "docs"
 PICTURES = DOCS / "scenarios"
 RESULTS = ROOT / "run" / "bench"
 THESIS_ROOMS = ("thesis-room", "narrow-door")
-BEGIN, END = "<!-- bench:scenarios:begin -->", "<!-- bench:scenarios:end -->"
+MARK = "<!-- bench:scenarios:{name}:{end} -->"
 GOALS = {5.0: 0.98, 10.0: 0.95}
 
 
@@ -190,7 +190,7 @@ def goal_lines(groups: dict[tuple, dict], thesis: dict[tuple, dict]) -> list[str
 # --- pictures --------------------------------------------------------------------------------
 
 
-def pictures(rows: list[dict], seed: int) -> list[str]:
+def pictures(rows: list[dict], seed: int, section: str = "main") -> list[str]:
     """One typical run per size (median moves among the reached) and up to three failures,
     harmonic planner, automatic mode first."""
     from bench.scenario_plot import plot_run
@@ -219,7 +219,7 @@ def pictures(rows: list[dict], seed: int) -> list[str]:
             chosen.append(("contact", contact[0]))
         for what, r in chosen:
             room = generate_room(room_seed(seed, r["index"]), size, variant_of(r["index"]))
-            name = f"{int(size)}m-{what}-{r['mode']}-{r['index']}.png"
+            name = f"{section}-{int(size)}m-{what}-{r['mode']}-{r['index']}.png"
             reason = "reached" if r["reached"] else f"{r['state']}: {r['detail']}"
             title = (f"{r['scenario']} ({r['variant']}), {r['mode']}, {r['planner']}\n"
                      f"{r['moves']} moves, {r['contacts']} contacts, {reason[:90]}")
@@ -249,6 +249,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-thesis-rooms", action="store_true")
     p.add_argument("--write-docs", action="store_true",
                    help="write the table and pictures into docs/scenarios.md")
+    p.add_argument("--section", default="main",
+                   help="which marked section of docs/scenarios.md to replace (default main)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON last")
     args = p.parse_args(argv)
     if args.rooms < 1:
@@ -330,8 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     print(f"per-run results: {dump.relative_to(ROOT)}")
     if args.write_docs:
-        pics = pictures(rows, args.seed)
-        _write_docs(text + "\n" + "\n".join(pics))
+        pics = pictures(rows, args.seed, args.section)
+        _write_docs(text + "\n" + "\n".join(pics), args.section)
         print(f"wrote docs/scenarios.md and {len(pics)} pictures in docs/scenarios/")
     if args.json:
         print(json.dumps({f"{k[0]}|{k[1]}|{k[2]}": v for k, v in {**groups, **thesis}.items()}))
@@ -354,12 +356,13 @@ def _progress(k: int, n: int, row: dict, t0: float) -> None:
               f"{row['moves']} moves", flush=True)
 
 
-def _write_docs(section: str) -> None:
+def _write_docs(section: str, name: str) -> None:
     path = DOCS / "scenarios.md"
-    text = path.read_text() if path.exists() else f"# Scenarios\n\n{BEGIN}\n{END}\n"
-    block = f"{BEGIN}\n{section}\n{END}"
-    if BEGIN in text and END in text:
-        text = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _m: block, text,
+    begin, end = MARK.format(name=name, end="begin"), MARK.format(name=name, end="end")
+    text = path.read_text() if path.exists() else "# Scenarios\n"
+    block = f"{begin}\n{section}\n{end}"
+    if begin in text and end in text:
+        text = re.sub(re.escape(begin) + r".*?" + re.escape(end), lambda _m: block, text,
                       flags=re.S)
     else:
         text += "\n" + block + "\n"
