@@ -176,3 +176,39 @@ def test_khatib_planner_steps_toward_a_target_ahead_and_sticks_in_a_trap():
     assert "boxed_in" not in seen["harmonic"], seen["harmonic"]
     x, y, _ = planners["harmonic"].grid.pose
     assert seen["harmonic"][-1] == "reached" or x < -0.1 or abs(y) > 0.6
+
+
+def test_camera_sees_over_a_low_box_not_over_a_tall_one():
+    from pneurob.sim.camera_reading import sight_clear
+    from pneurob.sim.scenario import PolygonObstacle
+
+    base = load_scenario("empty")  # robot (1, 2.5) facing the ball at (4, 2.5)
+    eye = (base.start.x, base.start.y, 0.45)
+    assert sight_clear(base, eye, base.ball)
+    box = ((2.3, 2.2), (2.6, 2.2), (2.6, 2.8), (2.3, 2.8))
+    base.polygons.append(PolygonObstacle(box, 0.3))
+    assert sight_clear(base, eye, base.ball)
+    base.polygons[-1] = PolygonObstacle(box, 0.6)
+    assert not sight_clear(base, eye, base.ball)
+
+
+def test_written_room_loads_with_the_scenario_loader(tmp_path, capsys):
+    from pneurob.sim.rooms import main
+
+    assert main(["--seed", "5", "--size", "10", "--variant", "hidden"]) == 0
+    path = tmp_path / "room.toml"
+    path.write_text(capsys.readouterr().out)
+    loaded = load_scenario(path)
+    assert scenario_table(loaded) == scenario_table(generate_room(5, 10.0, "hidden").scenario)
+
+
+def test_lockstep_continuous_mode_follows_a_moved_ball():
+    s = load_scenario("empty")  # ball 3 m ahead; then put 1.2 m to the left of where it was
+    s.ball_moves = [BallMove(3.6, 3.4, within_m=1.0, delay_s=1.0)]
+    result = LockstepRun(s, mode="continuous", max_moves=60).run()
+    assert result.ball_moves_done == 1
+    assert result.reached, result.summary()
+    assert math.hypot(result.true_path[-1][0] - 3.6, result.true_path[-1][1] - 3.4) <= 0.95
+    # automatic mode ignores the moves: it stops at the first ball
+    first = LockstepRun(s, mode="automatic", max_moves=60).run()
+    assert first.ball_moves_done == 0 and first.reached
