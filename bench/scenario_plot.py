@@ -9,6 +9,7 @@ it walked (dead reckoning), the start pose and the ball (every position it had).
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -32,8 +33,8 @@ def plot_run(scenario: Scenario, result: RunResult, path: Path, title: str) -> N
         ax.add_patch(Circle((c.x, c.y), c.radius, facecolor="#555555", zorder=2))
     if result.obstacle_cells is not None and len(result.obstacle_cells):
         pts = result.obstacle_cells
-        ax.scatter(pts[:, 0], pts[:, 1], s=0.6, c="#e58e8e", marker="s", linewidths=0,
-                   zorder=1, label="mapped (grown)")
+        ax.scatter(pts[:, 0], pts[:, 1], s=4, c="#f0a0a0", marker="s", linewidths=0,
+                   zorder=1, label="mapped by the robot (grown)")
     tx = [p[0] for p in result.true_path]
     ty = [p[1] for p in result.true_path]
     ax.plot(tx, ty, "-", color="#1f4fb4", lw=1.6, zorder=4, label="true path")
@@ -50,7 +51,7 @@ def plot_run(scenario: Scenario, result: RunResult, path: Path, title: str) -> N
     ax.set_xlim(-0.1, scenario.width + 0.1)
     ax.set_ylim(-0.1, scenario.height + 0.1)
     ax.set_aspect("equal")
-    ax.set_title(title, fontsize=8)
+    ax.set_title("\n".join(textwrap.wrap(title, 78)), fontsize=7)
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8, markerscale=8)
     ax.tick_params(labelsize=6)
     fig.tight_layout()

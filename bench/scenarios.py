@@ -221,8 +221,8 @@ def pictures(rows: list[dict], seed: int, section: str = "main") -> list[str]:
             room = generate_room(room_seed(seed, r["index"]), size, variant_of(r["index"]))
             name = f"{section}-{int(size)}m-{what}-{r['mode']}-{r['index']}.png"
             reason = "reached" if r["reached"] else f"{r['state']}: {r['detail']}"
-            title = (f"{r['scenario']} ({r['variant']}), {r['mode']}, {r['planner']}\n"
-                     f"{r['moves']} moves, {r['contacts']} contacts, {reason[:90]}")
+            title = (f"{r['scenario']} ({r['variant']}), {r['mode']}, {r['planner']}: "
+                     f"{r['moves']} moves, {r['contacts']} contacts, {reason[:160]}")
             plot_run(room.scenario, r["_trace"], PICTURES / name, title)
             out.append(f"![{what} {size:g} m run](scenarios/{name})\n\n*{what}: {title}*\n")
     return out
@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows: list[dict] = []
     RESULTS.mkdir(parents=True, exist_ok=True)
-    dump = RESULTS / f"scenarios-seed{args.seed}.jsonl"
+    dump = RESULTS / f"scenarios-{args.section}-seed{args.seed}.jsonl"
     cut = False
     with dump.open("w") as sink:
         if args.jobs > 1:
