@@ -49,9 +49,9 @@ from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.agents.sonar.daq import SimulatedSonarDaq
 from pneurob.agents.sonar.procedure import SonarProcedure
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import Config
 from pneurob.blackboard.robot import completed_moves, wrap_angle
 from pneurob.blackboard.schemas import MoveResult
+from pneurob.system.config import load_config
 
 from .camera_reading import CameraReadingModel
 from .fast_geometry import FastClearance, MemoSonarWorld
@@ -163,7 +163,7 @@ class RunResult:
         }
 
 
-def make_planner(kind: str, config: Config, clock) -> Planner:
+def make_planner(kind: str, config, clock) -> Planner:
     if kind == "harmonic":
         return Planner(msgspec.structs.replace(config.planner, mode="optimized"), config.robot,
                        clock=clock)
@@ -179,7 +179,7 @@ class LockstepRun:
     """One scenario, one mode, one planner; ``run()`` returns a ``RunResult``."""
 
     def __init__(self, scenario: Scenario, *, mode: str = "automatic",
-                 planner: str = "harmonic", config: Config | None = None, seed: int = 1,
+                 planner: str = "harmonic", config=None, seed: int = 1,
                  max_moves: int = 200,
                  max_cycles: int | None = None, patience: int = 15,
                  shortest_m: float = math.nan) -> None:
@@ -194,7 +194,7 @@ class LockstepRun:
         self.script = BallScript(self.scenario.ball_moves)
         self.mode = mode
         self.planner_kind = planner
-        self.config = config or Config()
+        self.config = config or load_config()
         cfg = self.config
         self.clock = VirtualClock()
         self.seed = seed

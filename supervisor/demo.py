@@ -17,12 +17,11 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
 from pneurob.agents.planner.moves import apply_move
-from pneurob.blackboard.agent import config_from_args
-from pneurob.blackboard.config import Config, to_toml
 from pneurob.blackboard.recording import Recorder
 from pneurob.blackboard.robot import completed_moves
 from pneurob.blackboard.schemas import (
@@ -35,6 +34,7 @@ from pneurob.blackboard.schemas import (
 )
 from pneurob.cli.client import connect
 from pneurob.sim.scenario import Scenario, ScenarioError, load_scenario
+from pneurob.system.config import config_from_args, to_toml
 
 DEFAULT_TIME_SCALE = 5.0  # make run: five times real time, a walk takes a minute or two
 FINAL = ("not_found",)  # the planner's answer that ends a run in every mode
@@ -78,7 +78,7 @@ def percentile(values: list[float], q: float) -> float:
     return float(ordered[k])
 
 
-def run_config(args: argparse.Namespace) -> tuple[Config, Scenario]:
+def run_config(args: argparse.Namespace) -> tuple[Any, Scenario]:
     """The configuration of this run: the file, then --scenario, --seed, --mode."""
     if args.time_scale is None:
         args.time_scale = DEFAULT_TIME_SCALE
@@ -101,7 +101,7 @@ def run_config(args: argparse.Namespace) -> tuple[Config, Scenario]:
     return config, load_scenario(world.scenario)
 
 
-def _write_config(config: Config) -> Path:
+def _write_config(config: Any) -> Path:
     folder = Path(config.log.dir or "run/logs")
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"run-config-{config.bus.robot_id}.toml"
@@ -109,7 +109,7 @@ def _write_config(config: Config) -> Path:
     return path
 
 
-def _common(config_path: Path, config: Config) -> list[str]:
+def _common(config_path: Path, config: Any) -> list[str]:
     return ["--config", str(config_path), "--robot-id", config.bus.robot_id,
             "--port", str(config.bus.port), "--time-scale", repr(config.clock.time_scale)]
 
@@ -131,8 +131,9 @@ def run_demo(args: argparse.Namespace) -> int:
         sup = subprocess.Popen([sys.executable, "-m", "pneurob.supervisor.cli", "up",
                                 *_common(config_path, config)], stdout=sink, stderr=sink,
                                stdin=subprocess.DEVNULL)
+    result: dict[str, RunSummary] = {}
     try:
-        return _drive(args, config, scenario, sup, out_file, started)
+        return _drive(args, config, scenario, sup, out_file, started, result)
     finally:
         subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down",
                         *_common(config_path, config)], check=False, capture_output=True,
@@ -143,6 +144,8 @@ def run_demo(args: argparse.Namespace) -> int:
             sup.kill()
             sup.wait()
         print("pneurob: robot down, no process or shared memory left", flush=True)
+        if args.json and "summary" in result:  # the last line of stdout
+            print(msgspec.json.encode(result["summary"]).decode(), flush=True)
 
 
 class RunWatch:
@@ -187,7 +190,7 @@ class RunWatch:
             self.map = m
 
 
-def _wait_up(config: Config, sup: subprocess.Popen):
+def _wait_up(config: Any, sup: subprocess.Popen):
     deadline = time.monotonic() + 120
     enabled = {name for name, spec in config.supervisor.agents.items() if spec.enabled}
     while time.monotonic() < deadline and sup.poll() is None:
@@ -212,8 +215,8 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join(text[-lines:])
 
 
-def _drive(args, config: Config, scenario: Scenario, sup: subprocess.Popen, out_file: Path,
-           started: float) -> int:
+def _drive(args, config: Any, scenario: Scenario, sup: subprocess.Popen, out_file: Path,
+           started: float, result: dict) -> int:
     bus, enabled = _wait_up(config, sup)
     if bus is None:
         print("pneurob: the robot did not come up:", file=sys.stderr)
@@ -266,13 +269,12 @@ def _drive(args, config: Config, scenario: Scenario, sup: subprocess.Popen, out_
         summary = msgspec.structs.replace(summary, picture=str(picture),
                                           recording=str(out_dir / "run.mcap"))
     _report(summary, watch)
+    result["summary"] = summary
     if sup.poll() is not None:
         print(f"pneurob: the supervisor stopped on its own (exit code {sup.returncode}):",
               file=sys.stderr)
         print(_tail(out_file), file=sys.stderr)
         return 1
-    if args.json:
-        print(msgspec.json.encode(summary).decode(), flush=True)
     return 0
 
 
@@ -285,7 +287,7 @@ def _ball_moves_done(scenario: Scenario, truth: Truth | None) -> bool:
     return math.hypot(truth.ball.x - last.x, truth.ball.y - last.y) < 1e-6
 
 
-def _autonomous(args, config: Config, scenario: Scenario, watch: RunWatch,
+def _autonomous(args, config: Any, scenario: Scenario, watch: RunWatch,
                 sup: subprocess.Popen) -> str:
     scale = config.clock.time_scale
     per_move = (config.robot.move_time_s + config.supervisor.sense_deadline_s) / scale
@@ -352,7 +354,7 @@ def _fixed(bus, watch: RunWatch) -> None:
             _progress(i + 1, watch.results[-1], None, watch.truth)
 
 
-def _believed(watch: RunWatch, config: Config, scenario: Scenario) -> list[tuple[float, float]]:
+def _believed(watch: RunWatch, config: Any, scenario: Scenario) -> list[tuple[float, float]]:
     """The dead-reckoned path (the planner's belief) in the room's frame."""
     s = scenario.start
     pose = (0.0, 0.0, 0.0)
@@ -365,7 +367,7 @@ def _believed(watch: RunWatch, config: Config, scenario: Scenario) -> list[tuple
     return out
 
 
-def _summary(config: Config, scenario: Scenario, watch: RunWatch, state: str,
+def _summary(config: Any, scenario: Scenario, watch: RunWatch, state: str,
              wall: float) -> RunSummary:
     t = watch.truth
     final = math.hypot(t.ball.x - t.robot.x, t.ball.y - t.robot.y) if t else math.inf

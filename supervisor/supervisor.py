@@ -15,14 +15,16 @@ import importlib.util
 import os
 import threading
 import time
+from typing import Any
 
 import msgspec
 
-from pneurob.agents.daq import DaqError, drive_valves_safe
+from pneurob.agents.motion.daq import DaqError, drive_valves_safe
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config, to_toml
 from pneurob.blackboard.log import get_logger
+from pneurob.blackboard.manifest import health_key
 from pneurob.blackboard.schemas import (
     Cycle,
     EStop,
@@ -35,11 +37,11 @@ from pneurob.blackboard.schemas import (
     SonarReading,
     SupervisorCommand,
 )
-from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.children import Child, kill, spawn, terminate
 from pneurob.supervisor.cycle import CycleReport, CycleTracker, Deadlines
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
+from pneurob.system.config import to_toml
 
 
 class AgentStatus(msgspec.Struct):
@@ -80,7 +82,7 @@ CYCLE_AGENTS = ("motion", "sonar", "fusion", "planner")
 MIN_REAL_DEADLINE_S = 2.0
 
 
-def mode_config(config: Config) -> Config:
+def mode_config(config: Any) -> Any:
     """The configuration the agents run with in the chosen operation mode: the serial
     modes measure on the supervisor's request (sonar mode "cycle") unless the sonar was
     configured to measure continuously."""
@@ -91,7 +93,7 @@ def mode_config(config: Config) -> Config:
 
 
 class Supervisor:
-    def __init__(self, config: Config, config_path: str | None = None) -> None:
+    def __init__(self, config: Any, config_path: str | None = None) -> None:
         config = mode_config(config)
         self.config = config
         self.config_path = config_path
@@ -107,11 +109,13 @@ class Supervisor:
         self.measure_pending = False
         self.measure_seq = 0
         self.next_look = 0.0
+        self._cycle_ready = False
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
         self.children: dict[str, Child] = {}
-        for name in START_ORDER:
+        self.manifests = registry()
+        for name in self.manifests:  # the registry's order is the start order
             spec = config.supervisor.agents.get(name)
             if spec is not None and spec.enabled:
                 self.children[name] = Child(name=name, restart=spec.restart)
@@ -133,11 +137,14 @@ class Supervisor:
 
     def _check_modules(self) -> None:
         for name in self.children:
-            if importlib.util.find_spec(AGENT_MODULES[name]) is None:
-                raise RuntimeError(f"agent {name!r} has no process module {AGENT_MODULES[name]}")
+            entry = self.manifests[name].entry
+            if importlib.util.find_spec(entry) is None:
+                raise RuntimeError(f"agent {name!r} has no process module {entry}")
         if "world" in self.children:
-            # A bad scenario would only show as "world exited with code 5" and a log line:
+            # A bad scenario would only show as "world exited with code 4" and a log line:
             # check it here so that `up` fails with one line naming the problem.
+            from pneurob.sim.scenario import ScenarioError, load_scenario
+
             try:
                 load_scenario(self.config.world.scenario)
             except ScenarioError as exc:
@@ -171,7 +178,7 @@ class Supervisor:
                   -planner.rows * res * planner.start_fraction_y)
         shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
-        if self.config.daq.backend == "sim":
+        if self.config.motion.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
 
@@ -204,7 +211,7 @@ class Supervisor:
         bus = self.bus
         bus.watch_alive(self._on_alive)
         for name in self.children:
-            bus.subscribe(f"{name}/health", self._on_health)
+            bus.subscribe(health_key(name), self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
         bus.subscribe("motion/result", self._on_result)
         bus.subscribe("sonar/reading", self._on_sonar)
@@ -249,7 +256,8 @@ class Supervisor:
             self.log.warning("priority not set", child=who, nice=nice, error=exc.strerror)
 
     def _start_child(self, child: Child) -> None:
-        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None)
+        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(),
+                            self.config.log.dir or None)
         spec = self.config.supervisor.agents.get(child.name)
         if spec is not None:
             self._set_priority(child.popen.pid, spec.nice, child.name)
@@ -364,17 +372,26 @@ class Supervisor:
                            and self.children[n].state != "running"]
                 why = (f"agents restarting: {', '.join(waiting)}" if waiting
                        else "no answer in time")
-                action = "measuring again; the robot waits" if self._serial() else "reported"
+                # a running sonar that is only slow (a loaded machine) keeps its measurement:
+                # asking again would queue a second one behind it
+                again = self._serial() and stage in ("fuse", "plan")
+                action = ("measuring again; the robot waits" if again else
+                          "the robot waits" if self._serial() else "reported")
                 self.log.warning("cycle stage missed its deadline", stage=stage, why=why,
                                  action=action)
                 self._publish_cycle(phase="missed", stage=stage, detail=f"{why}; {action}")
-                if self._serial() and stage != "move":
+                if again:
                     self.cycle.restart_sense(now)
                     self.measure_pending = True
                 else:
                     self.cycle.since = now  # report each stall once per deadline
+            ready = self._cycle_agents_ready()
+            if ready and not self._cycle_ready and self._serial() \
+                    and self.cycle.stage not in ("move", "done", "idle"):
+                self.measure_pending = True  # an agent is back: start the stage afresh
+            self._cycle_ready = ready
             if (self.measure_pending and self._serial() and self.cycle.stage != "move"
-                    and self._cycle_agents_ready()):  # never measure while the robot walks
+                    and ready):  # never measure while the robot walks or an agent restarts
                 self.measure_pending = False
                 self.cycle.restart_sense(now)
                 self._publish_cycle(phase="measure", stage="sense")
@@ -528,7 +545,7 @@ class Supervisor:
 
     def _valves_safe(self) -> None:
         try:
-            drive_valves_safe(self.config.daq, self.robot_id)
+            drive_valves_safe(self.config.motion.daq, self.robot_id)
             self.log.warning("motion down: valve lines driven safe by the supervisor")
         except DaqError as exc:
             self.log.critical("could not drive the valves safe", error=str(exc))
