@@ -7,7 +7,7 @@ JSON encoded with msgspec: strict (unknown fields rejected), fast, and readable 
 bad number never reaches an agent's algorithm.
 
 Angles are radians, positive to the left of the robot's axis (thesis Fig. 28 convention,
-DESIGN.md §3). Distances are metres from the robot's reference point (its rotation centre).
+ARCHITECTURE.md "Frames"). Distances are metres from the robot's reference point (its rotation centre).
 """
 
 from __future__ import annotations
@@ -58,7 +58,14 @@ def _non_finite(value: object) -> float | None:
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """Base of every bus message: strict fields and finite floats."""
+    """Base of every bus message: strict fields and finite floats.
+
+    Clocks, one per field: ``stamp`` is WALL-CLOCK seconds since the epoch
+    (``Clock.stamp()``), set once by the agent that publishes the message, when it
+    publishes. Fields ending in ``_at`` are wall-clock too. Durations ending in ``_s`` are
+    ROBOT (nominal) seconds, the clock that ``clock.time_scale`` divides; they never mix
+    with stamps without ``Clock.seconds``.
+    """
 
     stamp: float = 0.0
 
@@ -148,25 +155,42 @@ class AbstractReading(Message, kw_only=True):
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        values = (self.distance, self.sigma_distance, self.angle, self.sigma_angle)
-        if not self.valid and any(v is not None for v in values):
-            raise ValueError("an invalid reading carries no distance, angle or sigma")
-        if self.valid:
-            if any(v is None for v in values):
-                raise ValueError("a valid reading needs distance, sigma_distance, angle, sigma_angle")
-            if self.distance < 0:  # type: ignore[operator]
-                raise ValueError(f"distance must be >= 0, got {self.distance}")
-            if self.sigma_distance <= 0 or self.sigma_angle <= 0:  # type: ignore[operator]
-                raise ValueError("sigma_distance and sigma_angle must be > 0")
-            if abs(self.angle) > math.pi:  # type: ignore[arg-type]
-                raise ValueError(f"angle must be within [-pi, pi], got {self.angle}")
+        problem = reading_problem(self)
+        if problem:
+            raise ValueError(problem)
+
+
+def reading_problem(r: AbstractReading) -> str | None:
+    """What is wrong with an abstract reading, or None: the one statement of its rules.
+
+    The schema applies it at decode time; fusion and the planner apply it again only to
+    readings handed to them directly in code (fields can be assigned after construction).
+    """
+    values = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
+              "sigma_angle": r.sigma_angle}
+    if not r.valid:
+        if any(v is not None for v in values.values()):
+            return "an invalid reading carries no distance, angle or sigma"
+        return None
+    for key, value in values.items():
+        if not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{key} must be a finite number, got {value!r}"
+    if r.distance < 0:  # type: ignore[operator]
+        return f"distance must be >= 0, got {r.distance}"
+    if r.sigma_distance <= 0 or r.sigma_angle <= 0:  # type: ignore[operator]
+        return (f"sigma must be > 0, got sigma_distance={r.sigma_distance}, "
+                f"sigma_angle={r.sigma_angle}")
+    if abs(r.angle) > math.pi:  # type: ignore[arg-type]
+        return f"angle {r.angle} rad is outside [-pi, pi]"
+    return None
 
 
 class SonarReading(AbstractReading, kw_only=True):
     """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
 
     pings_used: int = 0
-    duration_s: float = 0.0
+    duration_s: float = 0.0  # robot seconds the series took
+    started_at: float = 0.0  # wall clock: when its first ping fired (the sonar sets it)
     different_objects: bool = False
     cycle_seq: int = -1
 
@@ -212,7 +236,7 @@ class FusionEstimate(Message, kw_only=True):
     firing: dict[str, list[float]] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
     gate: dict[str, bool] = {}
-    sensed_at: float = 0.0  # wall-clock start of the newest sonar measurement behind it
+    sensed_at: float = 0.0  # wall clock: SonarReading.started_at of the newest sonar behind it
 
 
 # --- planner (thesis ch. 6) ------------------------------------------------------------------
@@ -264,13 +288,17 @@ Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 
 
 class MoveResult(Message, kw_only=True):
-    """What became of one move: odometry (intended displacement) and bumper history."""
+    """What became of one move: odometry (intended displacement) and bumper history.
+
+    dx, dy, dtheta are the nominal displacement motion applied (robot frame); consumers
+    read a result through ``robot.completed_moves``/``robot.result_delta``, one way.
+    """
 
     seq: int
     move: str
     source: str = "planner"
     outcome: Outcome
-    duration_s: float = 0.0
+    duration_s: float = 0.0  # robot seconds of valve time
     bumper_events: int = 0
     recovery: str = ""
     detail: str = ""

@@ -28,7 +28,7 @@ import numpy as np
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import SearchProcedure
 from pneurob.agents.camera.tracking import DistanceModel
-from pneurob.agents.camera.units import pan_speed_rad_s
+from pneurob.blackboard.visca_units import pan_speed_rad_s
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading
 

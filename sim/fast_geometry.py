@@ -1,16 +1,12 @@
 """Exact speed-ups of the simulated world for the lock-step benchmark (sim/lockstep.py).
 
-Two things dominate a simulated control cycle and neither changes a number:
+One thing dominates the mechanics of a simulated control cycle and does not change a number:
 
 * ``Scenario.clearance`` (the mechanics' contact test, 7 bumper points several times per
   integration step) loops over every polygon in Python. ``FastClearance`` computes the same
   signed distance (segment distance, even-odd inside test) in one compiled kernel over
   edge arrays built once; ``tests/test_rooms.py`` checks it against ``Scenario.clearance``.
-* ``SonarWorld.echoes`` (the beam's geometry: ray casts, Fresnel zones, multipath) is a
-  pure function of the pose, the sensor and the room, but a measurement (thesis Fig. 26)
-  pings each sensor 24 times from one standing pose. ``MemoSonarWorld`` remembers the
-  echo list of the last poses; every random part of a ping (level fluctuation, misses,
-  timing noise, cross-talk of earlier pings) still runs in ``SonarWorld.ping`` per ping.
+(The sonar model caches a standing pose's echo geometry itself.)
 """
 
 from __future__ import annotations
@@ -21,7 +17,6 @@ import numpy as np
 from numba import njit
 
 from .scenario import Scenario
-from .sonar_model import Echo, SonarWorld
 
 
 @njit(cache=True)
@@ -80,22 +75,3 @@ class FastClearance:
 
     def __getattr__(self, name: str):
         return getattr(self._scenario, name)
-
-
-class MemoSonarWorld(SonarWorld):
-    """``SonarWorld`` that computes a standing pose's echoes once per sensor and ball place."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._memo: dict[tuple, list[Echo]] = {}
-
-    def echoes(self, pose: tuple[float, float, float], sensor: int) -> list[Echo]:
-        b = self.scenario.ball
-        key = (tuple(float(v) for v in pose), int(sensor), b.x, b.y, b.radius)
-        hit = self._memo.get(key)
-        if hit is None:
-            if len(self._memo) > 8:
-                self._memo.clear()
-            hit = super().echoes(pose, sensor)
-            self._memo[key] = hit
-        return list(hit)

@@ -9,7 +9,7 @@ instead of waiting:
   ``agents.motion.executor.MoveExecutor`` writes (bumper reflex, redo, three steps back and
   the displacement it reports, thesis ch. 3), polled at ``poll_hz`` nominal;
 * sonar: ``agents.sonar.procedure.SonarProcedure`` (thesis Fig. 26) over the simulated DAQ
-  and ``sim.sonar_model.SonarWorld`` (echoes memoised per standing pose, ``sim.fast_geometry``);
+  and ``sim.sonar_model.SonarWorld``;
 * camera: ``sim.camera_reading.CameraReadingModel`` (reading level: no frames are rendered
   or tracked, see its docstring and docs/scenarios.md);
 * fusion: ``agents.fusion.fusion.Fusion`` (the agent's state machine: frames, predictions);
@@ -54,9 +54,10 @@ from pneurob.blackboard.schemas import MoveResult
 from pneurob.system.config import load_config
 
 from .camera_reading import CameraReadingModel
-from .fast_geometry import FastClearance, MemoSonarWorld
-from .mechanics import Mechanics
+from .fast_geometry import FastClearance
+from .mechanics import Mechanics, slip_model
 from .scenario import Ball, BallScript, Scenario
+from .sonar_model import SonarWorld
 from .world_process import advance_body, drive_time
 
 Mode = Literal["automatic", "continuous", "blackboard"]
@@ -201,12 +202,12 @@ class LockstepRun:
         rng = np.random.default_rng(seed)
         self.mech = Mechanics(FastClearance(self.scenario), cfg.robot,  # type: ignore[arg-type]
                               drive_time(cfg), np.random.default_rng(rng.integers(1 << 31)),
-                              cfg.world.slip_sigma_m, math.radians(cfg.world.slip_sigma_deg))
+                              slip_model(cfg.world, self.scenario))
         self.io = MechanicsIO(self.mech, self.clock)
         motion = msgspec.structs.replace(cfg.motion, poll_hz=POLL_HZ)
         self.executor = MoveExecutor(self.io, motion, cfg.robot, Clock(1.0), lambda: None,
                                      now=self.clock.now, sleep=self.clock.sleep)
-        world = MemoSonarWorld(self.scenario, cfg.robot, seed=int(rng.integers(1 << 31)))
+        world = SonarWorld(self.scenario, cfg.robot, seed=int(rng.integers(1 << 31)))
         self.daq = SimulatedSonarDaq(world, self.true_pose, now=self.clock.now,
                                      sleep=self.clock.sleep)
         self.sonar = SonarProcedure.from_daq(cfg.sonar, self.daq, cfg.robot, now=self.clock.now,

@@ -14,7 +14,7 @@ MANIFEST = AgentManifest(
     outputs=("sim/truth",),
     config="world", config_type=WorldConfig,
     backends=("sim",),
-    segments=("daq",),
+    segments=("daq", "frames"),  # frames: the simulated camera's (sim/frame_segment.py)
     entry="pneurob.sim.world_process",
     nice=-5,  # stands in for hardware: comes right after motion
 )

@@ -181,6 +181,16 @@ class Supervisor:
         if self.config.motion.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
+            agents = self.config.supervisor.agents
+            camera = self.config.camera
+            if camera.frame_source == "sim" and agents["world"].enabled \
+                    and agents["camera"].enabled:
+                # the world renders, the camera's simulated capture driver reads (issue 15)
+                from pneurob.sim import frame_segment
+
+                frame_segment.create_frames(self.robot_id, camera.image_height,
+                                            camera.image_width)
+                self.segments.append(frame_segment.frame_segment_name(self.robot_id))
 
     def _write_effective_config(self) -> None:
         """Every agent reads the supervisor's own configuration (mode, scenario, seed and
@@ -265,7 +275,6 @@ class Supervisor:
         child.ready = False
         child.started_at = time.monotonic()
         child.last_health_at = 0.0
-        child.exit_code = None
         self.log.info("started", child=child.name, child_pid=child.popen.pid)
 
     # --- events from the bus ---------------------------------------------------------------
@@ -275,7 +284,6 @@ class Supervisor:
             child = self.children.get(agent)
             if child is None:
                 return
-            child.alive_token = alive
             if not alive and child.state == "running":
                 self.log.warning("liveliness token lost", child=agent)
 
@@ -288,7 +296,6 @@ class Supervisor:
                 return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
-            child.health_detail = health.detail
             if not child.ready:
                 child.ready = True
                 child.state = "running"
@@ -513,7 +520,6 @@ class Supervisor:
         return None
 
     def _on_exit(self, child: Child, code: int | None, why: str) -> None:
-        child.exit_code = code
         child.last_error = why
         child.ready = False
         self.log.error("agent down", child=child.name, reason=why)

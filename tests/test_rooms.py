@@ -12,7 +12,7 @@ from pneurob.agents.planner.khatib import KhatibPlanner, khatib_value
 from pneurob.agents.planner.planner import Planner
 from pneurob.blackboard.schemas import MoveResult
 from pneurob.sim.camera_reading import CameraReadingModel
-from pneurob.sim.fast_geometry import FastClearance, MemoSonarWorld
+from pneurob.sim.fast_geometry import FastClearance
 from pneurob.sim.lockstep import LockstepRun
 from pneurob.sim.rooms import (
     MIN_DOOR_M,
@@ -23,7 +23,6 @@ from pneurob.sim.rooms import (
 )
 from pneurob.sim.scenario import Ball, BallMove, load_scenario, parse_scenario
 from pneurob.sim.scenario_writer import scenario_table, scenario_toml
-from pneurob.sim.sonar_model import SonarWorld
 
 CASES = [(seed, size, variant) for seed in range(3) for size in (5.0, 10.0)
          for variant in ("open", "hidden")]
@@ -103,18 +102,6 @@ def test_fast_clearance_equals_the_scenarios():
         for x, y in rng.uniform(-0.2, 5.2, (200, 2)):
             assert fast.clearance(x, y) == pytest.approx(s.clearance(x, y), abs=1e-12)
         assert fast.ball is s.ball
-
-
-def test_memoised_echoes_equal_the_sonar_worlds():
-    s = load_scenario("thesis-room")
-    plain, memo = SonarWorld(s, seed=3), MemoSonarWorld(s, seed=3)
-    pose = (s.start.x, s.start.y, s.start.theta)
-    for _ in range(3):
-        for sensor in (0, 1):
-            assert memo.echoes(pose, sensor) == plain.echoes(pose, sensor)
-    pings_plain = [plain.ping(pose, k % 2, 0.05 * k) for k in range(20)]
-    pings_memo = [memo.ping(pose, k % 2, 0.05 * k) for k in range(20)]
-    assert pings_plain == pings_memo  # the random parts still run per ping
 
 
 def test_lockstep_reaches_the_ball_in_the_empty_room():

@@ -3,9 +3,11 @@
 It measures with the Fig. 26 procedure (``procedure.py``) and publishes ``sonar/reading``
 and every ping on ``sonar/raw``. By default it measures while the robot stands still and
 drops a reading during which a move started or ended: a reading taken mid-step mixes two
-positions. On the simulated board the echo times come from the world's true pose, read
-from the simulated DAQ segment (the simulated hardware, not the agent's logic, sees it);
-the simulator is imported only when ``sonar.backend`` is "sim".
+positions. Standing still it measures once, and again only after ``still_repeat_s`` (the
+world does not change while the robot stands), so an idle robot's sonar does not ping. On
+the simulated board the echo times come from the world's true pose, read from the
+simulated DAQ segment (the simulated hardware, not the agent's logic, sees it); the
+simulator is imported only when ``sonar.backend`` is "sim".
 """
 
 from __future__ import annotations
@@ -17,24 +19,12 @@ import time
 import msgspec
 
 from pneurob.agents.sonar.daq import make_daq
-from pneurob.agents.sonar.errors import SonarDaqError, SonarError
+from pneurob.agents.sonar.errors import SonarError
 from pneurob.agents.sonar.manifest import MANIFEST
 from pneurob.agents.sonar.procedure import SonarProcedure
-from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.system.config import config_from_args
-
-
-def simulated_world(rt: AgentRuntime) -> tuple[object, object]:
-    """The room and the true pose the simulated echoes come from (sim only)."""
-    from pneurob.sim.scenario import ScenarioError
-    from pneurob.sim.true_pose import simulated_world as world
-
-    try:
-        return world(rt.config.world.scenario, rt.config.bus.robot_id)
-    except (ScenarioError, shm.ShmLayoutError) as exc:
-        raise SonarDaqError(f"sonar: simulated backend: {exc}") from None
 
 
 class SonarAgent:
@@ -42,7 +32,6 @@ class SonarAgent:
         self.rt = rt
         cfg = rt.config
         self.config = cfg.sonar
-        scenario, pose = simulated_world(rt) if self.config.backend == "sim" else (None, None)
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
@@ -53,14 +42,17 @@ class SonarAgent:
             rt.beat()
             rt.clock.sleep(nominal)
 
-        self.daq = make_daq(self.config, pose=pose, scenario=scenario, geometry=cfg.robot,
-                            now=now, sleep=sleep)
+        self.daq = make_daq(self.config, geometry=cfg.robot, now=now, sleep=sleep,
+                            robot_id=cfg.bus.robot_id, scenario_name=cfg.world.scenario)
         self.procedure = SonarProcedure.from_daq(self.config, self.daq, cfg.robot, now=now,
                                                  sleep=sleep)
         self.moving = False
         self.moves_seen = 0
         self.cycle_request = threading.Event()
         self.cycle_seq = -1
+        self.still_pending = True  # measure once after start-up and after every move
+        self.last_measured: float | None = None  # nominal time of the last good reading
+        self._now = now
 
     def on_motion_state(self, state: MotionState) -> None:
         self.moving = state.state in ("moving", "reflex", "recovering")
@@ -68,6 +60,7 @@ class SonarAgent:
     def on_result(self, _result: MoveResult) -> None:
         self.moves_seen += 1
         self.moving = False
+        self.still_pending = True
 
     def on_cycle(self, cycle: Cycle) -> None:
         if cycle.phase != "measure":
@@ -84,7 +77,13 @@ class SonarAgent:
                 self.cycle_request.clear()
                 return True
             return False
-        return not self.moving
+        if self.moving:
+            return False
+        if self.still_pending:
+            return True
+        repeat = self.config.still_repeat_s
+        return repeat > 0 and self.last_measured is not None \
+            and self._now() - self.last_measured >= repeat
 
     def close(self) -> None:
         self.daq.close()
@@ -101,15 +100,25 @@ class SonarAgent:
                 rt.wait(0.01)
                 continue
             moves_before = self.moves_seen
+            started_at = time.time()
             result = self.procedure.measure(cycle_seq=self.cycle_seq)
             rt.beat()
             if self.config.mode == "stationary" and (self.moving or self.moves_seen != moves_before):
+                self.still_pending = True
                 continue  # the robot moved while we measured: the reading mixes two places
-            stamp = time.time()  # the procedure's clock is nominal; the bus wants wall clock
+            if result.reading.status == "fault":
+                rt.wait(0.2)  # e.g. the world's first pose not written yet: try again soon
+            else:
+                self.still_pending = False
+                self.last_measured = self._now()
+            # the procedure keeps robot time; the messages are stamped here, at publication,
+            # on the wall clock (schemas.Message)
+            stamp = time.time()
             for ping in result.pings:
                 if ping.sensor in (0, 1):
                     rt.publish("sonar/raw", msgspec.structs.replace(ping, stamp=stamp))
-            rt.publish("sonar/reading", msgspec.structs.replace(result.reading, stamp=stamp))
+            rt.publish("sonar/reading", msgspec.structs.replace(result.reading, stamp=stamp,
+                                                                started_at=started_at))
             if result.error:
                 rt.set_state("degraded", result.error)
             elif rt.state != "running":
