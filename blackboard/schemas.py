@@ -195,6 +195,20 @@ class SonarReading(AbstractReading, kw_only=True):
     cycle_seq: int = -1
 
 
+class CameraReading(AbstractReading, kw_only=True):
+    """The camera as an abstract sensor, with how sure the segmentation is (docs/camera.md).
+
+    ``quality`` is the chosen candidate's score (0..1); ``reason`` says why a reading is
+    invalid (or what widened its σ); ``zoom`` is the VISCA zoom position it was taken at.
+    """
+
+    quality: float = 0.0
+    reason: str = ""
+    candidates: int = 0
+    radius_px: float | None = None
+    zoom: int = 0
+
+
 class SonarPing(Message, kw_only=True):
     """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
 
@@ -226,7 +240,10 @@ class CameraFrame(Message, kw_only=True):
 
 
 class FusionEstimate(Message, kw_only=True):
-    """Fused target and obstacle, the weights behind them and the behaviour hint."""
+    """Fused target and obstacle, the weights behind them and the behaviour hint.
+
+    ``stamp`` is the source time of the newest input it fuses (agents/fusion/process.py).
+    """
 
     target: AbstractReading
     obstacle: AbstractReading
@@ -243,7 +260,11 @@ class FusionEstimate(Message, kw_only=True):
 
 
 class MoveCommand(Message, kw_only=True):
-    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
+    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn).
+
+    From the planner, ``stamp`` is the stamp of the estimate the move was planned from (its
+    evidence's age); an operator's move is stamped when it is sent.
+    """
 
     seq: int
     move: Move
@@ -347,7 +368,7 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "supervisor/estop": EStop,
     "supervisor/cycle": Cycle,
     "supervisor/command": SupervisorCommand,
-    "camera/reading": AbstractReading,
+    "camera/reading": CameraReading,
     "camera/state": CameraState,
     "camera/frame": CameraFrame,
     "sonar/reading": SonarReading,
@@ -381,3 +402,28 @@ def has_schema(key: str) -> bool:
     except KeyError:
         return False
     return True
+
+
+# --- replay comparison (docs/replay.md) ------------------------------------------------------
+#
+# When ``pneurob replay --check`` compares a replayed message with the recorded one, a float
+# field agrees within an absolute tolerance: FLOAT_TOLERANCE unless declared below. Times
+# are on the recording's clock in both, so they agree within the live agent's own latency
+# (TIME_TOLERANCE_S). A measured compute time is not behaviour: ``None`` means not compared.
+
+FLOAT_TOLERANCE = 1e-9
+TIME_TOLERANCE_S = 0.25
+
+TOLERANCES: dict[type, dict[str, float | None]] = {
+    Message: {"stamp": TIME_TOLERANCE_S},
+    PlannerState: {"solve_ms": None},
+}
+
+
+def tolerance_for(schema: type, field_name: str) -> float | None:
+    """The declared tolerance of ``schema.field_name`` (inherited along the class tree)."""
+    for cls in schema.__mro__:
+        declared = TOLERANCES.get(cls)
+        if declared is not None and field_name in declared:
+            return declared[field_name]
+    return FLOAT_TOLERANCE

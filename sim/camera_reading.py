@@ -28,9 +28,9 @@ import numpy as np
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import SearchProcedure
 from pneurob.agents.camera.tracking import DistanceModel
-from pneurob.blackboard.visca_units import pan_speed_rad_s
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading
+from pneurob.blackboard.visca_units import pan_speed_rad_s
 
 from .scenario import Ball, Scenario
 
