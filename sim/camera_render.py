@@ -309,7 +309,7 @@ class CameraRenderer:
 
 
 def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,
-              tilt: float | None = None) -> np.ndarray:
+              tilt: float | None = None, hfov_deg: float | None = None) -> np.ndarray:
     """A view with the ball straight ahead at ``distance`` (horizontal, from the socle).
 
     Used by calibration and benchmarks: the robot is placed on the line through the ball.
@@ -321,7 +321,7 @@ def ball_view(renderer: CameraRenderer, distance: float, bearing: float = 0.0,
     h = renderer.geometry.camera_height_m
     if tilt is None:
         tilt = max(-math.radians(25), math.atan2(b.radius - h, distance))
-    return renderer.render((x, y, bearing), 0.0, tilt)
+    return renderer.render((x, y, bearing), 0.0, tilt, hfov_deg)
 
 
 PoseFn = Callable[[], tuple[float, float, float]]

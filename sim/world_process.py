@@ -7,6 +7,7 @@ board's shared memory (the simulated sensors read the pose there), and publishes
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -19,7 +20,7 @@ from pneurob.sim import frame_segment
 from pneurob.sim.frame_server import FrameServer
 from pneurob.sim.manifest import MANIFEST
 from pneurob.sim.mechanics import Mechanics, slip_model
-from pneurob.sim.scenario import ScenarioError, load_scenario
+from pneurob.sim.scenario import Ball, BallScript, ScenarioError, load_scenario
 from pneurob.system.config import config_from_args
 
 
@@ -50,6 +51,23 @@ def drive_time(config) -> float:
     return drives[0] if drives else 1.2
 
 
+def advance_body(mech: Mechanics, valves, dt: float, step_m: float):
+    """One mechanics step; a body stopped short of a solid while driving forward closes
+    the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
+    a loaded machine at a high time scale moves, which left the body pushing at a wall
+    with the bumper open; here the probe is as long as this step's stroke. (The world
+    process and the lock-step runner, sim/lockstep.py, both integrate with it.)"""
+    st = mech.step(valves, dt)
+    v1, v2, v3, v4 = valves
+    if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
+        rate = mech.slip.step_speed / mech.drive_time_s  # strokes per nominal second
+        probe = min(1.0, rate * dt) * step_m
+        c, s_ = math.cos(st.theta), math.sin(st.theta)
+        if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
+            st.bumper = True
+    return st
+
+
 class World:
     """The simulated robot's body in its room, integrated against the board's lines."""
 
@@ -65,6 +83,13 @@ class World:
         if truth[shm.TRUTH_VALID] == 1.0:  # a restarted world continues from its last pose
             self.mech.state.x, self.mech.state.y, self.mech.state.theta = (
                 float(v) for v in truth[shm.TRUTH_X:shm.TRUTH_THETA + 1])
+        self.script = BallScript(self.scenario.ball_moves, done=int(truth[shm.TRUTH_BALL_MOVES]))
+        if self.script.done:  # ... and from where it had put the ball
+            self.scenario.ball = Ball(float(truth[shm.TRUTH_BALL_X]),
+                                      float(truth[shm.TRUTH_BALL_Y]), self.scenario.ball.radius)
+
+    def advance(self, valves, dt: float):
+        return advance_body(self.mech, valves, dt, self.rt.config.robot.step_m)
 
     def run(self) -> None:
         rt, cfg, mech = self.rt, self.rt.config, self.mech
@@ -85,6 +110,7 @@ class World:
     def _integrate(self) -> None:
         """The physics loop; it idles at the truth rate while the valves are closed."""
         rt, cfg, mech, segment = self.rt, self.rt.config, self.mech, self.segment
+        scenario, script = self.scenario, self.script
         lines, truth = segment["lines"], segment["truth"]
         rt.ready()
         period = 1.0 / cfg.world.physics_hz
@@ -100,20 +126,27 @@ class World:
             events = replay.since()
             for at, new_valves in events:  # each valve phase for its true length
                 at = min(max(at, last), now)
-                mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]
+                self.advance(valves, (at - last) * scale)
                 sim_time += (at - last) * scale
                 last, valves = at, new_valves
-            st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
+            st = self.advance(valves, (now - last) * scale)
             sim_time += (now - last) * scale
             last = now
             lines[shm.BUMPER_LINE] = 1 if st.bumper else 0
+            moved = script.step(sim_time, (st.x, st.y), scenario.ball)
+            if moved is not None:  # the simulated sensors read the ball from the segment
+                scenario.ball = Ball(moved.x, moved.y, scenario.ball.radius)
+                rt.log.info("ball moved", x=moved.x, y=moved.y, move=script.done)
             segment.write_begin()
             truth[shm.TRUTH_X:shm.TRUTH_TIME + 1] = (st.x, st.y, st.theta, sim_time)
+            truth[shm.TRUTH_BALL_X] = scenario.ball.x
+            truth[shm.TRUTH_BALL_Y] = scenario.ball.y
+            truth[shm.TRUTH_BALL_MOVES] = float(script.done)
             truth[shm.TRUTH_VALID] = 1.0
             segment.write_end()
             if now - last_truth >= truth_period:
                 last_truth = now
-                ball = self.scenario.ball
+                ball = scenario.ball
                 rt.publish("sim/truth", Truth(
                     robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
                     contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),

@@ -40,6 +40,25 @@ class SupervisorConfig(Table):
     backoff_max_s: NonNegative = 0.4
     grace_s: Positive = 3.0  # SIGTERM grace before SIGKILL on shutdown
     cycle_period_s: NonNegative = 0.0  # >0: publish supervisor/cycle ticks at this nominal period
+    # Operation mode (thesis ch. 8): "automatic" = the serial sequence of Fig. 8, one stage
+    # at a time: the supervisor asks the sonar to measure after each move (sonar mode
+    # "cycle"), the estimate and the plan follow, then the move; "continuous" = automatic,
+    # and after the target is reached the robot keeps looking (every continuous_period_s)
+    # and walks again when the ball moves; "blackboard" = every agent runs on its own (the
+    # sonar measures whenever the robot stands), the supervisor only watches the cycle.
+    # The default is the blackboard (the project's architecture; every agent as it was);
+    # `make run` asks for automatic, whose serial cycle is the shorter one (docs/autonomy.md).
+    mode: Literal["automatic", "continuous", "blackboard"] = "blackboard"
+    # Stage deadlines (ours): sense and move in robot seconds (one sonar reading is ~48
+    # pings of 50 ms, ch. 4 Fig. 26; one move ~2 s of valves, ch. 6), fuse and plan in real
+    # seconds (CPU work does not speed up with the time scale). What a missed deadline does:
+    # supervisor/supervisor.py cycle_tick and docs/autonomy.md; the robot never moves on
+    # stale data.
+    sense_deadline_s: Positive = 8.0
+    fuse_deadline_s: Positive = 3.0
+    plan_deadline_s: Positive = 5.0
+    move_deadline_s: Positive = 20.0
+    continuous_period_s: Positive = 2.0  # robot s between looks once reached (continuous mode)
     nice: Nice = -5  # the supervisor's own priority: it carries the router (best effort)
     agents: dict[str, AgentSpec] = msgspec.field(default_factory=_default_agents)
 

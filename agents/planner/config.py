@@ -15,6 +15,7 @@ from typing import Literal
 
 from pneurob.blackboard.config import (
     AtLeastOne,
+    Count,
     Finite,
     NonNegative,
     Positive,
@@ -55,6 +56,10 @@ class PlannerConfig(Table):
     tolerance: Positive = 1e-6  # stop when no free cell changes by more than tol * its value
     max_iterations: AtLeastOne = 20000  # safety cap of the optimized solver
     check_every: AtLeastOne = 4  # sweeps between convergence tests
+    # size guard (ours): a map with more cells is refused in one line naming this limit and
+    # the estimated memory (solver.PEAK_BYTES_PER_CELL, docs/planner.md) instead of running
+    # the machine out of memory; 2^23 cells is about 0.9 GB
+    max_cells: AtLeastOne = 1 << 23
     # Thesis-faithful mode: omega 1.3 "found by trial and error", short integers, obstacles
     # +32767, target -32768, free cells initialised to 25000, fixed iteration counts. The
     # thesis does not print its counts; these are ours.
@@ -89,4 +94,61 @@ class PlannerConfig(Table):
     # warm re-solves converge the disc the candidate sequences reach (sequence_depth steps
     # around the robot) instead of every cell: solve(focus=...), docs/planner.md (ours)
     focus_solve: bool = True
+    # Steps back are blind (sonar ±7° and bumper face forward, ch. 2 and 4): prefer the best
+    # sequence without one whenever it improves the potential too (ours).
+    prefer_forward: bool = True
     flat_tolerance: NonNegative = 1e-4  # improvement below this share of the value is noise
+
+    # --- search target (thesis ch. 3, Fig. 8 "search target"; frontier exploration after
+    # Yamauchi 1997 is ours, see agents/planner/search.py) -----------------------------------
+    search_enabled: bool = True
+    # Robot seconds one head scan takes: the camera's seven scan positions (camera
+    # search_pan_deg, ±100°) at its search speed plus the dwell frames; measured on the
+    # emulated EVI-D31 (ours). The planner waits this long at a scan pose before it moves.
+    search_head_scan_s: Positive = 8.0
+    # Body turn after the first head scan without a lock: 11 × 16° = 176° brings the half the
+    # ±100° pan range (appendix C) could not reach into view (ch. 2: 16° per turn).
+    search_turn_moves: Count = 11
+    # What one head scan counts as searched: the pan limit plus half the 48.8° field of view
+    # (appendix C) either side of the heading, up to this range (the camera's distance
+    # reading is usable to about 4 m, ch. 4) but shorter here: walls the sonar (±7°) has not
+    # mapped yet do not cut the view, so a long range would count rooms behind them as
+    # searched (ours).
+    search_view_half_angle_deg: between(0.0, 180.0) = 124.0
+    search_view_range_m: Positive = 2.0
+    search_scan_every_moves: AtLeastOne = 4  # exploring: a head scan after this many moves
+    search_frontier_min_cells: Count = 12  # smaller unsearched slivers are no frontier
+    search_max_moves: Count = 160  # moves of searching before the state is not_found
+
+    # --- target memory (thesis ch. 4 "Mathematical sensors"; ch. 8: the ball "could be put
+    # out of view for a considerable part of the operation time") ------------------------
+    # A target out of view stays at its last fused position (fusion's target prediction
+    # carries it through the moves with a σ growing per unseen move); after this many
+    # completed moves without a sighting it is forgotten and the search starts again (ours).
+    target_memory_moves: Count = 24
+
+    # --- footprint (thesis ch. 2: bumper 36 cm ahead of the reference, body 34 cm wide) ----
+    # A bumper contact is stamped as an obstacle this far beyond the bumper, so the step
+    # that hit it is blocked in the grown map (thesis ch. 3: the reflex, then re-plan).
+    contact_depth_m: Positive = 0.06
+    # The run stops short of the ball: a forward step whose bumper would come within the
+    # ball radius (0.12 m, ch. 1) plus this margin of the target is not taken; the target
+    # counts as reached when it lies ahead within the body's width.
+    # margin: three times the 2 cm slip σ of a step (ch. 4) plus a few cm of the fused
+    # distance's error near the ball (ours; 4 cm let a run touch the ball now and then)
+    ball_radius_m: Positive = 0.12
+    ball_margin_m: NonNegative = 0.10
+
+    def __post_init__(self) -> None:
+        """The grid against the size guard, one line naming the key (config loading)."""
+        from .solver import SolverError, check_size
+
+        if self.max_cells < 9:
+            raise ValueError(f"max_cells: must be >= 9, got {self.max_cells}")
+        if self.rows < 3 or self.cols < 3:
+            raise ValueError(f"rows: the grid must be at least 3 x 3, got {self.rows} x "
+                             f"{self.cols}")
+        try:
+            check_size(self.rows, self.cols, self.max_cells, "planner.max_cells")
+        except SolverError as exc:
+            raise ValueError(f"max_cells: {exc}") from None

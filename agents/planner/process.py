@@ -22,7 +22,7 @@ from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, completed_moves
+from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 from pneurob.system.config import config_from_args
 
@@ -94,6 +94,10 @@ class PlannerAgent:
         self.planned_from = 0.0  # stamp of the estimate behind the last plan
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
 
+    def robot_time(self) -> float:
+        """Nominal robot seconds (the search's head-scan wait runs on robot time)."""
+        return self.rt.clock.now() * self.rt.clock.time_scale
+
     # --- inputs --------------------------------------------------------------------------
 
     def on_estimate(self, estimate: FusionEstimate) -> None:
@@ -106,11 +110,9 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
-        moves = completed_moves(result, self.rt.config.robot.step_m)
         with self.lock:
-            try:
-                for move in moves or [result]:  # no move: the seq bookkeeping only
-                    self.planner.on_move_result(move)
+            try:  # a contact is stamped, then each complete move dead-reckoned
+                self.planner.on_motion_result(result)
             except PlannerInputError as exc:
                 self.rt.log.warning("move result rejected", reason=str(exc))
             if result.source == "planner" and result.seq == self.outstanding:
@@ -137,7 +139,7 @@ class PlannerAgent:
             except PlannerInputError as exc:
                 self.rt.log.warning("estimate rejected", reason=str(exc))
                 return False
-            command, state = self.planner.plan()
+            command, state = self.planner.plan(now=self.robot_time())
             if command is not None:
                 self.outstanding = command.seq
                 self.outstanding_since = self.rt.clock.now()
@@ -145,9 +147,10 @@ class PlannerAgent:
         # age of its evidence (the solve's own time is solve_ms), the same live and replayed
         stamp = estimate.stamp if estimate.stamp > 0 else self.rt.clock.stamp()
         self.planned_from = stamp
-        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
-        if command is not None:
+        if command is not None:  # the move first: motion starts, the state follows
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+            state = msgspec.structs.replace(state, move_seq=command.seq)
+        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         return True
 
     def tick(self) -> None:
