@@ -125,9 +125,16 @@ class AgentRuntime:
 
         self.bus.subscribe(key, gated)
 
-    def ready(self, state: str = "running") -> None:
-        """Announce presence (liveliness token) once subscriptions are in place."""
+    def ready(self, state: str = "running", listen_timeout_s: float = 2.0) -> None:
+        """Announce presence (liveliness token) once subscriptions are in place.
+
+        The heartbeat is subscribed last and presence is announced only once the first
+        beat arrived (or ``listen_timeout_s`` passed, e.g. with no supervisor): an agent
+        the supervisor reports running hears its inputs, none is dropped by the gate."""
         self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
+        deadline = time.monotonic() + listen_timeout_s
+        while self.heartbeat_seq < 0 and time.monotonic() < deadline and not self.wait(0.01):
+            pass
         self.state = state
         self.bus.declare_token(self.name)
         self.log.info("ready", state=state)
