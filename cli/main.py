@@ -14,7 +14,8 @@ from pneurob.cli.recording import register as register_recording
 # each sub-command sets ``handler`` (args -> exit code) and takes the common options
 # (--config, --robot-id, --port, --time-scale); run_handler turns a ConfigError into one
 # line and exit code 2.
-_AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli")
+_AGENT_CLIS = ("pneurob.agents.sonar.cli", "pneurob.agents.camera.cli", "pneurob.agents.planner.cli",
+               "pneurob.faults.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:

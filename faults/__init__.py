@@ -1,0 +1,1 @@
+"""The fault campaign: a workload, a nemesis and invariants checked on the recorded history."""

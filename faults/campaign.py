@@ -1,0 +1,219 @@
+"""Runs of the whole simulated robot with faults injected, checked on their recordings.
+
+Each run: a fresh robot (its own id, port and directory) started with ``up --record``,
+walking to the ball in a scenario; the nemesis applies the run's faults at their moments;
+the run ends when the planner says so, when it times out, or when the supervisor itself was
+killed; then ``down``, and the invariants are checked on the recording. A run with a
+violation keeps its directory (recording and logs) as the evidence.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.recording import RecordingError, read_recording
+from pneurob.blackboard.schemas import SupervisorCommand
+from pneurob.faults import invariants as inv
+from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
+from pneurob.system.config import load_config
+
+TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
+TARGETS = ("motion", "sonar", "camera", "fusion", "planner", "world")
+
+
+@dataclass
+class RunResult:
+    name: str
+    scenario: str
+    faults: list[Fault]
+    state: str = ""
+    reached: bool = False
+    contacts: int = 0
+    wall_s: float = 0.0
+    violations: list[inv.Violation] = field(default_factory=list)
+    facts: dict[str, Any] = field(default_factory=dict)
+    recovery_s: dict[str, list[float]] = field(default_factory=dict)
+    kept: str = ""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Robot:
+    """One supervised robot for one run, started and ended by pid only."""
+
+    def __init__(self, directory: Path, scenario: str, seed: int, time_scale: float) -> None:
+        self.dir = directory
+        self.robot_id = f"faults{os.getpid()}x{seed}"
+        self.port = _free_port()
+        self.time_scale = time_scale
+        self.config_path = directory / "pneurob.toml"
+        self.config_path.write_text(tomli_w.dumps({
+            "world": {"scenario": scenario, "seed": seed}, "log": {"dir": str(directory / "logs")}}))
+        self.config = load_config(self.config_path, robot_id=self.robot_id, port=self.port,
+                                  time_scale=time_scale)
+        self.recording = directory / "run.mcap"
+        self.proc: subprocess.Popen | None = None
+
+    def args(self) -> list[str]:
+        return ["--config", str(self.config_path), "--robot-id", self.robot_id,
+                "--port", str(self.port), "--time-scale", repr(self.time_scale)]
+
+    def up(self) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "pneurob.supervisor.cli", "up", *self.args(),
+             "--record", str(self.recording)], cwd=self.dir, stdin=subprocess.DEVNULL,
+            stdout=open(self.dir / "supervisor.out", "w"),  # noqa: SIM115 - closed by the child's end
+            stderr=subprocess.STDOUT)
+
+    def down(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
+                           cwd=self.dir, capture_output=True, timeout=60)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        # a killed supervisor's children die with it; end any we started that did not
+        for pid in children(self.proc.pid).values() if self.proc else ():
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
+                       cwd=self.dir, capture_output=True, timeout=60)  # removes a dead one's segments
+
+
+def _connect(config: Any, deadline: float) -> Bus:
+    while time.monotonic() < deadline:
+        try:
+            return Bus(config.bus, mode="client")
+        except ConnectionError:
+            time.sleep(0.3)
+    raise RuntimeError("the robot's router did not come up")
+
+
+def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run: int,
+             scenario: str, base: Path, time_scale: float, timeout_s: float) -> RunResult:
+    name = f"run{index:03d}"
+    directory = base / name
+    directory.mkdir(parents=True)
+    robot = Robot(directory, scenario, rng.randrange(1, 10_000), time_scale)
+    targets = [*TARGETS, "supervisor"] if "kill" in nemeses or "stop" in nemeses else list(TARGETS)
+    schedule = draw(rng, nemeses, targets, faults_per_run, span_s=min(timeout_s, 30.0))
+    result = RunResult(name, scenario, schedule.faults)
+    hogs = Hogs()
+    started = time.monotonic()
+    bus = None
+    try:
+        robot.up()
+        bus = _connect(robot.config, started + 60)
+        states: list[str] = []
+        bus.subscribe("planner/state", lambda s: states.append(s.state))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(children(robot.proc.pid)) < len(TARGETS):
+            time.sleep(0.2)
+        t0 = time.monotonic()
+        pending = list(schedule.faults)
+        lasting: list[Fault] = []
+
+        def estop() -> None:
+            bus.publish("supervisor/command", SupervisorCommand(command="estop", reason="nemesis",
+                                                                stamp=time.time()))
+
+        def release() -> None:
+            bus.publish("supervisor/command", SupervisorCommand(command="release",
+                                                                reason="nemesis", stamp=time.time()))
+
+        while time.monotonic() - t0 < timeout_s:
+            now = time.monotonic() - t0
+            while pending and pending[0].at <= now:
+                fault = pending.pop(0)
+                apply(fault, robot.proc.pid, hogs, estop, release)
+                if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in ("starve", "estop"):
+                    lasting.append(fault)
+            for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
+                finish(fault, hogs, release)
+                lasting.remove(fault)
+            if robot.proc.poll() is not None:
+                break  # the supervisor is gone (killed by the nemesis, or escalated)
+            if states and states[-1] in TERMINAL and not pending and not lasting:
+                break
+            time.sleep(0.02)
+        for fault in lasting:
+            finish(fault, hogs, release)
+        result.state = states[-1] if states else ""
+        result.reached = result.state == "reached"
+    finally:
+        hogs.stop()
+        if bus is not None:
+            bus.close()
+        robot.down()
+        result.wall_s = time.monotonic() - started
+    _check(result, robot)
+    if result.violations:
+        result.kept = str(directory)
+    else:
+        shutil.rmtree(directory, ignore_errors=True)
+    return result
+
+
+def _check(result: RunResult, robot: Robot) -> None:
+    try:
+        recording = read_recording(robot.recording)
+    except RecordingError as exc:
+        result.violations.append(inv.Violation(result.name, "-", "a readable recording", str(exc)))
+        return
+    tl = inv.timeline(recording)
+    cfg = robot.config
+    deadman = cfg.motion.deadman_s
+    v = result.violations
+    v += inv.valves_safe_after_motion_faults(result.name, tl, result.faults, deadman)
+    v += inv.estop_holds(result.name, tl, result.faults)
+    dr, facts = inv.dead_reckoning(result.name, tl, cfg.world.slip_sigma_m, cfg.world.slip_sigma_deg,
+                                   result.faults)
+    v += dr
+    v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
+    v += inv.no_stale_moves(result.name, tl, cfg.fusion.max_reading_age_s / cfg.clock.time_scale)
+    result.contacts = inv.contacts(tl)
+    result.facts = facts
+    for fault in result.faults:
+        if fault.nemesis in ("kill", "stop") and fault.pid is not None and fault.target != "supervisor":
+            back = _recovered(tl, fault)
+            if back is not None:
+                result.recovery_s.setdefault(fault.nemesis, []).append(back)
+
+
+def _recovered(tl: inv.Timeline, fault: Fault) -> float | None:
+    """Seconds from the fault to the agent's next health answer from a live process."""
+    for t, health in tl.get(f"{fault.target}/health", []):
+        if t > max(fault.at, fault.ended_at) and (fault.nemesis == "stop" or health.pid != fault.pid):
+            return t - fault.at
+    return None
+
+
+def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
+             scenarios: tuple[str, ...] = ("thesis-room",), time_scale: float = 10.0,
+             timeout_s: float = 120.0, keep_dir: Path | None = None) -> list[RunResult]:
+    rng = random.Random(seed)
+    base = keep_dir or Path(os.getcwd()) / "run" / "faults" / f"seed{seed}"
+    base.mkdir(parents=True, exist_ok=True)
+    return [run_once(i, rng, nemeses, faults_per_run, scenarios[i % len(scenarios)], base,
+                     time_scale, timeout_s) for i in range(runs)]

@@ -1,0 +1,91 @@
+"""``pneurob faults``: a fault campaign from the command line (docs/reliability.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from pneurob.faults.campaign import RunResult, campaign
+from pneurob.faults.nemesis import NEMESES
+
+
+def summary(results: list[RunResult]) -> dict:
+    by_nemesis: dict[str, dict] = {}
+    for r in results:
+        for f in r.faults:
+            entry = by_nemesis.setdefault(f.nemesis, {"faults": 0, "violations": 0})
+            entry["faults"] += 1
+        for v in r.violations:
+            nemesis = v.fault.split(" ", 1)[0]
+            by_nemesis.setdefault(nemesis, {"faults": 0, "violations": 0})["violations"] += 1
+    recovery: dict[str, list[float]] = {}
+    for r in results:
+        for nemesis, values in r.recovery_s.items():
+            recovery.setdefault(nemesis, []).extend(values)
+    for nemesis, values in recovery.items():
+        values.sort()
+        by_nemesis.setdefault(nemesis, {"faults": 0, "violations": 0}).update(
+            recover_s_p50=round(statistics.median(values), 3),
+            recover_s_p99=round(values[min(len(values) - 1, int(0.99 * len(values)))], 3))
+    return {
+        "runs": len(results), "faults": sum(len(r.faults) for r in results),
+        "violations": sum(len(r.violations) for r in results),
+        "reached": sum(r.reached for r in results),
+        "runs_with_contact": sum(1 for r in results if r.contacts),
+        "by_nemesis": by_nemesis,
+        "violation_list": [{"run": v.run, "fault": v.fault, "invariant": v.invariant,
+                            "evidence": v.evidence, "kept": r.kept}
+                           for r in results for v in r.violations],
+    }
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    nemeses = [n.strip() for n in args.nemesis.split(",") if n.strip()]
+    unknown = [n for n in nemeses if n not in NEMESES]
+    if unknown or not nemeses:
+        print(f"pneurob faults: unknown nemesis {', '.join(unknown) or '(none)'} "
+              f"(choose from {', '.join(NEMESES)})", file=sys.stderr)
+        return 2
+    if args.runs < 1:
+        print("pneurob faults: --runs must be at least 1", file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    results = campaign(args.runs, args.seed, nemeses, faults_per_run=args.faults_per_run,
+                       scenarios=tuple(args.scenario.split(",")), time_scale=args.time_scale or 10.0,
+                       timeout_s=args.timeout, keep_dir=Path(args.keep) if args.keep else None)
+    report = summary(results)
+    report["wall_s"] = round(time.monotonic() - started, 1)
+    if not args.json or sys.stdout.isatty():
+        for r in results:
+            faults = ", ".join(f.describe() for f in r.faults)
+            mark = "ok " if not r.violations else "VIOLATION"
+            print(f"{mark} {r.name} {r.scenario}: {r.state or '-'} in {r.wall_s:.0f} s, "
+                  f"{r.contacts} contact samples; faults: {faults}")
+            for v in r.violations:
+                print(f"    {v.invariant}: {v.evidence} (kept in {r.kept})")
+        print(f"{report['runs']} runs, {report['faults']} faults, {report['violations']} violations, "
+              f"{report['reached']} reached")
+    if args.json:
+        print(json.dumps(report))
+    return 1 if report["violations"] else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from pneurob.blackboard.agent import common_arguments
+
+    p = sub.add_parser("faults", help="kill, stop, starve and e-stop agents during full runs")
+    p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--nemesis", default="kill,stop,starve,estop",
+                   help=f"comma-separated, from {','.join(NEMESES)}")
+    p.add_argument("--faults-per-run", type=int, default=4)
+    p.add_argument("--scenario", default="thesis-room", help="scenario names, comma-separated")
+    p.add_argument("--timeout", type=float, default=120.0, help="real seconds per run")
+    p.add_argument("--keep", help="directory for the runs (default run/faults/seedS)")
+    p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
+    common_arguments(p)
+    p.set_defaults(handler=cmd_faults)

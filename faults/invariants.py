@@ -1,0 +1,177 @@
+"""The invariants, checked on one run's recording and the simulator's truth in it.
+
+Each check reads decoded messages (key, source time, message) and the faults applied, and
+returns the violations it found, each naming the fault, the invariant and the evidence.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+
+from pneurob.blackboard.recording import Recording
+from pneurob.blackboard.replay import source_time
+from pneurob.blackboard.schemas import schema_for
+from pneurob.faults.nemesis import Fault
+
+VALVE_DEADLINE_S = 0.35  # watchdog 0.1 s + the world's enforcement + one truth period (real s)
+ESTOP_DEADLINE_S = 0.25  # e-stop request to safe valves, with a truth period of slack (real s)
+SIGMA_K = 3.0  # dead reckoning: within k sigma of the slip model, per completed move
+
+
+@dataclass(frozen=True)
+class Violation:
+    run: str
+    fault: str
+    invariant: str
+    evidence: str
+
+
+Timeline = dict[str, list[tuple[float, Any]]]
+
+
+def timeline(recording: Recording) -> Timeline:
+    """Decoded messages per key, in source-time order (undecodable ones are skipped)."""
+    out: Timeline = {}
+    for m in recording.messages:
+        try:
+            message = msgspec.json.decode(m.data, type=schema_for(m.key))
+        except (KeyError, msgspec.ValidationError, msgspec.DecodeError, ValueError):
+            continue
+        out.setdefault(m.key, []).append((source_time(m, message), message))
+    for items in out.values():
+        items.sort(key=lambda item: item[0])
+    return out
+
+
+def _between(items: Iterable[tuple[float, Any]], start: float, end: float) -> list[tuple[float, Any]]:
+    return [(t, m) for t, m in items if start <= t <= end]
+
+
+def valves_safe_after_motion_faults(run: str, tl: Timeline, faults: list[Fault],
+                                    deadman_s: float) -> list[Violation]:
+    """After motion dies or stops (or the supervisor does), no valve stays open past the
+    deadline: the first truth samples after it show every valve closed."""
+    out = []
+    truth = tl.get("sim/truth", [])
+    for f in faults:
+        if f.pid is None or f.nemesis not in ("kill", "stop") or f.target not in ("motion", "supervisor"):
+            continue
+        deadline = VALVE_DEADLINE_S if f.target == "motion" else deadman_s + VALVE_DEADLINE_S
+        window = _between(truth, f.at + deadline, f.at + deadline + 0.12)
+        open_ = [(round(t - f.at, 3), m.valves) for t, m in window if any(m.valves)]
+        if open_:
+            out.append(Violation(run, f.describe(), "valves safe after a motion/supervisor fault",
+                                 f"valves open {open_[0][0]} s after the fault: {open_[0][1]}"))
+    return out
+
+
+def estop_holds(run: str, tl: Timeline, faults: list[Fault]) -> list[Violation]:
+    """While the e-stop is latched no valve opens, whatever else happens."""
+    out = []
+    truth = tl.get("sim/truth", [])
+    for f in faults:
+        if f.nemesis != "estop" or not f.ended_at:
+            continue
+        window = _between(truth, f.at + ESTOP_DEADLINE_S, f.ended_at)
+        open_ = [(round(t - f.at, 3), m.valves) for t, m in window if any(m.valves)]
+        if open_:
+            out.append(Violation(run, f.describe(), "no valve opens while the e-stop is latched",
+                                 f"valves {open_[0][1]} open {open_[0][0]} s after the e-stop"))
+    return out
+
+
+def _odometry_frame(truth0: Any):
+    x0, y0, th0 = truth0.robot.x, truth0.robot.y, truth0.robot.theta
+    c, s = math.cos(-th0), math.sin(-th0)
+
+    def to_odometry(pose: Any) -> tuple[float, float, float]:
+        dx, dy = pose.x - x0, pose.y - y0
+        return c * dx - s * dy, s * dx + c * dy, pose.theta - th0
+
+    return to_odometry
+
+
+def dead_reckoning(run: str, tl: Timeline, slip_sigma_m: float, slip_sigma_deg: float,
+                   faults: list[Fault]) -> tuple[list[Violation], dict[str, float]]:
+    """The planner's believed pose at the end is within the slip model's k-sigma bound of
+    the true pose (both in the odometry frame the run started in)."""
+    truth, maps = tl.get("sim/truth", []), tl.get("planner/map", [])
+    moves = sum(1 for _, r in tl.get("motion/result", []) if r.outcome not in ("refused",))
+    if not truth or not maps:
+        return [], {}
+    to_odometry = _odometry_frame(truth[0][1])
+    at, last = maps[-1]
+    true_then = min(truth, key=lambda item: abs(item[0] - at))[1]
+    tx, ty, tth = to_odometry(true_then.robot)
+    err = math.hypot(last.robot_x - tx, last.robot_y - ty)
+    err_deg = abs(math.degrees(math.remainder(last.robot_theta - tth, math.tau)))
+    bound = SIGMA_K * slip_sigma_m * math.sqrt(max(moves, 1)) + 0.05
+    bound_deg = SIGMA_K * slip_sigma_deg * math.sqrt(max(moves, 1)) + 5.0
+    facts = {"pose_error_m": round(err, 3), "pose_error_deg": round(err_deg, 2),
+             "pose_bound_m": round(bound, 3), "moves": moves}
+    out = []
+    if err > bound or err_deg > bound_deg:
+        last_fault = faults[-1].describe() if faults else "none"
+        out.append(Violation(run, last_fault, "dead reckoning within the stated uncertainty",
+                             f"believed pose off by {err:.3f} m / {err_deg:.1f} deg after {moves} "
+                             f"moves (bound {bound:.3f} m / {bound_deg:.1f} deg)"))
+    return out, facts
+
+
+def _occupied(snapshot: Any) -> set[tuple[int, int]]:
+    """Occupied cells of a map snapshot in odometry-frame cell units of its resolution."""
+    cells = set()
+    data, w = snapshot.occupancy, snapshot.width
+    ox = round(snapshot.origin_x / snapshot.resolution)
+    oy = round(snapshot.origin_y / snapshot.resolution)
+    for index, value in enumerate(data):
+        if value > 127:
+            cells.add((ox + index % w, oy + index // w))
+    return cells
+
+
+def map_kept_after_planner_restart(run: str, tl: Timeline, faults: list[Fault]) -> list[Violation]:
+    """Every obstacle the planner's map held before a planner kill is there after it."""
+    out = []
+    maps = tl.get("planner/map", [])
+    for f in faults:
+        if f.nemesis != "kill" or f.target != "planner" or f.pid is None:
+            continue
+        before = [m for t, m in maps if t < f.at]
+        after = [m for t, m in maps if t > f.at]
+        if not before or not after or before[-1].resolution != after[0].resolution:
+            continue
+        lost = _occupied(before[-1]) - _occupied(after[0])
+        if lost:
+            out.append(Violation(run, f.describe(), "the map keeps its obstacles across a restart",
+                                 f"{len(lost)} occupied cells gone, e.g. {sorted(lost)[:3]}"))
+    return out
+
+
+def contacts(tl: Timeline) -> int:
+    """Samples of the run in which the simulated body touched something."""
+    return sum(1 for _, m in tl.get("sim/truth", []) if m.contacts)
+
+
+def no_stale_moves(run: str, tl: Timeline, max_age_s: float) -> list[Violation]:
+    """Every move motion started traces back to evidence younger than ``max_age_s``."""
+    out = []
+    moves = {m.seq: t for t, m in tl.get("planner/move", [])}
+    executed = {r.seq for _, r in tl.get("motion/result", [])
+                if r.source == "planner" and r.outcome != "refused"}
+    states = tl.get("motion/state", [])
+    for seq, evidence in moves.items():
+        moving = [t for t, s in states if s.state == "moving" and t >= evidence]
+        if seq not in executed or not moving:
+            continue
+        began = moving[0]
+        if began - evidence > max_age_s:
+            out.append(Violation(run, f"move {seq}", "no move executed on stale data",
+                                 f"move {seq} started {began - evidence:.2f} s after its evidence "
+                                 f"(limit {max_age_s:.2f} s)"))
+    return out

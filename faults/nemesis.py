@@ -1,0 +1,136 @@
+"""What the campaign does to a running robot: kill, stop, starve, e-stop (docs/reliability.md).
+
+Every fault acts on processes this campaign started (the supervisor it launched and that
+supervisor's children, found through /proc by parent pid) and is logged with the wall
+time it was applied, so the invariants can be checked against the recording afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+NEMESES = ("kill", "stop", "starve", "estop")
+
+
+@dataclass
+class Fault:
+    """One injected fault: what, to whom, when (wall seconds) and how long."""
+
+    nemesis: str
+    target: str
+    at: float = 0.0
+    duration_s: float = 0.0
+    pid: int | None = None
+    detail: str = ""
+    ended_at: float = 0.0
+
+    def describe(self) -> str:
+        return f"{self.nemesis} {self.target}" + (f" ({self.detail})" if self.detail else "")
+
+
+@dataclass
+class Schedule:
+    """The faults of one run, drawn from a seed."""
+
+    faults: list[Fault] = field(default_factory=list)
+
+
+def children(parent: int) -> dict[str, int]:
+    """The agent processes of a supervisor, by agent name (from their ``-m`` module)."""
+    from pneurob.agents.registry import registry
+
+    entries = {m.entry: name for name, m in registry().items()}
+    found: dict[str, int] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as handle:
+                ppid = int(handle.read().decode(errors="replace").rsplit(")", 1)[1].split()[1])
+            if ppid != parent:
+                continue
+            with open(f"/proc/{entry}/cmdline", "rb") as handle:
+                argv = handle.read().decode(errors="replace").split("\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if "-m" in argv:
+            name = entries.get(argv[argv.index("-m") + 1])
+            if name:
+                found[name] = int(entry)
+    return found
+
+
+def draw(rng: random.Random, nemeses: list[str], agents: list[str], count: int,
+         span_s: float) -> Schedule:
+    """``count`` faults at random moments of the first ``span_s`` seconds of a run."""
+    faults = []
+    for _ in range(count):
+        nemesis = rng.choice(nemeses)
+        at = rng.uniform(0.15, 0.85) * span_s
+        if nemesis in ("kill", "stop"):
+            target = rng.choice(agents)
+            duration = rng.uniform(0.2, 2.0) if nemesis == "stop" else 0.0
+        elif nemesis == "starve":
+            target, duration = "cpu", rng.uniform(2.0, 6.0)
+        else:
+            target, duration = "estop", rng.uniform(0.5, 2.0)
+        faults.append(Fault(nemesis, target, at=at, duration_s=duration))
+    faults.sort(key=lambda f: f.at)
+    return Schedule(faults)
+
+
+class Hogs:
+    """CPU hogs beside the robot: one busy process per core, for a while."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, seconds: float) -> None:
+        for _ in range(os.cpu_count() or 2):
+            self.procs.append(subprocess.Popen(
+                [sys.executable, "-c", f"import time\nend = time.time() + {seconds}\n"
+                 "while time.time() < end: pass"],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=5)
+        self.procs.clear()
+
+
+def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release) -> None:
+    """Inject one fault now; a stop or starve ends after its duration (in ``finish``)."""
+    fault.at = time.time()
+    if fault.nemesis in ("kill", "stop"):
+        pid = supervisor_pid if fault.target == "supervisor" else children(supervisor_pid).get(fault.target)
+        if pid is None:
+            fault.detail = "not running (restarting)"
+            return
+        fault.pid = pid
+        os.kill(pid, signal.SIGKILL if fault.nemesis == "kill" else signal.SIGSTOP)
+    elif fault.nemesis == "starve":
+        hogs.start(fault.duration_s)
+    elif fault.nemesis == "estop":
+        estop()
+
+
+def finish(fault: Fault, hogs: Hogs, release) -> None:
+    """End a fault that lasts: SIGCONT a stopped process, stop the hogs, release the e-stop."""
+    if fault.nemesis == "stop" and fault.pid is not None:
+        try:
+            os.kill(fault.pid, signal.SIGCONT)
+        except ProcessLookupError:
+            fault.detail = "replaced while stopped"
+    elif fault.nemesis == "starve":
+        hogs.stop()
+    elif fault.nemesis == "estop":
+        release()
+    fault.ended_at = time.time()

@@ -1,0 +1,117 @@
+"""The fault campaign: each invariant catches what it names, and a short campaign runs.
+
+The invariants are checked on synthetic timelines first (one that holds, one that breaks
+it), so a check that can never fail is caught here; then one real run with the kill and
+e-stop nemeses on the whole simulated robot, whose safety invariants must hold.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pneurob.blackboard.schemas import (
+    BallTruth,
+    MotionState,
+    MoveCommand,
+    MoveResult,
+    PlannerMap,
+    Pose,
+    Truth,
+)
+from pneurob.faults import invariants as inv
+from pneurob.faults.nemesis import Fault, draw
+
+
+def _truth(t: float, x: float = 0.0, valves=(False,) * 4, contacts=()) -> tuple[float, Truth]:
+    return t, Truth(stamp=t, robot=Pose(x=x, y=1.0, theta=0.0), ball=BallTruth(x=3, y=1, radius=0.1),
+                    valves=list(valves), contacts=list(contacts))
+
+
+def _map(t: float, x: float, occupied: tuple[int, ...] = ()) -> tuple[float, PlannerMap]:
+    cells = bytearray(16)
+    for i in occupied:
+        cells[i] = 255
+    return t, PlannerMap(stamp=t, width=4, height=4, resolution=0.1, origin_x=-0.2, origin_y=-0.2,
+                         potential=bytes(16), occupancy=bytes(cells), robot_x=x)
+
+
+def test_valves_must_close_after_motion_dies():
+    fault = Fault("kill", "motion", at=10.0, pid=123)
+    closed = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 3,) * 4) for i in range(20)]}
+    assert inv.valves_safe_after_motion_faults("r", closed, [fault], deadman_s=0.5) == []
+    stuck = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 12,) * 4) for i in range(20)]}
+    found = inv.valves_safe_after_motion_faults("r", stuck, [fault], deadman_s=0.5)
+    assert len(found) == 1 and found[0].invariant.startswith("valves safe")
+
+
+def test_no_valve_opens_while_the_estop_is_latched():
+    fault = Fault("estop", "estop", at=5.0, ended_at=7.0)
+    quiet = {"sim/truth": [_truth(5.0 + i * 0.05) for i in range(40)]}
+    assert inv.estop_holds("r", quiet, [fault]) == []
+    leak = {"sim/truth": [_truth(5.0 + i * 0.05, valves=(i == 20, False, False, False))
+                          for i in range(40)]}
+    assert inv.estop_holds("r", leak, [fault])[0].evidence.startswith("valves")
+
+
+def test_dead_reckoning_bound_follows_the_slip_model():
+    results = [(float(i), MoveResult(seq=i, move="forward", outcome="completed")) for i in range(4)]
+    good = {"sim/truth": [_truth(0.0, 0.0), _truth(9.0, 0.92)], "planner/map": [_map(9.0, 0.92)],
+            "motion/result": results}
+    violations, facts = inv.dead_reckoning("r", good, 0.02, 0.5, [])
+    assert violations == [] and facts["pose_error_m"] == 0.0
+    stuck = {**good, "sim/truth": [_truth(0.0, 0.0), _truth(9.0, 0.3)]}  # the body did not go
+    violations, _ = inv.dead_reckoning("r", stuck, 0.02, 0.5, [])
+    assert violations and "believed pose off by 0.620 m" in violations[0].evidence
+
+
+def test_the_map_keeps_its_obstacles_across_a_planner_restart():
+    fault = Fault("kill", "planner", at=5.0, pid=9)
+    kept = {"planner/map": [_map(4.0, 0.0, (1, 5)), _map(6.0, 0.0, (1, 5, 6))]}
+    assert inv.map_kept_after_planner_restart("r", kept, [fault]) == []
+    lost = {"planner/map": [_map(4.0, 0.0, (1, 5)), _map(6.0, 0.0, (1,))]}
+    assert "1 occupied cells gone" in inv.map_kept_after_planner_restart("r", lost, [fault])[0].evidence
+
+
+def test_a_move_on_stale_evidence_is_flagged():
+    tl = {"planner/move": [(1.0, MoveCommand(seq=0, move="forward")),
+                           (5.0, MoveCommand(seq=1, move="forward"))],
+          "motion/state": [(1.1, MotionState(state="moving")), (7.0, MotionState(state="moving"))],
+          "motion/result": [(2.0, MoveResult(seq=0, move="forward", outcome="completed")),
+                            (8.0, MoveResult(seq=1, move="forward", outcome="completed"))]}
+    found = inv.no_stale_moves("r", tl, max_age_s=0.5)
+    assert [v.fault for v in found] == ["move 1"]
+
+
+def test_schedules_are_drawn_from_the_seed():
+    import random
+
+    a = draw(random.Random(4), ["kill", "stop"], ["motion", "planner"], 5, 20.0)
+    b = draw(random.Random(4), ["kill", "stop"], ["motion", "planner"], 5, 20.0)
+    assert [(f.nemesis, f.target, f.at) for f in a.faults] == \
+        [(f.nemesis, f.target, f.at) for f in b.faults]
+    assert all(3.0 <= f.at <= 17.0 for f in a.faults)
+
+
+def test_bad_arguments_are_one_line(tmp_path: Path):
+    out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "faults", "--nemesis", "gremlins"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "unknown nemesis gremlins" in out.stderr
+
+
+@pytest.mark.slow
+def test_a_short_campaign_keeps_the_safety_invariants(tmp_path: Path):
+    out = subprocess.run(
+        [sys.executable, "-m", "pneurob.cli.main", "faults", "--runs", "1", "--seed", "2",
+         "--nemesis", "kill,estop", "--faults-per-run", "3", "--keep", str(tmp_path / "runs"),
+         "--timeout", "90", "--json"],
+        capture_output=True, text=True, timeout=400, cwd=tmp_path)
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["runs"] == 1 and report["faults"] == 3, out.stderr
+    safety = [v for v in report["violation_list"]
+              if v["invariant"].startswith(("valves safe", "no valve opens", "the map keeps"))]
+    assert safety == [], safety
