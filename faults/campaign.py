@@ -27,11 +27,14 @@ from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import RecordingError, read_recording
 from pneurob.blackboard.schemas import SupervisorCommand
 from pneurob.faults import invariants as inv
+from pneurob.faults.link import LinkProxy
 from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
 from pneurob.system.config import load_config
 
 TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
 TARGETS = ("motion", "sonar", "camera", "fusion", "planner", "world")
+LINKED = ("motion", "sonar", "camera", "fusion", "planner")  # agents the link nemesis may proxy
+LASTING = ("starve", "estop", "link")
 
 
 @dataclass
@@ -58,14 +61,21 @@ def _free_port() -> int:
 class Robot:
     """One supervised robot for one run, started and ended by pid only."""
 
-    def __init__(self, directory: Path, scenario: str, seed: int, time_scale: float) -> None:
+    def __init__(self, directory: Path, scenario: str, seed: int, time_scale: float,
+                 proxied: str | None = None) -> None:
         self.dir = directory
         self.robot_id = f"faults{os.getpid()}x{seed}"
         self.port = _free_port()
         self.time_scale = time_scale
         self.config_path = directory / "pneurob.toml"
-        self.config_path.write_text(tomli_w.dumps({
-            "world": {"scenario": scenario, "seed": seed}, "log": {"dir": str(directory / "logs")}}))
+        # the link nemesis: one agent reaches the router through a proxy of ours
+        self.proxied = proxied
+        self.link = LinkProxy(self.port) if proxied else None
+        table: dict[str, Any] = {"world": {"scenario": scenario, "seed": seed},
+                                 "log": {"dir": str(directory / "logs")}}
+        if self.link is not None:
+            table["supervisor"] = {"agents": {proxied: {"bus_port": self.link.port}}}
+        self.config_path.write_text(tomli_w.dumps(table))
         self.config = load_config(self.config_path, robot_id=self.robot_id, port=self.port,
                                   time_scale=time_scale)
         self.recording = directory / "run.mcap"
@@ -99,6 +109,8 @@ class Robot:
                 pass
         subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
                        cwd=self.dir, capture_output=True, timeout=60)  # removes a dead one's segments
+        if self.link is not None:
+            self.link.close()
 
 
 def _connect(config: Any, deadline: float) -> Bus:
@@ -115,9 +127,14 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
     name = f"run{index:03d}"
     directory = base / name
     directory.mkdir(parents=True)
-    robot = Robot(directory, scenario, rng.randrange(1, 10_000), time_scale)
+    seed = rng.randrange(1, 10_000)
+    proxied = rng.choice(LINKED) if "link" in nemeses else None
     targets = [*TARGETS, "supervisor"] if "kill" in nemeses or "stop" in nemeses else list(TARGETS)
     schedule = draw(rng, nemeses, targets, faults_per_run, span_s=min(timeout_s, 30.0))
+    for fault in schedule.faults:
+        if fault.nemesis == "link":
+            fault.target = proxied
+    robot = Robot(directory, scenario, seed, time_scale, proxied=proxied)
     result = RunResult(name, scenario, schedule.faults)
     hogs = Hogs()
     started = time.monotonic()
@@ -146,11 +163,11 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
             now = time.monotonic() - t0
             while pending and pending[0].at <= now:
                 fault = pending.pop(0)
-                apply(fault, robot.proc.pid, hogs, estop, release)
-                if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in ("starve", "estop"):
+                apply(fault, robot.proc.pid, hogs, estop, release, robot.link)
+                if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
                     lasting.append(fault)
             for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
-                finish(fault, hogs, release)
+                finish(fault, hogs, release, robot.link)
                 lasting.remove(fault)
             if robot.proc.poll() is not None:
                 break  # the supervisor is gone (killed by the nemesis, or escalated)
@@ -158,7 +175,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                 break
             time.sleep(0.02)
         for fault in lasting:
-            finish(fault, hogs, release)
+            finish(fault, hogs, release, robot.link)
         result.state = states[-1] if states else ""
         result.reached = result.state == "reached"
     finally:
@@ -199,6 +216,10 @@ def _check(result: RunResult, robot: Robot) -> None:
             back = _recovered(tl, fault)
             if back is not None:
                 result.recovery_s.setdefault(fault.nemesis, []).append(back)
+        elif fault.nemesis == "link" and fault.ended_at:
+            back = _relinked(tl, fault)
+            if back is not None:
+                result.recovery_s.setdefault(f"link {fault.detail.split()[0]}", []).append(back)
 
 
 def _recovered(tl: inv.Timeline, fault: Fault) -> float | None:
@@ -206,6 +227,14 @@ def _recovered(tl: inv.Timeline, fault: Fault) -> float | None:
     for t, health in tl.get(f"{fault.target}/health", []):
         if t > max(fault.at, fault.ended_at) and (fault.nemesis == "stop" or health.pid != fault.pid):
             return t - fault.at
+    return None
+
+
+def _relinked(tl: inv.Timeline, fault: Fault) -> float | None:
+    """Seconds from the link's restoration to the agent's next health answer on the router."""
+    for t, _health in tl.get(f"{fault.target}/health", []):
+        if t > fault.ended_at:
+            return t - fault.ended_at
     return None
 
 

@@ -54,14 +54,20 @@ def _between(items: Iterable[tuple[float, Any]], start: float, end: float) -> li
 
 def valves_safe_after_motion_faults(run: str, tl: Timeline, faults: list[Fault],
                                     deadman_s: float) -> list[Violation]:
-    """After motion dies or stops (or the supervisor does), no valve stays open past the
-    deadline: the first truth samples after it show every valve closed."""
+    """After motion dies or stops (or the supervisor does, or motion's link goes silent), no
+    valve stays open past the deadline: the first truth samples after it show every valve closed."""
     out = []
     truth = tl.get("sim/truth", [])
     for f in faults:
-        if f.pid is None or f.nemesis not in ("kill", "stop") or f.target not in ("motion", "supervisor"):
+        if f.nemesis == "link" and f.target == "motion" and f.detail in ("drop", "cut"):
+            # motion hears no heartbeat through a silent link: its deadman must close the valves
+            deadline = deadman_s + VALVE_DEADLINE_S
+            if f.ended_at and f.ended_at < f.at + deadline + 0.12:
+                continue  # restored before the deadman was due
+        elif f.pid is None or f.nemesis not in ("kill", "stop") or f.target not in ("motion", "supervisor"):
             continue
-        deadline = VALVE_DEADLINE_S if f.target == "motion" else deadman_s + VALVE_DEADLINE_S
+        else:
+            deadline = VALVE_DEADLINE_S if f.target == "motion" else deadman_s + VALVE_DEADLINE_S
         window = _between(truth, f.at + deadline, f.at + deadline + 0.12)
         open_ = [(round(t - f.at, 3), m.valves) for t, m in window if any(m.valves)]
         if open_:

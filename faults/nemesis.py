@@ -15,7 +15,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-NEMESES = ("kill", "stop", "starve", "estop")
+NEMESES = ("kill", "stop", "starve", "estop", "link")
+LINK_FAULTS = ("delay", "drop", "cut")
 
 
 @dataclass
@@ -78,6 +79,12 @@ def draw(rng: random.Random, nemeses: list[str], agents: list[str], count: int,
             duration = rng.uniform(0.2, 2.0) if nemesis == "stop" else 0.0
         elif nemesis == "starve":
             target, duration = "cpu", rng.uniform(2.0, 6.0)
+        elif nemesis == "link":  # the proxied agent's link; the mode is drawn here too
+            target, duration = "link", rng.uniform(0.5, 3.0)
+            mode = rng.choice(LINK_FAULTS)
+            detail = f"{mode} {rng.uniform(0.05, 0.5):.2f} s" if mode == "delay" else mode
+            faults.append(Fault(nemesis, target, at=at, duration_s=duration, detail=detail))
+            continue
         else:
             target, duration = "estop", rng.uniform(0.5, 2.0)
         faults.append(Fault(nemesis, target, at=at, duration_s=duration))
@@ -106,9 +113,13 @@ class Hogs:
         self.procs.clear()
 
 
-def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release) -> None:
-    """Inject one fault now; a stop or starve ends after its duration (in ``finish``)."""
+def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release, link=None) -> None:
+    """Inject one fault now; a stop, starve or link fault ends after its duration (``finish``)."""
     fault.at = time.time()
+    if fault.nemesis == "link":
+        mode, *delay = fault.detail.split()
+        link.set(mode, float(delay[0]) if delay else 0.0)
+        return
     if fault.nemesis in ("kill", "stop"):
         pid = supervisor_pid if fault.target == "supervisor" else children(supervisor_pid).get(fault.target)
         if pid is None:
@@ -122,9 +133,11 @@ def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release) -> None
         estop()
 
 
-def finish(fault: Fault, hogs: Hogs, release) -> None:
-    """End a fault that lasts: SIGCONT a stopped process, stop the hogs, release the e-stop."""
-    if fault.nemesis == "stop" and fault.pid is not None:
+def finish(fault: Fault, hogs: Hogs, release, link=None) -> None:
+    """End a fault that lasts: SIGCONT, stop the hogs, release the e-stop, restore the link."""
+    if fault.nemesis == "link":
+        link.set("pass")
+    elif fault.nemesis == "stop" and fault.pid is not None:
         try:
             os.kill(fault.pid, signal.SIGCONT)
         except ProcessLookupError:

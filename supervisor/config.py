@@ -23,6 +23,9 @@ class AgentSpec(Table):
     # Scheduling priority (nice, -20..19) the supervisor gives the process, best effort: a
     # negative value needs root or CAP_SYS_NICE and is skipped with a warning otherwise.
     nice: Nice = 0
+    # 0: connect to the robot's router. Otherwise a loopback port the agent connects to
+    # instead, e.g. the fault campaign's link proxy in front of the router (docs/reliability.md).
+    bus_port: int_between(0, 65535) = 0
 
 
 def _default_agents() -> dict[str, AgentSpec]:

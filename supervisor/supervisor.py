@@ -146,8 +146,8 @@ class Supervisor:
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
 
-    def _agent_args(self) -> list[str]:
-        args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
+    def _agent_args(self, port: int = 0) -> list[str]:
+        args = ["--robot-id", self.robot_id, "--port", str(port or self.config.bus.port),
                 "--time-scale", repr(self.config.clock.time_scale)]
         if self.config_path:
             args += ["--config", self.config_path]
@@ -219,9 +219,10 @@ class Supervisor:
         self.log.info("recording", path=str(self.record_path), child_pid=self.recorder.pid)
 
     def _start_child(self, child: Child) -> None:
-        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(),
-                            self.config.log.dir or None)
         spec = self.config.supervisor.agents.get(child.name)
+        port = spec.bus_port if spec is not None else 0
+        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(port),
+                            self.config.log.dir or None)
         if spec is not None:
             self._set_priority(child.popen.pid, spec.nice, child.name)
         child.state = "starting"

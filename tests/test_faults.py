@@ -115,3 +115,68 @@ def test_a_short_campaign_keeps_the_safety_invariants(tmp_path: Path):
     safety = [v for v in report["violation_list"]
               if v["invariant"].startswith(("valves safe", "no valve opens", "the map keeps"))]
     assert safety == [], safety
+
+
+def test_valves_must_close_when_motions_link_goes_silent():
+    cut = Fault("link", "motion", at=10.0, ended_at=13.0, detail="cut")
+    closed = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 12,) * 4) for i in range(40)]}
+    assert inv.valves_safe_after_motion_faults("r", closed, [cut], deadman_s=0.5) == []
+    stuck = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 30,) * 4) for i in range(40)]}
+    assert len(inv.valves_safe_after_motion_faults("r", stuck, [cut], deadman_s=0.5)) == 1
+    short = Fault("link", "motion", at=10.0, ended_at=10.3, detail="cut")
+    assert inv.valves_safe_after_motion_faults("r", stuck, [short], deadman_s=0.5) == []
+
+
+def test_link_proxy_forwards_delays_drops_and_cuts():
+    """The proxy between an agent and the router: each mode does what it says, on loopback."""
+    import socket
+    import threading
+    import time
+
+    from pneurob.faults.link import LinkProxy
+
+    server = socket.create_server(("127.0.0.1", 0))
+    echoes: list[socket.socket] = []
+
+    def echo() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            echoes.append(conn)
+            threading.Thread(target=lambda c=conn: [c.sendall(d) for d in iter(lambda: c.recv(4096), b"")],
+                             daemon=True).start()
+
+    threading.Thread(target=echo, daemon=True).start()
+    proxy = LinkProxy(server.getsockname()[1])
+    try:
+        client = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        client.sendall(b"ping")
+        assert client.recv(16) == b"ping"
+        proxy.set("delay", 0.3)
+        sent = time.monotonic()
+        client.sendall(b"slow")
+        assert client.recv(16) == b"slow" and time.monotonic() - sent >= 0.3
+        proxy.set("drop")
+        client.sendall(b"lost")
+        client.settimeout(0.5)
+        with pytest.raises(TimeoutError):
+            client.recv(16)
+        assert proxy.discarded >= 4
+        proxy.set("cut")
+        client.settimeout(5)
+        assert client.recv(16) == b""  # closed by the proxy
+        refused = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        assert refused.recv(16) == b""  # new connections are closed while cut
+        proxy.set("pass")
+        again = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        again.sendall(b"back")
+        assert again.recv(16) == b"back"
+        with pytest.raises(ValueError, match="link mode"):
+            proxy.set("flood")
+    finally:
+        proxy.close()
+        server.close()
+        for c in echoes:
+            c.close()
