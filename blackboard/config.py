@@ -200,6 +200,8 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # found by tests/test_fuzz.py: TOML is UTF-8
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}), so not TOML") from None
 
 
 def load_config(config_type: type, path: str | Path | None = None, *, robot_id: str | None = None,

@@ -316,6 +316,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             text = path.read_text()
         except OSError as exc:
             raise ScenarioError(f"cannot read scenario {path}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:  # found by tests/test_fuzz.py: TOML is UTF-8
+            raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}), so not TOML") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -106,6 +106,8 @@ def _read(path: Path) -> dict[str, Any]:
         raise FuzzyError(f"rule file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
         raise FuzzyError(f"rule file {str(path)!r} is not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:  # found by tests/test_fuzz.py: TOML is UTF-8
+        raise FuzzyError(f"rule file {str(path)!r} is not UTF-8 text (byte {e.start})") from None
 
 
 def load_sets(path: Path, seen: frozenset[Path] = frozenset()) -> dict[str, dict[str, Membership]]:
