@@ -50,6 +50,7 @@ class RunResult:
     facts: dict[str, Any] = field(default_factory=dict)
     recovery_s: dict[str, list[float]] = field(default_factory=dict)
     kept: str = ""
+    exit_code: int | None = None
 
 
 def _free_port() -> int:
@@ -176,6 +177,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
             time.sleep(0.02)
         for fault in lasting:
             finish(fault, hogs, release, robot.link)
+        result.exit_code = robot.proc.poll()  # None: still up (down ends it); 3: escalated
         result.state = states[-1] if states else ""
         result.reached = result.state == "reached"
     finally:
@@ -209,6 +211,9 @@ def _check(result: RunResult, robot: Robot) -> None:
     v += dr
     v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
     v += inv.no_stale_moves(result.name, tl, cfg.fusion.max_reading_age_s / cfg.clock.time_scale)
+    sup = cfg.supervisor
+    v += inv.restart_intensity(result.name, tl, result.exit_code, sup.restart_intensity,
+                               sup.restart_period_s)
     result.contacts = inv.contacts(tl)
     result.facts = facts
     for fault in result.faults:

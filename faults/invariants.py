@@ -181,3 +181,50 @@ def no_stale_moves(run: str, tl: Timeline, max_age_s: float) -> list[Violation]:
                                  f"move {seq} started {began - evidence:.2f} s after its evidence "
                                  f"(limit {max_age_s:.2f} s)"))
     return out
+
+
+ESCALATION_EXIT = 3  # ``pneurob-supervisor up`` exits 3 when restart intensity is exceeded
+
+
+def restarts(tl: Timeline) -> list[float]:
+    """When agents came back: the first health answer from each new pid of an agent."""
+    out = []
+    for key, items in tl.items():
+        if not key.endswith("/health") or key.startswith("supervisor/"):
+            continue
+        pids = [h.pid for _, h in items[:1]]
+        for t, health in items[1:]:
+            if health.pid not in pids:
+                pids.append(health.pid)
+                out.append(t)
+    return sorted(out)
+
+
+def most_in_window(times: list[float], period: float) -> int:
+    """The largest number of ``times`` inside any window of ``period`` seconds."""
+    best, start = 0, 0
+    for end in range(len(times)):
+        while times[end] - times[start] > period:
+            start += 1
+        best = max(best, end - start + 1)
+    return best
+
+
+def restart_intensity(run: str, tl: Timeline, exit_code: int | None, intensity: int,
+                      period_s: float) -> list[Violation]:
+    """Escalation exactly as configured: more than ``intensity`` restarts within
+    ``period_s`` ends the robot with the escalation exit, fewer never does.
+
+    Restarts are read from the recording (a new pid's first health answer), which lags
+    the supervisor's own count by the restart latency, so a count within one of the limit
+    is not judged here (tests/test_faults.py checks the exact boundary on a robot)."""
+    seen = most_in_window(restarts(tl), period_s)
+    if exit_code == ESCALATION_EXIT and seen < intensity:
+        return [Violation(run, "restart intensity", "escalation exactly as configured",
+                          f"escalated after at most {seen} restarts in {period_s} s "
+                          f"(limit: more than {intensity})")]
+    if exit_code != ESCALATION_EXIT and seen > intensity + 1:
+        return [Violation(run, "restart intensity", "escalation exactly as configured",
+                          f"{seen} restarts within {period_s} s did not escalate "
+                          f"(limit: more than {intensity}; exit {exit_code})")]
+    return []

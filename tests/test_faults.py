@@ -180,3 +180,47 @@ def test_link_proxy_forwards_delays_drops_and_cuts():
         server.close()
         for c in echoes:
             c.close()
+
+
+def _health(agent: str, pids: list[tuple[float, int]]) -> dict:
+    from pneurob.blackboard.schemas import Health
+
+    return {f"{agent}/health": [(t, Health(agent=agent, pid=pid, seq=0)) for t, pid in pids]}
+
+
+def test_restart_intensity_is_judged_on_the_recording():
+    # motion restarted at 2, 4 and 6 s (three new pids), sonar at 5 s: 4 restarts within 10 s
+    tl = {**_health("motion", [(0, 10), (2, 11), (4, 12), (6, 13)]), **_health("sonar", [(0, 20), (5, 21)])}
+    assert inv.restarts(tl) == [2, 4, 5, 6]
+    assert inv.most_in_window(inv.restarts(tl), 10.0) == 4
+    assert inv.most_in_window(inv.restarts(tl), 1.5) == 2
+    escalated = inv.ESCALATION_EXIT
+    assert inv.restart_intensity("r", tl, escalated, intensity=3, period_s=10.0) == []
+    assert inv.restart_intensity("r", tl, None, intensity=3, period_s=10.0) == []  # within one
+    assert inv.restart_intensity("r", tl, escalated, intensity=5, period_s=10.0)[0].evidence.startswith(
+        "escalated after at most 4")
+    assert "did not escalate" in inv.restart_intensity("r", tl, 0, intensity=2, period_s=10.0)[0].evidence
+
+
+@pytest.mark.slow
+def test_restart_intensity_escalates_exactly_at_the_limit(robot_factory):
+    """``restart_intensity`` restarts in the period are tolerated; one more escalates (exit 3).
+    (World and motion only: conftest's foundation robot.)"""
+    import os
+    import signal
+    import time
+
+    limit = 2
+    r = robot_factory({"world": {"scenario": "empty"},
+                       "supervisor": {"restart_intensity": limit, "restart_period_s": 60.0}})
+    for _ in range(limit):
+        pid = r.wait_running()["agents"]["motion"]["pid"]
+        os.kill(pid, signal.SIGKILL)
+        r.wait_for(lambda s, pid=pid: s["agents"]["motion"]["pid"] not in (None, pid)
+                   and s["agents"]["motion"]["state"] == "running", 30, "restart")
+    time.sleep(1.0)  # the tolerated restarts did not escalate
+    assert r.proc.poll() is None
+    assert r.wait_running()["state"] == "running"
+    os.kill(r.wait_running()["agents"]["motion"]["pid"], signal.SIGKILL)
+    assert r.proc.wait(timeout=30) == inv.ESCALATION_EXIT
+    assert f"more than {limit} restarts in 60.0 s" in r.stderr_text()
