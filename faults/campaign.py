@@ -224,7 +224,7 @@ def _check(result: RunResult, robot: Robot) -> None:
         elif fault.nemesis == "link" and fault.ended_at:
             back = _relinked(tl, fault)
             if back is not None:
-                result.recovery_s.setdefault(f"link {fault.detail.split()[0]}", []).append(back)
+                result.recovery_s.setdefault("link", []).append(back)
 
 
 def _recovered(tl: inv.Timeline, fault: Fault) -> float | None:

@@ -30,7 +30,8 @@ def summary(results: list[RunResult]) -> dict:
         values.sort()
         by_nemesis.setdefault(nemesis, {"faults": 0, "violations": 0}).update(
             recover_s_p50=round(statistics.median(values), 3),
-            recover_s_p99=round(values[min(len(values) - 1, int(0.99 * len(values)))], 3))
+            recover_s_p99=round(values[min(len(values) - 1, int(0.99 * len(values)))], 3),
+            recovered=len(values))
     return {
         "runs": len(results), "faults": sum(len(r.faults) for r in results),
         "violations": sum(len(r.violations) for r in results),

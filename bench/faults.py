@@ -1,0 +1,80 @@
+"""The fault campaign as a benchmark: runs, faults per class, violations, recovery times.
+
+Runs ``pneurob.faults.campaign`` (the same code as ``pneurob faults``) and rewrites the
+generated part of docs/reliability.md with what this one command measured, the command
+printed with it. Usage: ``python -m bench.faults --runs 5 --seed 1 [--time-scale 10]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+from pneurob.faults.campaign import campaign
+from pneurob.faults.cli import summary
+from pneurob.faults.nemesis import NEMESES
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "reliability.md"
+BEGIN, END = "<!-- bench.faults: begin -->", "<!-- bench.faults: end -->"
+
+
+def render(report: dict, command: str, machine: str) -> str:
+    runs, reached = report["runs"], report["reached"]
+    lines = [BEGIN, "", f"Command: `{command}`", "", f"Machine: {machine}.", "",
+             f"- runs: {runs}, faults injected: {report['faults']}, wall time {report['wall_s']} s",
+             f"- violations: **{report['violations']}** (goal 0)",
+             f"- success rate (planner said `reached`): {reached}/{runs} "
+             f"({100.0 * reached / max(runs, 1):.0f} %)",
+             f"- runs with a bumper contact in the truth: {report['runs_with_contact']}", "",
+             "| fault class | faults | violations | recover p50 (s) | recover p99 (s) | recoveries seen |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name, entry in sorted(report["by_nemesis"].items()):
+        p50, p99 = entry.get("recover_s_p50"), entry.get("recover_s_p99")
+        lines.append(f"| {name} | {entry['faults']} | {entry['violations']} | "
+                     f"{'-' if p50 is None else p50} | {'-' if p99 is None else p99} | "
+                     f"{entry.get('recovered', 0)} |")
+    lines += ["", "Violations (each run with one keeps its recording and logs in the directory named):", ""]
+    if not report["violation_list"]:
+        lines.append("- none")
+    for v in report["violation_list"]:
+        lines.append(f"- {v['run']}, fault `{v['fault']}`: **{v['invariant']}**: {v['evidence']} "
+                     f"(kept in `{v['kept']}`)")
+    lines += ["", END]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.faults", description=__doc__)
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--nemesis", default=",".join(NEMESES))
+    p.add_argument("--faults-per-run", type=int, default=5)
+    p.add_argument("--time-scale", type=float, default=10.0)
+    p.add_argument("--timeout", type=float, default=90.0, help="real seconds per run")
+    p.add_argument("--keep", default="run/faults/bench", help="where runs with a violation stay")
+    args = p.parse_args(argv)
+    command = (f"python -m bench.faults --runs {args.runs} --seed {args.seed} --nemesis {args.nemesis} "
+               f"--faults-per-run {args.faults_per_run} --time-scale {args.time_scale:g} "
+               f"--timeout {args.timeout:g}")
+    started = time.monotonic()
+    results = campaign(args.runs, args.seed, args.nemesis.split(","), faults_per_run=args.faults_per_run,
+                       time_scale=args.time_scale, timeout_s=args.timeout, keep_dir=Path(args.keep))
+    report = summary(results)
+    report["wall_s"] = round(time.monotonic() - started, 1)
+    load = os.getloadavg()[0]
+    machine = (f"{platform.machine()}, {os.cpu_count()} cores, load average {load:.1f} at the end "
+               f"(shared with other engineers' robots), Python {platform.python_version()}")
+    block = render(report, command, machine)
+    text = DOC.read_text() if DOC.exists() else f"# Reliability\n\n{BEGIN}\n{END}\n"
+    head, _, rest = text.partition(BEGIN)
+    _, _, tail = rest.partition(END)
+    DOC.write_text(head + block + tail)
+    print(block)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
