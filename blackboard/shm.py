@@ -77,6 +77,11 @@ VALVE_EVENTS = 256
 # The simulated board's lines: what a DAQ card's digital port holds (thesis Fig. 3).
 VALVE_LINES = 4  # lines 0-3: valves V1-V4
 BUMPER_LINE = 4  # line 4: the bumper switch BS
+# Fault-injection lines of the simulated board only (spare lines, 0 = no fault): the fault
+# campaign sets them on a running robot (docs/reliability.md); no real card has them.
+FAULT_SONAR_SILENT = 8  # the simulated sonar hears no echo at all
+FAULT_SONAR_ERROR = 9  # every simulated ping fails with a DAQ error
+FAULT_BUMPER_STUCK = 10  # the bumper switch reads pressed whatever the body touches
 DAQ_ARRAYS = (
     ArraySpec("lines", "<u1", False, 16),  # 0-3 valves V1-V4, 4 bumper
     ArraySpec("truth", "<f8", False, 8),  # world-written, indices TRUTH_* below

@@ -23,6 +23,7 @@ from typing import Any
 
 import tomli_w
 
+from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import RecordingError, read_recording
 from pneurob.blackboard.schemas import SupervisorCommand
@@ -34,7 +35,7 @@ from pneurob.system.config import load_config
 TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
 TARGETS = ("motion", "sonar", "camera", "fusion", "planner", "world")
 LINKED = ("motion", "sonar", "camera", "fusion", "planner")  # agents the link nemesis may proxy
-LASTING = ("starve", "estop", "link")
+LASTING = ("starve", "estop", "link", "device")
 
 
 @dataclass
@@ -86,14 +87,39 @@ class Robot:
         return ["--config", str(self.config_path), "--robot-id", self.robot_id,
                 "--port", str(self.port), "--time-scale", repr(self.time_scale)]
 
-    def up(self) -> None:
+    def up(self, record: bool = True) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "pneurob.supervisor.cli", "up", *self.args(),
-             "--record", str(self.recording)], cwd=self.dir, stdin=subprocess.DEVNULL,
-            stdout=open(self.dir / "supervisor.out", "w"),  # noqa: SIM115 - closed by the child's end
+             *(["--record", str(self.recording)] if record else [])], cwd=self.dir,
+            stdin=subprocess.DEVNULL,
+            stdout=open(self.dir / ("supervisor.out" if record else "supervisor-again.out"), "w"),  # noqa: SIM115
             stderr=subprocess.STDOUT)
 
+    def segments(self) -> list[str]:
+        """This robot's shared-memory files (named after its id, which only this run uses)."""
+        return sorted(n for n in os.listdir(shm.SHM_DIR) if n.startswith(f"pneurob-{self.robot_id}-"))
+
     def down(self) -> None:
+        """End the robot. If the nemesis killed the supervisor, first check what the issue
+        asks of a new ``up``: that it takes over what the dead one left and ends cleanly.
+        Whatever is still in /dev/shm afterwards is noted in ``left`` and then removed."""
+        self._end()
+        self.readopted: bool | None = None
+        if self.proc is not None and self.proc.returncode is not None and self.proc.returncode < 0:
+            self.up(record=False)
+            deadline = time.monotonic() + 60
+            while (time.monotonic() < deadline and self.proc.poll() is None
+                   and len(children(self.proc.pid)) < len(TARGETS)):
+                time.sleep(0.2)
+            self.readopted = self.proc.poll() is None and len(children(self.proc.pid)) >= len(TARGETS)
+            self._end()
+        self.left = self.segments()
+        for name in self.left:  # only this run's own robot id
+            (shm.SHM_DIR / name).unlink(missing_ok=True)
+        if self.link is not None:
+            self.link.close()
+
+    def _end(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
                            cwd=self.dir, capture_output=True, timeout=60)
@@ -108,10 +134,6 @@ class Robot:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-        subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
-                       cwd=self.dir, capture_output=True, timeout=60)  # removes a dead one's segments
-        if self.link is not None:
-            self.link.close()
 
 
 def _connect(config: Any, deadline: float) -> Bus:
@@ -148,6 +170,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(children(robot.proc.pid)) < len(TARGETS):
             time.sleep(0.2)
+        board = shm.attach_daq(robot.robot_id)  # the simulated board: device faults' lines
         t0 = time.monotonic()
         pending = list(schedule.faults)
         lasting: list[Fault] = []
@@ -164,11 +187,11 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
             now = time.monotonic() - t0
             while pending and pending[0].at <= now:
                 fault = pending.pop(0)
-                apply(fault, robot.proc.pid, hogs, estop, release, robot.link)
+                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board)
                 if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
                     lasting.append(fault)
             for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
-                finish(fault, hogs, release, robot.link)
+                finish(fault, hogs, release, robot.link, board)
                 lasting.remove(fault)
             if robot.proc.poll() is not None:
                 break  # the supervisor is gone (killed by the nemesis, or escalated)
@@ -176,7 +199,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                 break
             time.sleep(0.02)
         for fault in lasting:
-            finish(fault, hogs, release, robot.link)
+            finish(fault, hogs, release, robot.link, board)
         result.exit_code = robot.proc.poll()  # None: still up (down ends it); 3: escalated
         result.state = states[-1] if states else ""
         result.reached = result.state == "reached"
@@ -201,6 +224,13 @@ def _check(result: RunResult, robot: Robot) -> None:
         result.violations.append(inv.Violation(result.name, "-", "a readable recording", str(exc)))
         return
     tl = inv.timeline(recording)
+    if robot.readopted is False:
+        result.violations.append(inv.Violation(result.name, "kill supervisor", "a new up after the "
+                                               "supervisor's death takes over", "it did not come up; see "
+                                               "supervisor-again.out"))
+    if robot.left:
+        result.violations.append(inv.Violation(result.name, "-", "down leaves no shared memory",
+                                               f"left in {shm.SHM_DIR}: {', '.join(robot.left)}"))
     cfg = robot.config
     deadman = cfg.motion.deadman_s
     v = result.violations
@@ -210,6 +240,7 @@ def _check(result: RunResult, robot: Robot) -> None:
                                    result.faults)
     v += dr
     v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
+    v += inv.survives_device_faults(result.name, tl, result.faults)
     v += inv.no_stale_moves(result.name, tl, cfg.fusion.max_reading_age_s / cfg.clock.time_scale)
     sup = cfg.supervisor
     v += inv.restart_intensity(result.name, tl, result.exit_code, sup.restart_intensity,
@@ -221,6 +252,11 @@ def _check(result: RunResult, robot: Robot) -> None:
             back = _recovered(tl, fault)
             if back is not None:
                 result.recovery_s.setdefault(fault.nemesis, []).append(back)
+        elif fault.nemesis == "device" and fault.target == "sonar" and fault.ended_at:
+            back = next((t - fault.ended_at for t, _ in tl.get("sonar/reading", []) if t > fault.ended_at),
+                        None)  # the first reading after the device came back
+            if back is not None:
+                result.recovery_s.setdefault("device", []).append(back)
         elif fault.nemesis == "link" and fault.ended_at:
             back = _relinked(tl, fault)
             if back is not None:
@@ -247,7 +283,7 @@ def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
              scenarios: tuple[str, ...] = ("thesis-room",), time_scale: float = 10.0,
              timeout_s: float = 120.0, keep_dir: Path | None = None) -> list[RunResult]:
     rng = random.Random(seed)
-    base = keep_dir or Path(os.getcwd()) / "run" / "faults" / f"seed{seed}"
+    base = (keep_dir or Path(os.getcwd()) / "run" / "faults" / f"seed{seed}").resolve()
     base.mkdir(parents=True, exist_ok=True)
     return [run_once(i, rng, nemeses, faults_per_run, scenarios[i % len(scenarios)], base,
                      time_scale, timeout_s) for i in range(runs)]

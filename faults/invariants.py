@@ -228,3 +228,26 @@ def restart_intensity(run: str, tl: Timeline, exit_code: int | None, intensity: 
                           f"{seen} restarts within {period_s} s did not escalate "
                           f"(limit: more than {intensity}; exit {exit_code})")]
     return []
+
+
+DEVICE_GRACE_S = 1.0  # after a device fault ends, the agent's pid is still watched this long
+
+
+def survives_device_faults(run: str, tl: Timeline, faults: list[Fault]) -> list[Violation]:
+    """No agent dies of a device fault: the agent facing it answers health from the same
+    pid throughout (unless the nemesis itself killed or stopped it meanwhile)."""
+    out = []
+    for f in faults:
+        if f.nemesis != "device" or f.pid is None or not f.ended_at:
+            continue
+        end = f.ended_at + DEVICE_GRACE_S
+        if any(g.nemesis in ("kill", "stop") and g.target in (f.target, "supervisor")
+               and g.at <= end and (g.ended_at or g.at) >= f.at for g in faults):
+            continue
+        answers = _between(tl.get(f"{f.target}/health", []), f.at, end)
+        others = [(round(t - f.at, 3), h.pid) for t, h in answers if h.pid != f.pid]
+        if others:
+            out.append(Violation(run, f.describe(), "no agent dies of a device fault",
+                                 f"{f.target} answered from a new pid {others[0][1]} {others[0][0]} s "
+                                 f"after the fault (was {f.pid})"))
+    return out

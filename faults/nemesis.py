@@ -15,8 +15,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-NEMESES = ("kill", "stop", "starve", "estop", "link")
+NEMESES = ("kill", "stop", "starve", "estop", "link", "device")
 LINK_FAULTS = ("delay", "drop", "cut")
+# device faults: the simulated board's fault line (blackboard/shm.py) and the agent that must survive it
+DEVICE_FAULTS = {"sonar-silent": ("FAULT_SONAR_SILENT", "sonar"),
+                 "sonar-error": ("FAULT_SONAR_ERROR", "sonar"),
+                 "bumper-stuck": ("FAULT_BUMPER_STUCK", "motion")}
 
 
 @dataclass
@@ -85,6 +89,11 @@ def draw(rng: random.Random, nemeses: list[str], agents: list[str], count: int,
             detail = f"{mode} {rng.uniform(0.05, 0.5):.2f} s" if mode == "delay" else mode
             faults.append(Fault(nemesis, target, at=at, duration_s=duration, detail=detail))
             continue
+        elif nemesis == "device":
+            name = rng.choice(sorted(DEVICE_FAULTS))
+            faults.append(Fault(nemesis, DEVICE_FAULTS[name][1], at=at, duration_s=rng.uniform(1.0, 4.0),
+                                detail=name))
+            continue
         else:
             target, duration = "estop", rng.uniform(0.5, 2.0)
         faults.append(Fault(nemesis, target, at=at, duration_s=duration))
@@ -113,9 +122,19 @@ class Hogs:
         self.procs.clear()
 
 
-def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release, link=None) -> None:
-    """Inject one fault now; a stop, starve or link fault ends after its duration (``finish``)."""
+def _device_line(fault: Fault) -> int:
+    from pneurob.blackboard import shm
+
+    return int(getattr(shm, DEVICE_FAULTS[fault.detail][0]))
+
+
+def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release, link=None, board=None) -> None:
+    """Inject one fault now; a stop, starve, link or device fault ends after its duration."""
     fault.at = time.time()
+    if fault.nemesis == "device":
+        fault.pid = children(supervisor_pid).get(fault.target)  # the agent that must survive it
+        board["lines"][_device_line(fault)] = 1
+        return
     if fault.nemesis == "link":
         mode, *delay = fault.detail.split()
         link.set(mode, float(delay[0]) if delay else 0.0)
@@ -133,10 +152,13 @@ def apply(fault: Fault, supervisor_pid: int, hogs: Hogs, estop, release, link=No
         estop()
 
 
-def finish(fault: Fault, hogs: Hogs, release, link=None) -> None:
-    """End a fault that lasts: SIGCONT, stop the hogs, release the e-stop, restore the link."""
+def finish(fault: Fault, hogs: Hogs, release, link=None, board=None) -> None:
+    """End a fault that lasts: SIGCONT, stop the hogs, release the e-stop, restore the link
+    or the device."""
     if fault.nemesis == "link":
         link.set("pass")
+    elif fault.nemesis == "device":
+        board["lines"][_device_line(fault)] = 0
     elif fault.nemesis == "stop" and fault.pid is not None:
         try:
             os.kill(fault.pid, signal.SIGCONT)

@@ -86,7 +86,7 @@ class World:
             st = mech.step(valves, (now - last) * scale)  # type: ignore[arg-type]
             sim_time += (now - last) * scale
             last = now
-            lines[shm.BUMPER_LINE] = 1 if st.bumper else 0
+            lines[shm.BUMPER_LINE] = 1 if st.bumper or lines[shm.FAULT_BUMPER_STUCK] else 0
             segment.write_begin()
             truth[shm.TRUTH_X:shm.TRUTH_TIME + 1] = (st.x, st.y, st.theta, sim_time)
             truth[shm.TRUTH_VALID] = 1.0

@@ -224,3 +224,36 @@ def test_restart_intensity_escalates_exactly_at_the_limit(robot_factory):
     os.kill(r.wait_running()["agents"]["motion"]["pid"], signal.SIGKILL)
     assert r.proc.wait(timeout=30) == inv.ESCALATION_EXIT
     assert f"more than {limit} restarts in 60.0 s" in r.stderr_text()
+
+
+def test_an_agent_must_survive_a_device_fault():
+    from pneurob.blackboard.schemas import Health
+
+    fault = Fault("device", "sonar", at=10.0, ended_at=12.0, pid=50, detail="sonar-silent")
+    same = {"sonar/health": [(10.0 + i * 0.5, Health(agent="sonar", pid=50, seq=i)) for i in range(8)]}
+    assert inv.survives_device_faults("r", same, [fault]) == []
+    died = {"sonar/health": [(10.0 + i * 0.5, Health(agent="sonar", pid=50 if i < 3 else 51, seq=i))
+                             for i in range(8)]}
+    found = inv.survives_device_faults("r", died, [fault])
+    assert len(found) == 1 and "new pid 51" in found[0].evidence
+    killed = Fault("kill", "sonar", at=11.0, pid=50)
+    assert inv.survives_device_faults("r", died, [fault, killed]) == []
+
+
+def test_the_simulated_sonar_honours_the_boards_fault_lines():
+    from pneurob.agents.sonar.daq import SimulatedSonarDaq
+    from pneurob.agents.sonar.errors import SonarDaqError
+
+    class Room:
+        def ping(self, pose, sensor, now):
+            return 0.006  # about 1 m
+
+    state = {"silent": False, "error": False}
+    daq = SimulatedSonarDaq(Room(), lambda: (0.0, 0.0, 0.0), sleep=lambda s: None,
+                            injected=lambda: (state["silent"], state["error"]))
+    assert daq.ping(0, 0.065) == 0.006
+    state["silent"] = True
+    assert daq.ping(0, 0.065) is None
+    state.update(silent=False, error=True)
+    with pytest.raises(SonarDaqError, match="fault line"):
+        daq.ping(1, 0.065)

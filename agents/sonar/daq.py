@@ -156,8 +156,10 @@ class SimulatedSonarDaq:
         pose: Callable[[], Pose],
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        injected: Callable[[], tuple[bool, bool]] | None = None,
     ) -> None:
         self.world = world
+        self.injected = injected  # (silent, error) from the simulated board's fault lines
         self.pose = pose
         self._now = now
         self._sleep = sleep
@@ -174,13 +176,16 @@ class SimulatedSonarDaq:
             self.fail_after -= 1
         if self.stuck_echo[sensor]:
             raise SonarDaqError(f"sonar: ECHO line of sensor {sensor} stuck high")
+        silent, error = self.injected() if self.injected else (False, False)
+        if error:
+            raise SonarDaqError(f"sonar: DAQ error on sensor {sensor}: simulated board fault line")
         self.pings += 1
         try:
             pose = tuple(float(v) for v in self.pose())
         except Exception as exc:
             raise SonarDaqError(f"sonar: no robot pose from the world: {_one_line(exc)}") from None
         echo = self.world.ping(pose, sensor, self._now())
-        if self.dead[sensor]:
+        if self.dead[sensor] or silent:
             echo = None
         if echo is None or echo > timeout_s:
             self._sleep(timeout_s)
@@ -211,6 +216,7 @@ def make_daq(
     """
     if config.backend == "nidaqmx":
         return NidaqSonarDaq(config)
+    from pneurob.blackboard import shm
     from pneurob.blackboard.shm import ShmLayoutError
     from pneurob.sim.scenario import ScenarioError, load_scenario
     from pneurob.sim.sonar_model import SonarWorld
@@ -228,4 +234,10 @@ def make_daq(
         def pose() -> Pose:
             return (start.x, start.y, start.theta)
     world = SonarWorld(scenario, geometry, seed=config.sim_seed)
-    return SimulatedSonarDaq(world, pose, now=now, sleep=sleep)
+    injected = None
+    if isinstance(pose, TruePose):  # a running simulated robot: honour its board's fault lines
+        lines = pose.segment["lines"]
+
+        def injected() -> tuple[bool, bool]:
+            return bool(lines[shm.FAULT_SONAR_SILENT]), bool(lines[shm.FAULT_SONAR_ERROR])
+    return SimulatedSonarDaq(world, pose, now=now, sleep=sleep, injected=injected)
