@@ -9,6 +9,7 @@ violation keeps its directory (recording and logs) as the evidence.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import shutil
@@ -212,6 +213,9 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
     _check(result, robot)
     if result.violations:
         result.kept = str(directory)
+        (directory / "faults.json").write_text(json.dumps(  # the schedule, beside its evidence
+            [{"nemesis": f.nemesis, "target": f.target, "at": f.at, "ended_at": f.ended_at, "pid": f.pid,
+              "detail": f.detail, "duration_s": f.duration_s} for f in result.faults], indent=1))
     else:
         shutil.rmtree(directory, ignore_errors=True)
     return result
