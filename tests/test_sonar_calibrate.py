@@ -38,7 +38,8 @@ def test_fit_rejects_unusable_data(pairs):
 def test_true_range_is_the_3d_distance_to_the_ball_surface():
     g = RobotGeometry()
     r = true_range(2.0, 0, g, 0.12)
-    assert r == pytest.approx(math.sqrt(2.12**2 + 0.08**2 + 0.03**2) - 0.12)
+    # sensors 10 cm up (ch. 4), the ball centre 12 cm up: 2 cm of height difference
+    assert r == pytest.approx(math.sqrt(2.12**2 + 0.08**2 + 0.02**2) - 0.12)
     assert r > 2.0
 
 
@@ -93,7 +94,7 @@ def test_simulated_calibration_then_measure_reads_the_ball(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["calib_slope"] == pytest.approx(1.0, abs=0.02)
     assert summary["calib_offset_m"] < 0  # the module delay over-estimates
-    assert run_cli("sonar", "measure", "--json", "--config", str(path)) == 0
+    assert run_cli("sonar", "measure", "--json", "--standalone", "--config", str(path)) == 0
     reading = json.loads(capsys.readouterr().out)
     # empty scenario: ball centre 3 m ahead of the reference point, radius 0.12
     assert reading["valid"] and reading["distance"] == pytest.approx(2.88, abs=0.02)
@@ -103,7 +104,7 @@ def test_simulated_calibration_then_measure_reads_the_ball(tmp_path, capsys):
 def test_measure_with_a_bad_config_prints_one_line_error(tmp_path, capsys):
     path = tmp_path / "pneurob.toml"
     path.write_text('[sonar]\ncalib_slope = "x"\n')
-    assert run_cli("sonar", "measure", "--config", str(path)) == 2
+    assert run_cli("sonar", "measure", "--standalone", "--config", str(path)) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pneurob:") and "sonar.calib_slope" in err and "\n" not in err
 
@@ -111,6 +112,6 @@ def test_measure_with_a_bad_config_prints_one_line_error(tmp_path, capsys):
 def test_measure_on_missing_hardware_says_so_in_one_line(tmp_path, capsys):
     path = tmp_path / "pneurob.toml"
     path.write_text('[sonar]\nbackend = "nidaqmx"\n')
-    assert run_cli("sonar", "measure", "--config", str(path)) == 2
+    assert run_cli("sonar", "measure", "--standalone", "--config", str(path)) == 2
     err = capsys.readouterr().err.strip()
     assert "NI-DAQmx driver not installed" in err and "\n" not in err
