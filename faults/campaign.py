@@ -1,0 +1,293 @@
+"""Runs of the whole simulated robot with faults injected, checked on their recordings.
+
+Each run: a fresh robot (its own id, port and directory) started with ``up --record``,
+walking to the ball in a scenario; the nemesis applies the run's faults at their moments;
+the run ends when the planner says so, when it times out, or when the supervisor itself was
+killed; then ``down``, and the invariants are checked on the recording. A run with a
+violation keeps its directory (recording and logs) as the evidence.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from pneurob.blackboard import shm
+from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.recording import RecordingError, read_recording
+from pneurob.blackboard.schemas import SupervisorCommand
+from pneurob.faults import invariants as inv
+from pneurob.faults.link import LinkProxy
+from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
+from pneurob.system.config import load_config
+
+TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
+TARGETS = ("motion", "sonar", "camera", "fusion", "planner", "world")
+LINKED = ("motion", "sonar", "camera", "fusion", "planner")  # agents the link nemesis may proxy
+LASTING = ("starve", "estop", "link", "device")
+
+
+@dataclass
+class RunResult:
+    name: str
+    scenario: str
+    faults: list[Fault]
+    state: str = ""
+    reached: bool = False
+    contacts: int = 0
+    wall_s: float = 0.0
+    violations: list[inv.Violation] = field(default_factory=list)
+    facts: dict[str, Any] = field(default_factory=dict)
+    recovery_s: dict[str, list[float]] = field(default_factory=dict)
+    kept: str = ""
+    exit_code: int | None = None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Robot:
+    """One supervised robot for one run, started and ended by pid only."""
+
+    def __init__(self, directory: Path, scenario: str, seed: int, time_scale: float,
+                 proxied: str | None = None) -> None:
+        self.dir = directory
+        self.robot_id = f"faults{os.getpid()}x{seed}"
+        self.port = _free_port()
+        self.time_scale = time_scale
+        self.config_path = directory / "pneurob.toml"
+        # the link nemesis: one agent reaches the router through a proxy of ours
+        self.proxied = proxied
+        self.link = LinkProxy(self.port) if proxied else None
+        table: dict[str, Any] = {"world": {"scenario": scenario, "seed": seed},
+                                 "log": {"dir": str(directory / "logs")}}
+        if self.link is not None:
+            table["supervisor"] = {"agents": {proxied: {"bus_port": self.link.port}}}
+        self.config_path.write_text(tomli_w.dumps(table))
+        self.config = load_config(self.config_path, robot_id=self.robot_id, port=self.port,
+                                  time_scale=time_scale)
+        self.recording = directory / "run.mcap"
+        self.proc: subprocess.Popen | None = None
+
+    def args(self) -> list[str]:
+        return ["--config", str(self.config_path), "--robot-id", self.robot_id,
+                "--port", str(self.port), "--time-scale", repr(self.time_scale)]
+
+    def up(self, record: bool = True) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "pneurob.supervisor.cli", "up", *self.args(),
+             *(["--record", str(self.recording)] if record else [])], cwd=self.dir,
+            stdin=subprocess.DEVNULL,
+            stdout=open(self.dir / ("supervisor.out" if record else "supervisor-again.out"), "w"),  # noqa: SIM115
+            stderr=subprocess.STDOUT)
+
+    def segments(self) -> list[str]:
+        """This robot's shared-memory files (named after its id, which only this run uses)."""
+        return sorted(n for n in os.listdir(shm.SHM_DIR) if n.startswith(f"pneurob-{self.robot_id}-"))
+
+    def down(self) -> None:
+        """End the robot. If the nemesis killed the supervisor, first check what the issue
+        asks of a new ``up``: that it takes over what the dead one left and ends cleanly.
+        Whatever is still in /dev/shm afterwards is noted in ``left`` and then removed."""
+        self._end()
+        self.readopted: bool | None = None
+        if self.proc is not None and self.proc.returncode is not None and self.proc.returncode < 0:
+            self.up(record=False)
+            deadline = time.monotonic() + 60
+            while (time.monotonic() < deadline and self.proc.poll() is None
+                   and len(children(self.proc.pid)) < len(TARGETS)):
+                time.sleep(0.2)
+            self.readopted = self.proc.poll() is None and len(children(self.proc.pid)) >= len(TARGETS)
+            self._end()
+        self.left = self.segments()
+        for name in self.left:  # only this run's own robot id
+            (shm.SHM_DIR / name).unlink(missing_ok=True)
+        if self.link is not None:
+            self.link.close()
+
+    def _end(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            subprocess.run([sys.executable, "-m", "pneurob.supervisor.cli", "down", *self.args()],
+                           cwd=self.dir, capture_output=True, timeout=60)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        # a killed supervisor's children die with it; end any we started that did not
+        for pid in children(self.proc.pid).values() if self.proc else ():
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _connect(config: Any, deadline: float) -> Bus:
+    while time.monotonic() < deadline:
+        try:
+            return Bus(config.bus, mode="client")
+        except ConnectionError:
+            time.sleep(0.3)
+    raise RuntimeError("the robot's router did not come up")
+
+
+def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run: int,
+             scenario: str, base: Path, time_scale: float, timeout_s: float) -> RunResult:
+    name = f"run{index:03d}"
+    directory = base / name
+    directory.mkdir(parents=True)
+    seed = rng.randrange(1, 10_000)
+    proxied = rng.choice(LINKED) if "link" in nemeses else None
+    targets = [*TARGETS, "supervisor"] if "kill" in nemeses or "stop" in nemeses else list(TARGETS)
+    schedule = draw(rng, nemeses, targets, faults_per_run, span_s=min(timeout_s, 30.0))
+    for fault in schedule.faults:
+        if fault.nemesis == "link":
+            fault.target = proxied
+    robot = Robot(directory, scenario, seed, time_scale, proxied=proxied)
+    result = RunResult(name, scenario, schedule.faults)
+    hogs = Hogs()
+    started = time.monotonic()
+    bus = None
+    try:
+        robot.up()
+        bus = _connect(robot.config, started + 60)
+        states: list[str] = []
+        bus.subscribe("planner/state", lambda s: states.append(s.state))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(children(robot.proc.pid)) < len(TARGETS):
+            time.sleep(0.2)
+        board = shm.attach_daq(robot.robot_id)  # the simulated board: device faults' lines
+        t0 = time.monotonic()
+        pending = list(schedule.faults)
+        lasting: list[Fault] = []
+
+        def estop() -> None:
+            bus.publish("supervisor/command", SupervisorCommand(command="estop", reason="nemesis",
+                                                                stamp=time.time()))
+
+        def release() -> None:
+            bus.publish("supervisor/command", SupervisorCommand(command="release",
+                                                                reason="nemesis", stamp=time.time()))
+
+        while time.monotonic() - t0 < timeout_s:
+            now = time.monotonic() - t0
+            while pending and pending[0].at <= now:
+                fault = pending.pop(0)
+                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board)
+                if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
+                    lasting.append(fault)
+            for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
+                finish(fault, hogs, release, robot.link, board)
+                lasting.remove(fault)
+            if robot.proc.poll() is not None:
+                break  # the supervisor is gone (killed by the nemesis, or escalated)
+            if states and states[-1] in TERMINAL and not pending and not lasting:
+                break
+            time.sleep(0.02)
+        for fault in lasting:
+            finish(fault, hogs, release, robot.link, board)
+        result.exit_code = robot.proc.poll()  # None: still up (down ends it); 3: escalated
+        result.state = states[-1] if states else ""
+        result.reached = result.state == "reached"
+    finally:
+        hogs.stop()
+        if bus is not None:
+            bus.close()
+        robot.down()
+        result.wall_s = time.monotonic() - started
+    _check(result, robot)
+    if result.violations:
+        result.kept = str(directory)
+        (directory / "faults.json").write_text(json.dumps(  # the schedule, beside its evidence
+            [{"nemesis": f.nemesis, "target": f.target, "at": f.at, "ended_at": f.ended_at, "pid": f.pid,
+              "detail": f.detail, "duration_s": f.duration_s} for f in result.faults], indent=1))
+    else:
+        shutil.rmtree(directory, ignore_errors=True)
+    return result
+
+
+def _check(result: RunResult, robot: Robot) -> None:
+    try:
+        recording = read_recording(robot.recording)
+    except RecordingError as exc:
+        result.violations.append(inv.Violation(result.name, "-", "a readable recording", str(exc)))
+        return
+    tl = inv.timeline(recording)
+    if robot.readopted is False:
+        result.violations.append(inv.Violation(result.name, "kill supervisor", "a new up after the "
+                                               "supervisor's death takes over", "it did not come up; see "
+                                               "supervisor-again.out"))
+    if robot.left:
+        result.violations.append(inv.Violation(result.name, "-", "down leaves no shared memory",
+                                               f"left in {shm.SHM_DIR}: {', '.join(robot.left)}"))
+    cfg = robot.config
+    deadman = cfg.motion.deadman_s
+    v = result.violations
+    v += inv.valves_safe_after_motion_faults(result.name, tl, result.faults, deadman)
+    v += inv.estop_holds(result.name, tl, result.faults)
+    dr, facts = inv.dead_reckoning(result.name, tl, cfg.world.slip_sigma_m, cfg.world.slip_sigma_deg,
+                                   result.faults)
+    v += dr
+    v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
+    v += inv.survives_device_faults(result.name, tl, result.faults)
+    v += inv.no_stale_moves(result.name, tl, cfg.fusion.max_reading_age_s / cfg.clock.time_scale)
+    sup = cfg.supervisor
+    v += inv.restart_intensity(result.name, tl, result.exit_code, sup.restart_intensity,
+                               sup.restart_period_s)
+    result.contacts = inv.contacts(tl)
+    result.facts = facts
+    for fault in result.faults:
+        if fault.nemesis in ("kill", "stop") and fault.pid is not None and fault.target != "supervisor":
+            back = _recovered(tl, fault)
+            if back is not None:
+                result.recovery_s.setdefault(fault.nemesis, []).append(back)
+        elif fault.nemesis == "device" and fault.target == "sonar" and fault.ended_at:
+            back = next((t - fault.ended_at for t, _ in tl.get("sonar/reading", []) if t > fault.ended_at),
+                        None)  # the first reading after the device came back
+            if back is not None:
+                result.recovery_s.setdefault("device", []).append(back)
+        elif fault.nemesis == "link" and fault.ended_at:
+            back = _relinked(tl, fault)
+            if back is not None:
+                result.recovery_s.setdefault("link", []).append(back)
+
+
+def _recovered(tl: inv.Timeline, fault: Fault) -> float | None:
+    """Seconds from the fault to the agent's next health answer from a live process."""
+    for t, health in tl.get(f"{fault.target}/health", []):
+        if t > max(fault.at, fault.ended_at) and (fault.nemesis == "stop" or health.pid != fault.pid):
+            return t - fault.at
+    return None
+
+
+def _relinked(tl: inv.Timeline, fault: Fault) -> float | None:
+    """Seconds from the link's restoration to the agent's next health answer on the router."""
+    for t, _health in tl.get(f"{fault.target}/health", []):
+        if t > fault.ended_at:
+            return t - fault.ended_at
+    return None
+
+
+def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
+             scenarios: tuple[str, ...] = ("thesis-room",), time_scale: float = 10.0,
+             timeout_s: float = 120.0, keep_dir: Path | None = None) -> list[RunResult]:
+    rng = random.Random(seed)
+    base = (keep_dir or Path(os.getcwd()) / "run" / "faults" / f"seed{seed}").resolve()
+    base.mkdir(parents=True, exist_ok=True)
+    return [run_once(i, rng, nemeses, faults_per_run, scenarios[i % len(scenarios)], base,
+                     time_scale, timeout_s) for i in range(runs)]
