@@ -132,7 +132,7 @@ class World:
             st = self.advance(valves, (now - last) * scale)
             sim_time += (now - last) * scale
             last = now
-            lines[shm.BUMPER_LINE] = 1 if st.bumper else 0
+            lines[shm.BUMPER_LINE] = 1 if st.bumper or lines[shm.FAULT_BUMPER_STUCK] else 0
             moved = script.step(sim_time, (st.x, st.y), scenario.ball)
             if moved is not None:  # the simulated sensors read the ball from the segment
                 scenario.ball = Ball(moved.x, moved.y, scenario.ball.radius)
