@@ -50,25 +50,54 @@ class RobotGeometry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError(f"unknown move {move!r}; expected one of {sorted(table)}") from None
 
 
+def _whole_steps_back(result: MoveResult, step_m: float) -> int:
+    """Whole backward steps in a reversed or aborted result's displacement."""
+    if result.dx >= 0 or step_m <= 0:
+        return 0
+    steps = -result.dx / step_m
+    if result.outcome == "reversed":
+        return int(round(steps))
+    return int(math.floor(steps + 1e-6))  # aborted: the rest is a partial step
+
+
 def completed_moves(result: MoveResult, step_m: float) -> list[MoveResult]:
     """The complete moves a motion result amounts to, for dead reckoning.
 
     A completed or recovered move is itself; a reversed one (real collision, thesis ch. 3)
     undid the move and then stepped back, as many steps as its net displacement says (an
-    aborted recovery reports its whole steps the same way); otherwise nothing moved. The
-    first replica keeps the result's seq and source; the extra steps are seq -1, source
-    "recovery", so a consumer that deduplicates planner seqs counts each step once.
+    aborted recovery reports its whole steps the same way, the partial rest is
+    ``partial_displacement``); otherwise nothing moved as a whole move. The first replica
+    keeps the result's seq and source; the extra steps are seq -1, source "recovery", so a
+    consumer that deduplicates planner seqs counts each step once.
     """
     if result.outcome in ("completed", "recovered"):
         moves = [result.move]
-    elif result.dx < 0 and step_m > 0:
-        moves = ["backward"] * int(round(-result.dx / step_m))
+    elif result.outcome in ("reversed", "aborted"):
+        moves = ["backward"] * _whole_steps_back(result, step_m)
     else:
         return []
     return [msgspec.structs.replace(result, move=move, outcome="completed",
                                     seq=result.seq if i == 0 else -1,
                                     source=result.source if i == 0 else "recovery")
             for i, move in enumerate(moves)]
+
+
+PARTIAL_EPS = 1e-6  # metres and radians below which a remainder is no displacement
+
+
+def partial_displacement(result: MoveResult, step_m: float) -> tuple[float, float, float] | None:
+    """The part of an aborted move's displacement that is no whole move, or None.
+
+    A move cut short by the e-stop, the bumper, the dead-man or a crash of the motion agent
+    reports what it really moved (motion's odometry: completed drive phases plus the
+    fraction of the interrupted one); ``completed_moves`` counts its whole steps back, this
+    is the rest, (forward, left, dtheta) in the robot frame after those steps.
+    """
+    if result.outcome != "aborted":
+        return None
+    fwd = result.dx + _whole_steps_back(result, step_m) * step_m
+    rest = (fwd, result.dy, result.dtheta)
+    return rest if any(abs(v) > PARTIAL_EPS for v in rest) else None
 
 
 @overload

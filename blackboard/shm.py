@@ -32,6 +32,7 @@ _POSE_OFFSET = 8 + 4 + 4 + 8 + 4 + 4 + 8 * 3
 
 KIND_GRID = 1
 KIND_DAQ = 2
+KIND_MOTION = 3
 
 
 class ShmLayoutError(RuntimeError):
@@ -65,6 +66,12 @@ DAQ_ARRAYS = (
     ArraySpec("valve_events", "<f8", False, 2 * VALVE_EVENTS),
     ArraySpec("event_head", "<u8", False, 1),
 )
+
+
+# The motion agent's journal of the move it is executing (agents/motion/journal.py): it
+# outlives the motion process, so a restarted agent reports what became of that move.
+JOURNAL_FIELDS = 16
+MOTION_ARRAYS = (ArraySpec("journal", "<f8", False, JOURNAL_FIELDS),)
 
 
 def segment_name(robot_id: str, what: str) -> str:
@@ -245,3 +252,11 @@ def create_daq(robot_id: str) -> Segment:
 
 def attach_daq(robot_id: str) -> Segment:
     return attach_segment(segment_name(robot_id, "daq"), KIND_DAQ, DAQ_ARRAYS)
+
+
+def create_motion(robot_id: str) -> Segment:
+    return create_segment(segment_name(robot_id, "motion"), KIND_MOTION, MOTION_ARRAYS)
+
+
+def attach_motion(robot_id: str) -> Segment:
+    return attach_segment(segment_name(robot_id, "motion"), KIND_MOTION, MOTION_ARRAYS)

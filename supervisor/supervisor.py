@@ -19,6 +19,7 @@ import time
 import msgspec
 
 from pneurob.agents.daq import DaqError, drive_valves_safe
+from pneurob.agents.motion.journal import MoveJournal
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.config import Config
@@ -134,6 +135,8 @@ class Supervisor:
         if self.config.daq.backend == "sim":
             shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
+        shm.create_motion(self.robot_id)  # the journal of the move in progress
+        self.segments.append(shm.segment_name(self.robot_id, "motion"))
 
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
@@ -377,6 +380,11 @@ class Supervisor:
             self.log.warning("motion down: valve lines driven safe by the supervisor")
         except DaqError as exc:
             self.log.critical("could not drive the valves safe", error=str(exc))
+            return
+        try:  # the next motion agent estimates the dead one's last move up to this moment
+            MoveJournal.attach(self.robot_id).mark_safe(time.monotonic())
+        except shm.ShmLayoutError as exc:
+            self.log.warning("motion journal not marked", error=str(exc))
 
     # --- status and shutdown ---------------------------------------------------------------
 

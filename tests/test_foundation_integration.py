@@ -69,7 +69,8 @@ def test_up_and_status_json_shape(robot: Robot) -> None:
     assert status["robot_id"] == robot.robot_id and status["estop"] is False
     assert sorted(shm_segments(robot.robot_id)) == [f"pneurob-{robot.robot_id}-daq",
                                                      f"pneurob-{robot.robot_id}-grid",
-                                                     f"pneurob-{robot.robot_id}-lock"]
+                                                     f"pneurob-{robot.robot_id}-lock",
+                                                     f"pneurob-{robot.robot_id}-motion"]
     text = robot.supervisor_cli("status")
     assert text.returncode == 0 and "motion" in text.stdout and "world" in text.stdout
 
@@ -271,7 +272,7 @@ def test_down_leaves_no_process_and_no_shared_memory(robot_factory) -> None:
     r.status()
     agent_pids = set(r.known_pids) - {r.proc.pid}
     assert len(agent_pids) == 2
-    assert len(shm_segments(r.robot_id)) == 3  # daq, grid and the robot-id lock
+    assert len(shm_segments(r.robot_id)) == 4  # daq, grid, motion journal, robot-id lock
     out = r.supervisor_cli("down")
     assert out.returncode == 0 and "pneurob down" in out.stdout
     assert r.proc.wait(timeout=15) == 0

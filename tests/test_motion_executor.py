@@ -199,6 +199,7 @@ def agent_with(dio: FakeDIO, rt: FakeRuntime) -> MotionAgent:
 
     agent.commands = queue.Queue(maxsize=agent.config.max_queue)
     agent.dio = dio
+    agent.journal, agent.inherited = None, None
     agent.executor = MoveExecutor(dio, agent.config, rt.config.robot, rt.clock,
                                   agent.stop_reason, on_phase=agent._on_phase)
     agent.state, agent.current, agent._state_at = "idle", None, 0.0

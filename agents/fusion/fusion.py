@@ -376,6 +376,16 @@ class Fusion:
         self.obstacle_prediction.apply_move(result.move)
         self.on_motion(False, result.stamp)
 
+    def on_partial_move(self, delta: tuple[float, float, float], stamp: float) -> None:
+        """Carry both predictions through the displacement of a move cut short (e-stop,
+        bumper, crash): motion reports what it really moved (robot frame)."""
+        if not all(isinstance(v, float) and math.isfinite(v) for v in delta):
+            self.rejected += 1
+            raise FusionError(f"partial displacement must be finite numbers, got {delta!r}")
+        self.target_prediction.apply_displacement(delta)
+        self.obstacle_prediction.apply_displacement(delta)
+        self.on_motion(False, stamp)
+
     def current_readings(self, now: float) -> dict[str, AbstractReading | None]:
         """Sonar and camera readings young enough to use, and both predictions.
 

@@ -104,7 +104,11 @@ class ObjectPrediction:
 
     def apply_move(self, move: str) -> None:
         """Carry the object through one completed move; σ grows (ch. 4, 2 cm per move)."""
-        fwd_left_dth = self._delta(move)
+        self.apply_displacement(self._delta(move))
+
+    def apply_displacement(self, fwd_left_dth: tuple[float, float, float]) -> None:
+        """Carry the object through a displacement (a whole move, or the part of a move cut
+        short that motion reports); σ grows as for one move."""
         if self._state is None:
             return
         d, sd, a, sa = self._state

@@ -21,7 +21,7 @@ import msgspec
 
 from pneurob.agents.fusion.fusion import Fusion, FusionError
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import completed_moves
+from pneurob.blackboard.robot import completed_moves, partial_displacement
 from pneurob.blackboard.schemas import AbstractReading, MotionState, MoveResult, SonarReading
 
 FALLBACK_PERIOD_S = 1.0  # nominal seconds between estimates when the sonar is silent
@@ -77,6 +77,9 @@ class FusionAgent:
         for done in completed_moves(result, step):
             self._guard("motion/result", lambda done=done: self.fusion.on_move_result(done))
         stamp = result.stamp if result.stamp > 0 else time.time()
+        rest = partial_displacement(result, step)
+        if rest is not None:  # a move cut short: what it really moved
+            self._guard("motion/result", lambda: self.fusion.on_partial_move(rest, stamp))
         self._guard("motion/result", lambda: self.fusion.on_motion(False, stamp))
 
     def publish(self) -> None:

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from pneurob.agents.daq import SAFE_VALVES, DigitalIO
+from pneurob.agents.motion.odometry import ZERO, Delta, MoveOdometry, scaled
 from pneurob.blackboard.clock import Clock
 from pneurob.blackboard.config import MotionConfig, ValvePhase
 from pneurob.blackboard.robot import RobotGeometry
@@ -53,7 +54,8 @@ def _valve_states(valves: Sequence[int]) -> list[bool]:
 class MoveExecutor:
     def __init__(self, dio: DigitalIO, config: MotionConfig, geometry: RobotGeometry,
                  clock: Clock, stop_reason: Callable[[], str | None],
-                 on_phase: Callable[[str, str, list[bool]], None] | None = None) -> None:
+                 on_phase: Callable[[str, str, list[bool]], None] | None = None,
+                 on_progress: Callable[[MoveOdometry], None] | None = None) -> None:
         self.dio = dio
         self.config = config
         self.geometry = geometry
@@ -62,6 +64,10 @@ class MoveExecutor:
         self.on_phase = on_phase or (lambda move, phase, valves: None)
         self.poll_s = 1.0 / config.poll_hz
         self.valves: list[bool] = list(SAFE_VALVES)
+        # the displacement of the move being executed, phase by phase (see odometry.py);
+        # on_progress sees it at every phase boundary (the motion journal persists it)
+        self.odometry = MoveOdometry()
+        self.on_progress = on_progress or (lambda odometry: None)
 
     # --- valve helpers -------------------------------------------------------------------
 
@@ -80,14 +86,33 @@ class MoveExecutor:
 
     # --- phases --------------------------------------------------------------------------
 
+    def drive_rate(self, move: str, sign: float = 1.0) -> Delta:
+        """Displacement per real second of ``move``'s drive phases (sign -1: its undo)."""
+        drive_s = sum(p.duration_s for p in self.config.moves[move] if p.drive)
+        real = self.clock.seconds(drive_s) if drive_s > 0 else 0.0
+        if real <= 0:
+            return ZERO
+        return scaled(self.geometry.move_delta(move), sign / real)
+
     def _run_phase(self, move: str, phase: ValvePhase, watch_bumper: bool = True,
-                   duration: float | None = None) -> _PhaseResult:
+                   duration: float | None = None, sign: float = 1.0) -> _PhaseResult:
         """Hold the phase's valves for its (scaled) time, polling bumper and stop reason."""
+        result = self._hold_phase(move, phase, watch_bumper, duration, sign)
+        self.odometry.end(result.elapsed)
+        self.on_progress(self.odometry)
+        return result
+
+    def _hold_phase(self, move: str, phase: ValvePhase, watch_bumper: bool,
+                    duration: float | None, sign: float) -> _PhaseResult:
         states = _valve_states(phase.valves)
-        self._write(states)
-        self.on_phase(move, phase.name, states)
         real = duration if duration is not None else self.clock.seconds(phase.duration_s)
+        rate = self.drive_rate(move, sign) if phase.drive else ZERO
+        self.odometry.begin(time.monotonic(), real, rate)
+        self.on_progress(self.odometry)  # persisted before the valves open
+        self._write(states)
         start = time.monotonic()
+        self.odometry.phase.started_at = start  # type: ignore[union-attr]
+        self.on_phase(move, phase.name, states)
         end = start + real
         was_pressed = self.dio.read_bumper() if watch_bumper else False
         while True:
@@ -97,7 +122,7 @@ class MoveExecutor:
             reason = self.stop_reason()
             if reason:
                 self.safe()
-                return _PhaseResult("stop", now - start, reason)
+                return _PhaseResult("stop", time.monotonic() - start, reason)
             if watch_bumper:
                 pressed = self.dio.read_bumper()
                 if pressed and not was_pressed:
@@ -112,7 +137,8 @@ class MoveExecutor:
         if phase.drive:
             undo = ValvePhase(name=f"reflex-{phase.name}", valves=self._reverse_valves(phase.valves),
                               duration_s=phase.duration_s, drive=True)
-            r = self._run_phase(move, undo, watch_bumper=False, duration=result.elapsed)
+            r = self._run_phase(move, undo, watch_bumper=False, duration=result.elapsed,
+                                sign=-1.0)
             if r.kind == "stop":
                 return r.reason
         # lower the feet with whatever non-drive phases follow (feet down, settle)
@@ -143,7 +169,12 @@ class MoveExecutor:
         if move not in MOVES or move not in self.config.moves:
             raise MotionError(f"unknown move {move!r}; expected one of {', '.join(MOVES)}")
         start = time.monotonic()
+        self.odometry = MoveOdometry()
         outcome = self._execute(move)
+        if outcome.outcome == "aborted":
+            # cut short: what the completed phases and the fraction of the interrupted
+            # drive moved, not a nominal figure (dead reckoning must see the truth)
+            outcome.displacement = self.odometry.estimate(time.monotonic())
         outcome.duration_s = self.clock.robot_elapsed(start)
         return outcome
 

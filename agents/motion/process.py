@@ -2,7 +2,9 @@
 
 It obeys the latched e-stop and a dead-man (no supervisor heartbeat for
 ``motion.deadman_s`` real seconds: stop and refuse moves), drives the valves safe on start
-and on every exit path, and reports each move on ``motion/result``.
+and on every exit path, and reports each move on ``motion/result`` with the displacement
+it really made. The move in progress is journalled in shared memory, so a motion agent
+that replaces a dead one reports the fate of the move its predecessor was executing.
 """
 
 from __future__ import annotations
@@ -13,8 +15,14 @@ import time
 
 from pneurob.agents.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
+from pneurob.agents.motion.journal import MoveJournal, UnfinishedMove
+from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult, SupervisorCommand
+
+# A restarted agent reports its predecessor's move this long after announcing itself, so
+# that its publication has reached the router's subscribers.
+INHERITED_RESULT_DELAY_S = 0.2
 
 
 class MotionAgent:
@@ -27,8 +35,16 @@ class MotionAgent:
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
         self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id)
+        self.journal: MoveJournal | None = None
+        try:
+            self.journal = MoveJournal.attach(rt.config.bus.robot_id)
+        except shm.ShmLayoutError as exc:  # run without a supervisor: no journal to keep
+            rt.log.warning("no motion journal: a crash mid-move will lose that move's result",
+                           error=str(exc))
+        self.inherited: UnfinishedMove | None = self.journal.unfinished() if self.journal else None
         self.executor = MoveExecutor(self.dio, self.config, rt.config.robot, rt.clock,
-                                     self.stop_reason, on_phase=self._on_phase)
+                                     self.stop_reason, on_phase=self._on_phase,
+                                     on_progress=self.journal.progress if self.journal else None)
         self.state = "idle"
         self.current: str | None = None
         self._state_at = 0.0
@@ -79,9 +95,15 @@ class MotionAgent:
             return "no supervisor heartbeat (dead-man): is the supervisor running?"
         return None
 
+    def alive(self) -> None:
+        """The main loop is turning: stamp the journal (and feed the valve watchdog)."""
+        if self.journal is not None:
+            self.journal.feed(time.monotonic())
+
     def stop_reason(self) -> str | None:
         # Polled every poll period from the main loop during a move: answer the heartbeat
         # here too, or a move longer than the hang timeout looks like a hung agent.
+        self.alive()
         self.rt.beat()
         if self.rt.stopping:
             return "shutdown"
@@ -133,8 +155,13 @@ class MotionAgent:
         rt.subscribe("operator/move", self.on_move)
         rt.ready()
         self.publish_state("idle")
+        inherited_due = time.monotonic() + INHERITED_RESULT_DELAY_S
         while not rt.stopping:
+            self.alive()
             rt.beat()
+            if self.inherited is not None and time.monotonic() >= inherited_due:
+                self.report_inherited(self.inherited)
+                self.inherited = None
             idle = self.idle_state()
             if idle != "idle":
                 self.executor.safe()
@@ -147,25 +174,47 @@ class MotionAgent:
             self.execute(command)
         self.executor.safe()
 
+    def report_inherited(self, move: UnfinishedMove) -> None:
+        """Report the move a dead predecessor was executing, then close its journal entry."""
+        dx, dy, dth = move.displacement
+        command = MoveCommand(seq=move.seq, move=move.move, source=move.source)
+        self.publish_result(
+            command, "aborted", detail="the motion agent died during this move; displacement "
+            "estimated from its journal", duration_s=self.rt.clock.robot_elapsed(
+                time.monotonic() - move.duration_s), dx=dx, dy=dy, dtheta=dth)
+        self.rt.log.warning("reported the move of a dead motion agent", seq=move.seq,
+                            move=move.move, dx=round(dx, 4), dtheta=round(dth, 4))
+        if self.journal is not None:
+            self.journal.finish()
+
     def execute(self, command: MoveCommand) -> None:
         reason = self.refusal()
         if reason:
             self.publish_result(command, "refused", detail=reason)
             return
+        if self.journal is not None:
+            self.journal.begin(command.seq, command.move, command.source, 0.0)
         try:
             outcome = self.executor.execute(command.move)
         except DaqError as exc:
             self.executor_safe_quietly()
             self.rt.log.error("daq failure", error=str(exc))
-            self.publish_result(command, "aborted", detail=str(exc))
+            dx, dy, dth = self.executor.odometry.estimate(time.monotonic())
+            self.publish_result(command, "aborted", detail=str(exc), dx=dx, dy=dy, dtheta=dth)
+            self.finish_journal()
             return
         dx, dy, dth = outcome.displacement
         self.publish_result(command, outcome.outcome, detail=outcome.detail,
                             duration_s=outcome.duration_s, bumper_events=outcome.bumper_events,
                             recovery=outcome.recovery, dx=dx, dy=dy, dtheta=dth)
+        self.finish_journal()
         self.rt.log.info("move done", move=command.move, outcome=outcome.outcome,
                          source=command.source, bumper_events=outcome.bumper_events)
         self.publish_state(self.idle_state())
+
+    def finish_journal(self) -> None:
+        if self.journal is not None:
+            self.journal.finish()
 
     def close(self) -> None:
         self.executor_safe_quietly()

@@ -26,7 +26,7 @@ from contextlib import AbstractContextManager
 
 import numpy as np
 
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import (
     AbstractReading,
     FusionEstimate,
@@ -174,6 +174,24 @@ class Planner:
             raise PlannerInputError(f"move result for unknown move {result.move!r}")
         with self.guard():
             self._apply_result(result)
+
+    def is_new_result(self, result: MoveResult) -> bool:
+        """False for a planner result already applied (a duplicate, a replay)."""
+        return result.source != "planner" or result.seq >= self.grid.get("next_planner_seq")
+
+    def on_partial_move(self, delta: tuple[float, float, float]) -> None:
+        """Dead reckoning of the part of a move cut short (e-stop, bumper, crash) that is no
+        whole move: motion reports the displacement it really made (robot frame). The
+        caller applies it once per result (``is_new_result`` before ``on_move_result``)."""
+        if not all(math.isfinite(v) for v in delta):
+            raise PlannerInputError(f"partial displacement must be finite, got {delta!r}")
+        with self.guard():
+            grid = self.grid
+            mark_visit(grid)
+            x, y, th = grid.pose
+            fwd, left, dth = delta
+            grid.pose = (x + fwd * math.cos(th) - left * math.sin(th),
+                         y + fwd * math.sin(th) + left * math.cos(th), wrap_angle(th + dth))
 
     def _apply_result(self, result: MoveResult) -> None:
         grid = self.grid

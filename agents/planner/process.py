@@ -22,12 +22,13 @@ from pneurob.agents.planner.grid import Grid, GridError
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, completed_moves
+from pneurob.blackboard.robot import RobotGeometry, completed_moves, partial_displacement
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
 MAP_PERIOD_S = 1.0  # wall-clock seconds between planner/map snapshots
 MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the heartbeat
+MOTION_BACK_GRACE_S = 1.0  # real seconds a restarted motion agent has to report our move
 
 
 def attach(rt: AgentRuntime) -> tuple[shm.Segment, Grid]:
@@ -90,6 +91,7 @@ class PlannerAgent:
         self.wake = threading.Event()
         self.busy_since: float | None = None
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
+        self.motion_back_at: float | None = None  # motion re-announced itself (a restart)
 
     # --- inputs --------------------------------------------------------------------------
 
@@ -99,17 +101,32 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
-        moves = completed_moves(result, self.rt.config.robot.step_m)
+        step = self.rt.config.robot.step_m
+        moves = completed_moves(result, step)
+        rest = partial_displacement(result, step)
         with self.lock:
             try:
+                fresh = self.planner.is_new_result(result)
                 for move in moves or [result]:  # no move: the seq bookkeeping only
                     self.planner.on_move_result(move)
+                if rest is not None and fresh:  # a move cut short: what it really moved
+                    self.planner.on_partial_move(rest)
             except PlannerInputError as exc:
                 self.rt.log.warning("move result rejected", reason=str(exc))
             if result.source == "planner" and result.seq == self.outstanding:
                 self.outstanding = None
+                self.motion_back_at = None
                 self.last_result_at = result.stamp
         self.wake.set()
+
+    def on_alive(self, agent: str, alive: bool) -> None:
+        """Motion came back after a crash: its result for our move (reported by the new
+        agent from its journal) is due at once; do not wait out ``move_timeout``."""
+        if agent == "motion" and alive:
+            with self.lock:
+                if self.outstanding is not None:
+                    self.motion_back_at = time.monotonic()
+            self.wake.set()
 
     # --- planning ------------------------------------------------------------------------
 
@@ -117,10 +134,20 @@ class PlannerAgent:
         """Plan once if there is a fresh estimate and no move of ours in flight."""
         with self.lock:
             if self.outstanding is not None:
-                if time.monotonic() - self.outstanding_since < self.move_timeout:
-                    return
-                self.rt.log.warning("no result for planner move", seq=self.outstanding)
+                now = time.monotonic()
+                back = self.motion_back_at
+                if back is not None and now - back >= MOTION_BACK_GRACE_S:
+                    # a restarted motion agent reports an inherited move at once; none came:
+                    # the move never started (it was queued when motion died)
+                    self.rt.log.warning("motion restarted without a result for planner move",
+                                        seq=self.outstanding)
+                    self.last_result_at = time.time()  # plan from an estimate sensed from now
+                elif now - self.outstanding_since < self.move_timeout:
+                    return  # the worker looks again within 0.1 s
+                else:
+                    self.rt.log.warning("no result for planner move", seq=self.outstanding)
                 self.outstanding = None
+                self.motion_back_at = None
             estimate = self.pending
             if estimate is None or estimate.sensed_at <= self.last_result_at:
                 return
@@ -162,6 +189,7 @@ class PlannerAgent:
         rt = self.rt
         rt.subscribe("fusion/estimate", self.on_estimate)
         rt.subscribe("motion/result", self.on_result)
+        rt.bus.watch_alive(self.on_alive)
         thread = threading.Thread(target=self.worker, name="planner", daemon=True)
         thread.start()
         rt.ready()
