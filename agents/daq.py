@@ -4,6 +4,12 @@ Two backends behind one interface: the simulated board (a shared-memory segment 
 world process reads and writes, with a real card's semantics: a line keeps its last state
 when its writer dies) and the NI board through ``nidaqmx`` (thesis ch. 2: PCI-6025E,
 valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3).
+
+The valve lines have a watchdog when the motion agent opens them: on the card a DAQmx
+watchdog task whose expiration states drive the valve lines low; on the simulated board
+the same contract in the segment (a timeout, the last feed, an expired flag), enforced by
+the world process that plays the hardware. Once expired, only the safe state may be
+written until the owner re-arms it, as on the card (``clear_expiration``).
 """
 
 from __future__ import annotations
@@ -26,49 +32,110 @@ class DaqError(RuntimeError):
 class DigitalIO(Protocol):
     def write_valves(self, states: Sequence[bool]) -> None: ...
     def read_bumper(self) -> bool: ...
+    def feed_watchdog(self) -> None: ...
+    def watchdog_expired_at(self) -> float | None: ...
+    def rearm_watchdog(self) -> None: ...
     def close(self) -> None: ...
+
+
+WD_TIMEOUT, WD_FED, WD_EXPIRED, WD_EXPIRED_AT = 0, 1, 2, 3
+EXPIRED_MESSAGE = "valve watchdog expired: the board holds the valves safe until it is re-armed"
+
+
+def record_valve_write(segment: shm.Segment, bits: Sequence[int], at: float) -> None:
+    """Set the simulated valve lines and log the write in the ring the world replays."""
+    lines, events, head_view = segment["lines"], segment["valve_events"], segment["event_head"]
+    lines[0:4] = bits
+    head = int(head_view[0])
+    slot = head % shm.VALVE_EVENTS
+    events[2 * slot] = at
+    events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
+    head_view[0] = head + 1  # published last: a reader never sees a half-written event
+
+
+def enforce_watchdog(segment: shm.Segment, now: float) -> bool:
+    """The simulated board's watchdog timer (run by the world, which plays the hardware).
+
+    True when it expired on this call: the valves are low from the moment of expiry.
+    """
+    wd = segment["watchdog"]
+    timeout = float(wd[WD_TIMEOUT])
+    if timeout <= 0 or wd[WD_EXPIRED] or now - float(wd[WD_FED]) <= timeout:
+        return False
+    expired_at = float(wd[WD_FED]) + timeout
+    wd[WD_EXPIRED_AT] = expired_at
+    wd[WD_EXPIRED] = 1.0
+    if segment["lines"][0:4].any():
+        record_valve_write(segment, [0, 0, 0, 0], expired_at)
+    return True
 
 
 class SimDigitalIO:
     """Valve and bumper lines in the simulated board's shared-memory segment."""
 
-    def __init__(self, robot_id: str) -> None:
+    def __init__(self, robot_id: str, watchdog_s: float | None = None) -> None:
         try:
             self.segment = shm.attach_daq(robot_id)
         except shm.ShmLayoutError as exc:
             raise DaqError(f"simulated DAQ not available: {exc}") from None
         self.lines = self.segment["lines"]
-        self.events = self.segment["valve_events"]
-        self.head = self.segment["event_head"]
+        self.watchdog = self.segment["watchdog"]
+        self._armed = False
+        if watchdog_s:
+            self.watchdog[WD_FED] = time.monotonic()
+            self.watchdog[WD_EXPIRED] = 0.0
+            self.watchdog[WD_TIMEOUT] = watchdog_s
+            self._armed = True
 
     def write_valves(self, states: Sequence[bool]) -> None:
         if len(states) != 4:
             raise DaqError(f"expected 4 valve states, got {len(states)}")
         bits = [1 if s else 0 for s in states]
-        self.lines[0:4] = bits
-        head = int(self.head[0])
-        slot = head % shm.VALVE_EVENTS
-        self.events[2 * slot] = time.monotonic()
-        self.events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
-        self.head[0] = head + 1  # published last: a reader never sees a half-written event
+        if any(bits) and self.watchdog[WD_EXPIRED]:
+            raise DaqError(EXPIRED_MESSAGE)
+        record_valve_write(self.segment, bits, time.monotonic())
 
     def read_bumper(self) -> bool:
         return bool(self.lines[BUMPER_LINE])
 
+    def feed_watchdog(self) -> None:
+        if self._armed:
+            self.watchdog[WD_FED] = time.monotonic()
+
+    def watchdog_expired_at(self) -> float | None:
+        """When the watchdog drove the valves safe (monotonic), or None if it has not."""
+        if self._armed and self.watchdog[WD_EXPIRED]:
+            return float(self.watchdog[WD_EXPIRED_AT])
+        return None
+
+    def rearm_watchdog(self) -> None:
+        if self._armed:
+            self.watchdog[WD_FED] = time.monotonic()
+            self.watchdog[WD_EXPIRED] = 0.0
+
     def close(self) -> None:
-        pass
+        if self._armed:  # an orderly exit: nobody feeds it any more, nothing to guard
+            self.watchdog[WD_TIMEOUT] = 0.0
+            self._armed = False
 
 
 class NidaqDigitalIO:
-    """Valve outputs and the bumper input as two nidaqmx tasks on the configured lines."""
+    """Valve outputs and the bumper input as two nidaqmx tasks on the configured lines,
+    plus (for the motion agent) a DAQmx watchdog task on the device whose expiration
+    states drive every valve line low."""
 
-    def __init__(self, config: DaqConfig) -> None:
+    def __init__(self, config: DaqConfig, watchdog_s: float | None = None) -> None:
         try:
             import nidaqmx
             from nidaqmx.constants import LineGrouping
         except ImportError as exc:  # pragma: no cover - nidaqmx is a dependency
             raise DaqError(f"nidaqmx is not installed: {exc}") from None
         self._active_high = config.bumper_active_high
+        self._watchdog = None
+        self._timeout = watchdog_s or 0.0
+        self._feed_every = self._timeout / 10  # reset_timer is a driver call
+        self._fed_at = 0.0
+        self._expired_at: float | None = None
         try:
             self._out = nidaqmx.Task("pneurob-valves")
             for line in config.valve_lines:
@@ -76,7 +143,10 @@ class NidaqDigitalIO:
             self._in = nidaqmx.Task("pneurob-bumper")
             self._in.di_channels.add_di_chan(config.bumper_line,
                                              line_grouping=LineGrouping.CHAN_PER_LINE)
+            if watchdog_s:
+                self._watchdog = _valve_watchdog(config, watchdog_s)
         except Exception as exc:
+            self.close()
             raise DaqError(_describe_nidaq_error(exc)) from None
 
     def write_valves(self, states: Sequence[bool]) -> None:
@@ -92,13 +162,67 @@ class NidaqDigitalIO:
             raise DaqError(_describe_nidaq_error(exc)) from None
         return level if self._active_high else not level
 
+    def feed_watchdog(self) -> None:
+        if self._watchdog is None:
+            return
+        now = time.monotonic()
+        if now - self._fed_at < self._feed_every or self._expired_at is not None:
+            return
+        try:
+            if self._watchdog.expired():  # read at the feed rate, not every poll
+                self._expired_at = self._fed_at + self._timeout  # when the timer ran out
+                return
+            self._watchdog.reset_timer()
+        except Exception as exc:
+            raise DaqError(_describe_nidaq_error(exc)) from None
+        self._fed_at = now
+
+    def watchdog_expired_at(self) -> float | None:
+        """When the watchdog drove the valves low (from the last feed), or None."""
+        return self._expired_at
+
+    def rearm_watchdog(self) -> None:
+        if self._watchdog is None:
+            return
+        try:
+            self._watchdog.clear_expiration()
+            self._watchdog.reset_timer()
+        except Exception as exc:
+            raise DaqError(_describe_nidaq_error(exc)) from None
+        self._fed_at, self._expired_at = time.monotonic(), None
+
     def close(self) -> None:
-        for task in (getattr(self, "_out", None), getattr(self, "_in", None)):
+        watchdog = getattr(self, "_watchdog", None)
+        if watchdog is not None:
+            try:
+                watchdog.stop()
+            except Exception:
+                pass
+        for task in (watchdog, getattr(self, "_out", None), getattr(self, "_in", None)):
             if task is not None:
                 try:
                     task.close()
                 except Exception:
                     pass
+        self._watchdog = None
+
+
+def _valve_watchdog(config: DaqConfig, timeout_s: float):
+    """A started DAQmx watchdog task: on expiry the device drives every valve line low."""
+    from nidaqmx.constants import Level
+    from nidaqmx.system.watchdog import WatchdogTask
+    from nidaqmx.types import DOExpirationState
+
+    watchdog = WatchdogTask(config.device, "pneurob-valve-watchdog", timeout=timeout_s)
+    try:
+        watchdog.cfg_watchdog_do_expir_states(
+            [DOExpirationState(physical_channel=line, expiration_state=Level.LOW)
+             for line in config.valve_lines])
+        watchdog.start()
+    except Exception:
+        watchdog.close()
+        raise
+    return watchdog
 
 
 def _describe_nidaq_error(exc: Exception) -> str:
@@ -109,10 +233,13 @@ def _describe_nidaq_error(exc: Exception) -> str:
     return f"nidaqmx: {first_line}"
 
 
-def open_digital_io(config: DaqConfig, robot_id: str) -> DigitalIO:
+def open_digital_io(config: DaqConfig, robot_id: str, watchdog: bool = False) -> DigitalIO:
+    """The board's digital lines; ``watchdog``: arm the valve watchdog (the motion agent,
+    which then feeds it every loop turn)."""
+    timeout = config.watchdog_timeout_s if watchdog else None
     if config.backend == "sim":
-        return SimDigitalIO(robot_id)
-    return NidaqDigitalIO(config)
+        return SimDigitalIO(robot_id, timeout)
+    return NidaqDigitalIO(config, timeout)
 
 
 def drive_valves_safe(config: DaqConfig, robot_id: str) -> None:

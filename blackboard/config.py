@@ -85,6 +85,10 @@ class DaqConfig(_Table):
     )  # V1-V4, cable lines 21-24 (thesis Fig. 3)
     bumper_line: str = "Dev1/port0/line4"  # BS, cable line 25 (thesis Fig. 3)
     bumper_active_high: bool = True
+    # Hardware watchdog on the valve lines: if the motion agent's loop stops feeding it for
+    # this long (a stopped or stuck process), the board drives the valves low (safe) by
+    # itself, long before the supervisor's hang verdict (docs/security.md).
+    watchdog_timeout_s: float = 0.1
 
 
 class ValvePhase(_Table):
@@ -289,6 +293,9 @@ def validate(config: Config, source: str) -> None:
         raise bad("supervisor.nice", f"must be -20..19, got {sup.nice}")
     if len(config.daq.valve_lines) != 4:
         raise bad("daq.valve_lines", "expected four lines, V1-V4")
+    wd = config.daq.watchdog_timeout_s
+    if not math.isfinite(wd) or not 0.005 <= wd <= 10.0:
+        raise bad("daq.watchdog_timeout_s", f"must be 0.005..10 s, got {wd}")
     if config.motion.poll_hz < 100:
         raise bad("motion.poll_hz", "must be >= 100")
     if config.motion.deadman_s <= 0:

@@ -23,7 +23,7 @@ import numpy as np
 
 SHM_DIR = Path(os.environ.get("PNEUROB_SHM_DIR", "/dev/shm"))
 MAGIC = b"PNEUROB\x00"
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2  # 2: the DAQ segment's valve watchdog
 HEADER_BYTES = 256
 # magic, version, kind, seq, height, width, resolution, origin x/y, pose x/y/theta, data offset
 _HEADER = struct.Struct("<8sIIQIIdddddd I")
@@ -65,6 +65,9 @@ DAQ_ARRAYS = (
     # process gets the CPU. "event_head" counts writes.
     ArraySpec("valve_events", "<f8", False, 2 * VALVE_EVENTS),
     ArraySpec("event_head", "<u8", False, 1),
+    # The simulated board's valve watchdog (agents/daq.py): timeout s (0 = off), last feed
+    # (monotonic), expired (0/1), expired at (monotonic). The world process enforces it.
+    ArraySpec("watchdog", "<f8", False, 4),
 )
 
 

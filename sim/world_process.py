@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from pneurob.agents.daq import BUMPER_LINE
+from pneurob.agents.daq import BUMPER_LINE, enforce_watchdog
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.schemas import BallTruth, Pose, Truth
@@ -71,6 +71,8 @@ def body(rt: AgentRuntime) -> None:
     while not rt.stopping:
         rt.beat()
         now = time.monotonic()
+        if enforce_watchdog(segment, now):  # the board's own timer: motion stopped feeding it
+            rt.log.warning("valve watchdog expired: valve lines driven safe by the board")
         for at, new_valves in replay.since():  # each valve phase for its true length
             at = min(max(at, last), now)
             mech.step(valves, (at - last) * scale)  # type: ignore[arg-type]

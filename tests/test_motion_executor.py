@@ -45,6 +45,15 @@ class FakeDIO:
     def close(self) -> None:
         pass
 
+    def feed_watchdog(self) -> None:
+        pass
+
+    def watchdog_expired_at(self) -> float | None:
+        return None
+
+    def rearm_watchdog(self) -> None:
+        pass
+
     @property
     def last(self) -> list[bool]:
         return self.writes[-1]

@@ -42,6 +42,12 @@ class TimedDIO:
     def close(self) -> None:
         pass
 
+    def feed_watchdog(self) -> None:
+        pass
+
+    def watchdog_expired_at(self) -> float | None:
+        return None
+
     def first(self, pattern: list[bool], nth: int = 1) -> float | None:
         seen = [t for t, s in self.writes if s == pattern]
         return seen[nth - 1] if len(seen) >= nth else None

@@ -119,6 +119,11 @@ class MoveExecutor:
             now = time.monotonic()
             if now >= end:
                 return _PhaseResult("ok", now - start)
+            expired = self.dio.watchdog_expired_at()
+            if expired is not None:  # the board closed the valves: this loop was too slow
+                self.safe()
+                return _PhaseResult("stop", max(0.0, min(now, expired) - start),
+                                    "valve watchdog expired")
             reason = self.stop_reason()
             if reason:
                 self.safe()

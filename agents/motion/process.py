@@ -34,7 +34,7 @@ class MotionAgent:
         self.requested_estop: int | None = None
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
-        self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id)
+        self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id, watchdog=True)
         self.journal: MoveJournal | None = None
         try:
             self.journal = MoveJournal.attach(rt.config.bus.robot_id)
@@ -96,7 +96,8 @@ class MotionAgent:
         return None
 
     def alive(self) -> None:
-        """The main loop is turning: stamp the journal (and feed the valve watchdog)."""
+        """The main loop is turning: feed the valve watchdog and stamp the journal."""
+        self.dio.feed_watchdog()
         if self.journal is not None:
             self.journal.feed(time.monotonic())
 
@@ -193,8 +194,12 @@ class MotionAgent:
             self.publish_result(command, "refused", detail=reason)
             return
         if self.journal is not None:
-            self.journal.begin(command.seq, command.move, command.source, 0.0)
+            self.journal.begin(command.seq, command.move, command.source,
+                               self.rt.config.daq.watchdog_timeout_s)
         try:
+            if self.dio.watchdog_expired_at() is not None:  # the loop starved past it once
+                self.rt.log.warning("valve watchdog had expired; re-armed before the move")
+                self.dio.rearm_watchdog()
             outcome = self.executor.execute(command.move)
         except DaqError as exc:
             self.executor_safe_quietly()
