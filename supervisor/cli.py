@@ -13,13 +13,15 @@ from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.log import setup_logging
 from pneurob.blackboard.schemas import SupervisorCommand
 from pneurob.cli.client import NoSupervisorError, connect, fail, run_handler
+from pneurob.supervisor.stale import dead_run, remove
 from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
 
 
 def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
-    sup = Supervisor(config, args.config)
+    sup = Supervisor(config, args.config,
+                     notify=lambda line: print(f"pneurob-supervisor: {line}", flush=True))
 
     def on_signal(signum: int, _frame: object) -> None:
         # only a flag: Event.set() takes a lock, and a second signal arriving while the
@@ -103,7 +105,15 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 def cmd_down(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    send_command(args, "down")
+    try:
+        send_command(args, "down")
+    except NoSupervisorError:
+        dead = dead_run(config.bus.robot_id)
+        if dead is None:
+            raise
+        remove(dead)  # nobody to ask: clean up what the dead one left, and say so
+        print(f"pneurob down: {dead.describe()}; removed them")
+        return 0
     bus = connect(config)
     try:
         deadline = time.monotonic() + config.supervisor.grace_s * 2 + 10

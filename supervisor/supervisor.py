@@ -15,6 +15,7 @@ import importlib.util
 import os
 import threading
 import time
+from collections.abc import Callable
 
 import msgspec
 
@@ -29,6 +30,7 @@ from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
+from pneurob.supervisor.stale import DeadRun, dead_run
 
 
 class AgentStatus(msgspec.Struct):
@@ -65,8 +67,11 @@ class EscalationError(RuntimeError):
 
 
 class Supervisor:
-    def __init__(self, config: Config, config_path: str | None = None) -> None:
+    def __init__(self, config: Config, config_path: str | None = None,
+                 notify: Callable[[str], None] | None = None) -> None:
         self.config = config
+        self.notify = notify or (lambda line: None)  # one-line notices for the operator
+        self.dead: DeadRun | None = None  # leftovers of a supervisor that died
         self.config_path = config_path
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
@@ -110,6 +115,7 @@ class Supervisor:
     def _take_robot_lock(self) -> None:
         """One supervisor per robot id on this machine: the segments are named after it."""
         path = shm.SHM_DIR / shm.segment_name(self.robot_id, "lock")
+        self.dead = dead_run(self.robot_id)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -124,19 +130,62 @@ class Supervisor:
         self._lock_file = fd
         self.segments.append(shm.segment_name(self.robot_id, "lock"))
 
+    def _adopt(self, what: str, attach: Callable[[str], shm.Segment],
+               fits: Callable[[shm.Segment], bool] = lambda seg: True) -> bool:
+        """Keep a dead supervisor's segment if it has this code's layout and fits the config."""
+        if self.dead is None or shm.segment_name(self.robot_id, what) not in self.dead.segments:
+            return False
+        try:
+            segment = attach(self.robot_id)
+        except shm.ShmLayoutError as exc:
+            self.log.warning("stale segment not adopted", segment=what, error=str(exc))
+            return False
+        ok = fits(segment)
+        segment.close()
+        return ok
+
     def _create_segments(self) -> None:
+        if self.dead is not None:
+            kept = self._create_or_adopt()
+            line = f"{self.dead.describe()}: " + (
+                f"adopted {', '.join(kept)} (the map, pose and move journal carry on)"
+                if kept else "re-created them (they did not fit this configuration)")
+            self.log.warning("dead supervisor's segments found", detail=line)
+            self.notify(line)
+        else:
+            self._create_or_adopt()
+
+    def _create_or_adopt(self) -> list[str]:
+        """Create the segments, adopting those a dead supervisor left (if they fit)."""
+        kept = []
         planner = self.config.planner
         res = planner.resolution_m
-        # odometry frame: the robot starts at (0, 0), placed at the configured grid fraction
-        origin = (-planner.cols * res * planner.start_fraction_x,
-                  -planner.rows * res * planner.start_fraction_y)
-        shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
+
+        def grid_fits(seg: shm.Segment) -> bool:
+            return (seg.height, seg.width) == (planner.rows, planner.cols) and \
+                abs(seg.resolution - res) < 1e-12
+
+        if self._adopt("grid", shm.attach_grid, grid_fits):
+            kept.append("grid")
+        else:
+            # odometry frame: the robot starts at (0, 0), placed at the configured grid fraction
+            origin = (-planner.cols * res * planner.start_fraction_x,
+                      -planner.rows * res * planner.start_fraction_y)
+            shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
         if self.config.daq.backend == "sim":
-            shm.create_daq(self.robot_id)
+            if self._adopt("daq", shm.attach_daq):
+                kept.append("daq")
+                drive_valves_safe(self.config.daq, self.robot_id)  # whatever they were left at
+            else:
+                shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
-        shm.create_motion(self.robot_id)  # the journal of the move in progress
+        if self._adopt("motion", shm.attach_motion):
+            kept.append("motion")
+        else:
+            shm.create_motion(self.robot_id)  # the journal of the move in progress
         self.segments.append(shm.segment_name(self.robot_id, "motion"))
+        return kept
 
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),

@@ -1,0 +1,67 @@
+"""Supervisor crash recovery (issue 10): `up` and `down` recognise what a SIGKILLed
+supervisor left in /dev/shm, say so in one line, and adopt or remove it."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+from conftest import Robot, pid_alive, shm_segments
+
+from pneurob.blackboard import shm
+
+
+def kill_supervisor(r: Robot) -> None:
+    """SIGKILL the supervisor and wait for its agents to follow it (PR_SET_PDEATHSIG)."""
+    status = r.status()
+    agents = [a["pid"] for a in status["agents"].values() if a["pid"]]
+    os.kill(r.proc.pid, signal.SIGKILL)
+    r.proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while any(pid_alive(p) for p in agents):
+        assert time.monotonic() < deadline, "agents outlived their supervisor"
+        time.sleep(0.05)
+    r._bus.close()
+    r._bus, r._feeds = None, {}
+
+
+def test_down_after_a_sigkilled_supervisor_removes_its_leftovers(robot_factory) -> None:
+    r = robot_factory()
+    kill_supervisor(r)
+    assert len(shm_segments(r.robot_id)) == 4  # the crash left daq, grid, lock, motion
+    out = r.supervisor_cli("down", timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 1 and "died without `down`" in lines[0], out.stdout
+    assert f"pid {r.proc.pid}" in lines[0]
+    assert shm_segments(r.robot_id) == []
+    again = r.supervisor_cli("down", timeout=60)  # nothing left: the usual one-line refusal
+    assert again.returncode == 1 and "no pneurob supervisor is running" in again.stderr
+
+
+def test_up_after_a_sigkilled_supervisor_adopts_map_and_pose(robot_factory) -> None:
+    r = robot_factory({"world": {"scenario": "empty"}})
+    start = r.truth()
+    assert r.move("forward").outcome == "completed"
+    assert r.move("left").outcome == "completed"
+    time.sleep(0.2)
+    moved = r.truth()
+    grid = shm.attach_grid(r.robot_id)
+    grid["occupancy"][5, 7] = 201  # a mark in the map
+    grid.flush()
+    grid.close()
+    old_pid = r.proc.pid
+    kill_supervisor(r)
+    r.start()  # `up` again, same robot id
+    r.wait_running()
+    out = (r.dir / "supervisor.out").read_text()
+    notices = [line for line in out.splitlines() if "died without `down`" in line]
+    assert len(notices) == 1 and f"pid {old_pid}" in notices[0], out
+    assert "adopted" in notices[0] and "grid" in notices[0] and "daq" in notices[0]
+    assert shm.attach_grid(r.robot_id)["occupancy"][5, 7] == 201  # the map was kept
+    pose = r.truth()
+    assert math.hypot(pose.robot.x - moved.robot.x, pose.robot.y - moved.robot.y) < 0.02
+    assert math.hypot(pose.robot.x - start.robot.x, pose.robot.y - start.robot.y) > 0.15
+    assert r.move("backward").outcome == "completed"
