@@ -5,7 +5,10 @@ Run from the repo root: ``python -m bench.foundation`` (about 2 minutes). Measur
 - zenoh publish -> subscribe latency of a small message between two client processes
   through the supervisor's router (one-way, both ends read the same CLOCK_MONOTONIC);
 - e-stop latency: ``supervisor/command`` estop published -> valve lines safe in the simulated
-  DAQ, during a move;
+  DAQ, during a move; and the same from launching the ``pneurob-supervisor estop`` command
+  (interpreter start, the minimal-import path, session, publish);
+- valve watchdog: motion SIGSTOPped during a drive phase -> valve lines safe (the board's
+  watchdog, enforced in simulation by the world process);
 - bumper reflex latency: the bumper line set in the simulated DAQ during a drive phase ->
   the valve lines show the reverse pattern (world disabled so nothing else drives the line);
 - restart time after SIGKILL of an agent: until its new liveliness token, and until the
@@ -42,7 +45,8 @@ from pneurob.blackboard.schemas import MoveCommand, SupervisorCommand
 from pneurob.cli.client import connect
 
 DOCS = Path("docs")
-GOALS = {"estop": 0.020, "bumper": 0.005, "restart": 1.0}
+GOALS = {"estop": 0.020, "estop_command": 0.100, "watchdog": 0.150, "bumper": 0.005,
+         "restart": 1.0}
 
 
 def free_port() -> int:
@@ -254,6 +258,60 @@ def bench_estop(robot: Robot, samples: int) -> dict:
     return figures(latencies)
 
 
+def bench_estop_command(robot: Robot, samples: int) -> dict:
+    """Launch ``pneurob-supervisor estop`` (the installed console script) during a move."""
+    script = Path(sys.executable).with_name("pneurob-supervisor")
+    latencies = []
+    for i in range(samples):
+        seq = robot.move("left" if i % 2 == 0 else "right")
+        wait_lines(robot.lines, [1, 0, 0, 0])
+        time.sleep(random.uniform(0.0, 0.05))
+        if not robot.lines[0:4].any():
+            continue
+        t0 = time.monotonic()
+        proc = subprocess.Popen([str(script), "estop", "--reason", "bench", *robot.args],
+                                cwd=robot.dir, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        try:
+            latencies.append(wait_lines(robot.lines, [0, 0, 0, 0], timeout=10) - t0)
+        finally:
+            proc.wait(timeout=30)
+        robot.wait_result(seq)
+        robot.command("release")
+        deadline = time.monotonic() + 5
+        while robot.status()["estop"]:
+            if time.monotonic() > deadline:
+                raise RuntimeError("release not seen")
+            time.sleep(0.01)
+        time.sleep(0.1)
+    return figures(latencies)
+
+
+def bench_watchdog(robot: Robot, samples: int) -> dict:
+    """SIGSTOP motion in a drive phase; time until the valve lines are safe."""
+    latencies = []
+    for i in range(samples):
+        pid = robot.wait_running()["agents"]["motion"]["pid"]
+        time.sleep(0.3)
+        robot.move("left" if i % 2 == 0 else "right")
+        wait_lines_change(robot.lines, [0, 0, 0, 0])
+        time.sleep(random.uniform(0.0, 0.02))
+        if not robot.lines[0:4].any():
+            continue
+        t0 = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            latencies.append(wait_lines(robot.lines, [0, 0, 0, 0]) - t0)
+        finally:
+            os.kill(pid, signal.SIGCONT)  # the supervisor replaces it (hang verdict)
+        deadline = time.monotonic() + 10
+        while robot.wait_running()["agents"]["motion"]["pid"] == pid:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+    return figures(latencies)
+
+
 def wait_lines_change(lines: np.ndarray, pattern: list[int], timeout: float = 5.0) -> float:
     """Busy-poll until the valve lines differ from ``pattern``; the monotonic time seen."""
     target = np.array(pattern, dtype=np.uint8)
@@ -338,6 +396,10 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
             results["pubsub"], None),
         row("e-stop: command published → valve lines safe (during a move)",
             results["estop"], GOALS["estop"]),
+        row("e-stop: `pneurob-supervisor estop` launched → valve lines safe",
+            results["estop_command"], GOALS["estop_command"]),
+        row("valve watchdog: motion SIGSTOPped in a move → valve lines safe",
+            results["watchdog"], GOALS["watchdog"]),
         row("bumper line set → valve lines reversed (drive phase)",
             results["bumper"], GOALS["bumper"]),
         row("SIGKILL → new liveliness token", results["restart"]["token"], restart_goal),
@@ -351,6 +413,15 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
         " the request at once and writes the lines (the supervisor latches it in parallel and"
         " republishes `supervisor/estop`); the bench polls the DAQ segment in a busy loop, which"
         " takes one of the two cores.",
+        "- e-stop command: the installed console script, timed from `Popen` to the valve lines"
+        " safe; it imports only zenoh and the standard library (`supervisor/fast_estop.py`),"
+        " so the figure is mostly interpreter start-up, which the machine's load stretches"
+        f" (load average {results['load_command'][0]:.2f} before, "
+        f"{results['load_command'][1]:.2f} after that series).",
+        "- watchdog: `daq.watchdog_timeout_s` = "
+        f"{results['watchdog_timeout_s'] * 1000:g} ms; the world process (the simulated board)"
+        " drives the lines safe when motion's feed is older than that; the supervisor's hang"
+        " verdict (0.6 s) then replaces the stopped agent.",
         "- bumper: the world is disabled so that nothing but the bench drives the bumper line;"
         " the reflex runs inside the motion agent's 1 kHz phase loop. Latency is to the first"
         " change of the drive valves.",
@@ -373,6 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.foundation")
     parser.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--samples", type=int, default=60)
+    parser.add_argument("--command-samples", type=int, default=40)
+    parser.add_argument("--watchdog-samples", type=int, default=20)
     args = parser.parse_args(argv)
     if args.role:
         role, robot_id, port, count, *rest = args.role
@@ -395,6 +468,13 @@ def main(argv: list[str] | None = None) -> int:
         results["pubsub"] = bench_pubsub(robot)
         print("e-stop latency ...", flush=True)
         results["estop"] = bench_estop(robot, args.samples)
+        print("e-stop command latency ...", flush=True)
+        load_before = os.getloadavg()[0]
+        results["estop_command"] = bench_estop_command(robot, args.command_samples)
+        results["load_command"] = (load_before, os.getloadavg()[0])
+        print("valve watchdog ...", flush=True)
+        results["watchdog_timeout_s"] = robot.config.daq.watchdog_timeout_s
+        results["watchdog"] = bench_watchdog(robot, args.watchdog_samples)
         print("restart after SIGKILL ...", flush=True)
         results["restart"] = bench_restart(robot, ("world", "motion"), 16)
     finally:
@@ -407,7 +487,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         robot.close()
     command = "python -m bench.foundation" + (
-        f" --samples {args.samples}" if args.samples != 60 else "")
+        f" --samples {args.samples}" if args.samples != 60 else "") + (
+        f" --command-samples {args.command_samples}" if args.command_samples != 40 else "") + (
+        f" --watchdog-samples {args.watchdog_samples}" if args.watchdog_samples != 20 else "")
     print(write_report(results, command, time.monotonic() - started))
     return 0
 

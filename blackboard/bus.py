@@ -9,7 +9,6 @@ every key, so two robots (or two test runs) on one machine never mix.
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -20,6 +19,7 @@ import zenoh
 from pneurob.blackboard.config import BusConfig
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.schemas import schema_for
+from pneurob.blackboard.session import key_prefix, open_session, session_config
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -28,26 +28,11 @@ _ENCODER = msgspec.json.Encoder()
 
 def zenoh_config(bus: BusConfig, mode: str) -> zenoh.Config:
     """A zenoh configuration: no multicast scouting, explicit loopback endpoints."""
-    endpoint = f"tcp/{bus.host}:{bus.port}"
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "false")
-    # zenoh's own shared-memory transport is on by default and leaves files in /dev/shm
-    # when a process is SIGKILLed; our payloads are small, so it buys nothing here
-    cfg.insert_json5("transport/shared_memory/enabled", "false")
-    if mode == "router":
-        cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
-        cfg.insert_json5("connect/endpoints", "[]")
-    else:
-        cfg.insert_json5("listen/endpoints", "[]")
-        cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        cfg.insert_json5("connect/timeout_ms", json.dumps(int(bus.connect_timeout_s * 1000)))
-    return cfg
+    return session_config(bus.host, bus.port, mode, bus.connect_timeout_s)
 
 
 def prefix(bus: BusConfig) -> str:
-    return f"pneurob/{bus.robot_id}"
+    return key_prefix(bus.robot_id)
 
 
 def encode(message: msgspec.Struct) -> bytes:
@@ -70,12 +55,7 @@ class Bus:
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
-        try:
-            self.session = zenoh.open(zenoh_config(bus, mode))
-        except zenoh.ZError as exc:
-            raise ConnectionError(
-                f"cannot open a zenoh {mode} on tcp/{bus.host}:{bus.port}: {exc}"
-            ) from None
+        self.session = open_session(bus.host, bus.port, mode, bus.connect_timeout_s)
 
     def key(self, relative: str) -> str:
         return f"{self.prefix}/{relative}"

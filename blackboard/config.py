@@ -22,6 +22,7 @@ from pneurob.agents.fusion.config import FusionConfig
 from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.sonar.config import SonarConfig
 from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.session import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_ROBOT_ID
 
 
 class ConfigError(ValueError):
@@ -33,9 +34,9 @@ class _Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 
 class BusConfig(_Table):
-    robot_id: str = "robot1"
-    host: str = "127.0.0.1"  # the supervisor's router listens here; loopback by default
-    port: int = 7447
+    robot_id: str = DEFAULT_ROBOT_ID
+    host: str = DEFAULT_HOST  # the supervisor's router listens here; loopback by default
+    port: int = DEFAULT_PORT
     connect_timeout_s: float = 5.0
 
 

@@ -83,16 +83,6 @@ def send_command(args: argparse.Namespace, command: str, reason: str = "") -> No
         bus.close()
 
 
-def cmd_estop(args: argparse.Namespace) -> int:
-    send_command(args, "estop", args.reason)
-    for _ in range(50):
-        if query_status(args).estop:
-            print("e-stop engaged")
-            return 0
-        time.sleep(0.02)
-    return fail("e-stop was sent but the supervisor does not report it engaged")
-
-
 def cmd_release(args: argparse.Namespace) -> int:
     send_command(args, "release", args.reason)
     for _ in range(50):
@@ -154,8 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    raw = sys.argv[1:] if argv is None else argv
+    if raw[:1] == ["estop"]:  # the minimal-import path, however the tool was started
+        from pneurob.supervisor.fast_estop import main as fast_estop
+
+        return fast_estop(raw[1:])
     args = build_parser().parse_args(argv)
-    handlers = {"up": cmd_up, "status": cmd_status, "estop": cmd_estop, "release": cmd_release,
+    handlers = {"up": cmd_up, "status": cmd_status, "release": cmd_release,
                 "down": cmd_down, "run": cmd_run}
     return run_handler("pneurob-supervisor", handlers[args.command], args)
 

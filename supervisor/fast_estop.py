@@ -1,0 +1,116 @@
+"""``pneurob-supervisor estop`` on a minimal import path: zenoh and the standard library.
+
+An e-stop is only as fast as the command that sends it. The full command-line tool starts
+the interpreter and imports the whole stack (numpy, msgspec, the configuration schemas of
+every agent) before it publishes anything; this path reads the ``[bus]`` table of the
+configuration file with ``tomllib``, opens one client session (``blackboard/session.py``),
+publishes the request on ``supervisor/command`` (the motion agent obeys it at once, the
+supervisor latches it) and waits for the latched state on ``supervisor/estop`` to confirm.
+Its JSON is the ``SupervisorCommand`` schema (``blackboard/schemas.py``), written by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import threading
+import time
+import tomllib
+
+from pneurob.blackboard.session import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    DEFAULT_ROBOT_ID,
+    key_prefix,
+    open_session,
+)
+
+CONFIRM_S = 2.0  # the supervisor republishes the latch every second
+REASON_MAX = 200  # as SupervisorCommand.reason (blackboard/schemas.py)
+_ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class UsageError(ValueError):
+    pass
+
+
+def bus_settings(args: argparse.Namespace) -> tuple[str, str, int]:
+    """robot id, host and port: the file's [bus] table, then the command line."""
+    bus: dict = {}
+    if args.config:
+        try:
+            with open(args.config, "rb") as handle:
+                data = tomllib.load(handle)
+        except OSError as exc:
+            raise UsageError(f"{args.config}: cannot read: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise UsageError(f"{args.config}: not valid TOML: {exc}") from None
+        bus = data.get("bus", {})
+        if not isinstance(bus, dict):
+            raise UsageError(f"{args.config}: bus: expected a table")
+    robot_id = args.robot_id if args.robot_id is not None else bus.get("robot_id", DEFAULT_ROBOT_ID)
+    host = bus.get("host", DEFAULT_HOST)
+    port = args.port if args.port is not None else bus.get("port", DEFAULT_PORT)
+    if not isinstance(robot_id, str) or not _ROBOT_ID.match(robot_id):
+        raise UsageError("bus.robot_id: use 1-64 letters, digits, '-' or '_'")
+    if not isinstance(host, str) or not host:
+        raise UsageError("bus.host: expected a host name or address")
+    if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
+        raise UsageError(f"bus.port: must be 0..65535, got {port!r}")
+    return robot_id, host, port
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pneurob-supervisor estop",
+                                description="engage the latched emergency stop")
+    p.add_argument("--reason", default="operator e-stop")
+    p.add_argument("--config")
+    p.add_argument("--robot-id")
+    p.add_argument("--port", type=int)
+    p.add_argument("--time-scale", type=float, help=argparse.SUPPRESS)  # accepted, unused
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        robot_id, host, port = bus_settings(args)
+    except UsageError as exc:
+        print(f"pneurob-supervisor: {exc}", file=sys.stderr)
+        return 2
+    try:
+        session = open_session(host, port, "client", connect_timeout_s=2.0)
+    except ConnectionError:
+        print(f"pneurob-supervisor: no pneurob supervisor is running for robot {robot_id!r} on "
+              f"tcp/{host}:{port} (start one with: pneurob-supervisor up)", file=sys.stderr)
+        return 1
+    prefix = key_prefix(robot_id)
+    engaged = threading.Event()
+
+    def on_estop(sample) -> None:
+        try:
+            if json.loads(sample.payload.to_bytes()).get("engaged") is True:
+                engaged.set()
+        except (ValueError, AttributeError):
+            pass
+
+    try:
+        subscriber = session.declare_subscriber(f"{prefix}/supervisor/estop", on_estop)
+        request = {"command": "estop", "reason": args.reason[:REASON_MAX], "stamp": time.time()}
+        session.put(f"{prefix}/supervisor/command", json.dumps(request).encode())
+        confirmed = engaged.wait(CONFIRM_S)
+        subscriber.undeclare()
+    finally:
+        session.close()
+    if confirmed:
+        print("e-stop engaged")
+        return 0
+    print("pneurob-supervisor: e-stop was sent but the supervisor does not report it engaged",
+          file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
