@@ -18,7 +18,8 @@ import zenoh
 
 from pneurob.blackboard.config import BusConfig
 from pneurob.blackboard.log import get_logger
-from pneurob.blackboard.schemas import schema_for
+from pneurob.blackboard.rejects import RejectLog
+from pneurob.blackboard.schemas import MAX_ANY_PAYLOAD, max_payload, schema_for
 from pneurob.blackboard.session import key_prefix, open_session, session_config
 
 T = TypeVar("T", bound=msgspec.Struct)
@@ -52,6 +53,7 @@ class Bus:
         self.prefix = prefix(bus)
         self.log = get_logger(component="bus")
         self.rejected = 0
+        self.rejects = RejectLog(self.log)
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
@@ -76,22 +78,31 @@ class Bus:
         """Publish bytes without checking them (tests of bad input, replay)."""
         self.session.put(self.key(relative), payload)
 
+    def _reject(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+        self.rejects.reject(key, reason)
+
     def subscribe(self, relative: str, callback: Callable[[Any], None]) -> None:
         """Subscribe with validation: a bad payload is counted, logged and dropped.
 
+        A payload over the key's size cap is dropped before it is even copied or decoded.
         The callback never sees an invalid message, and an exception inside it is logged
-        rather than raised into zenoh's thread.
+        rather than raised into zenoh's thread. Rejection logs are rate-limited per key.
         """
         schema = schema_for(relative)
         full = self.key(relative)
+        cap = max_payload(relative)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > cap:
+                self._reject(full, f"payload of {size} bytes exceeds the {cap}-byte cap")
+                return
             try:
                 message = msgspec.json.decode(sample.payload.to_bytes(), type=schema)
             except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as exc:
-                with self._lock:
-                    self.rejected += 1
-                self.log.warning("rejected payload", key=full, reason=str(exc))
+                self._reject(full, str(exc))
                 return
             try:
                 callback(message)
@@ -101,8 +112,13 @@ class Bus:
         self._handles.append(self.session.declare_subscriber(full, on_sample))
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
-        """Untyped subscription on a key expression relative to the prefix (echo, record)."""
+        """Untyped subscription on a key expression relative to the prefix (echo, record);
+        payloads over the largest cap any key has are dropped and counted."""
         def on_sample(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > MAX_ANY_PAYLOAD:
+                self._reject(str(sample.key_expr), f"payload of {len(sample.payload)} bytes "
+                             f"exceeds the {MAX_ANY_PAYLOAD}-byte cap")
+                return
             try:
                 relative = str(sample.key_expr)[len(self.prefix) + 1:]
                 callback(relative, sample.payload.to_bytes())
@@ -161,3 +177,4 @@ class Bus:
             self.session.close()
         except Exception:
             pass
+        self.rejects.close()

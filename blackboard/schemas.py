@@ -8,17 +8,34 @@ bad number never reaches an agent's algorithm.
 
 Angles are radians, positive to the left of the robot's axis (thesis Fig. 28 convention,
 DESIGN.md §3). Distances are metres from the robot's reference point (its rotation centre).
+
+Every input is bounded (docs/security.md): integers to ranges (a sequence number is below
+2**53, so it survives a float and a JSON reader of any language), strings and lists to
+lengths, and each subscriber caps the payload size before decoding (``max_payload``).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
+from msgspec import Meta
 
 Move = Literal["forward", "backward", "left", "right"]
 MOVES: tuple[str, ...] = ("forward", "backward", "left", "right")
+
+MAX_SEQ = 2**53 - 1  # the largest integer a float64 (and every JSON reader) holds exactly
+Seq = Annotated[int, Meta(ge=0, le=MAX_SEQ)]
+SeqOrNone = Annotated[int, Meta(ge=-1, le=MAX_SEQ)]  # -1: none yet / not from a cycle
+Count = Annotated[int, Meta(ge=0, le=MAX_SEQ)]
+Pid = Annotated[int, Meta(ge=1, le=2**22)]  # Linux pid_max is at most 2**22
+Name = Annotated[str, Meta(max_length=64)]
+Reason = Annotated[str, Meta(max_length=200)]
+Text = Annotated[str, Meta(max_length=2000)]
+Pixels = Annotated[int, Meta(ge=1, le=10_000)]
+MAX_JPEG = 2 * 1024 * 1024
+MAX_MAP_BYTES = 1_000_000
 
 
 def _check_finite(struct: msgspec.Struct) -> None:
@@ -68,7 +85,7 @@ class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 class Heartbeat(Message, kw_only=True):
     """Supervisor heartbeat; agents echo ``seq`` in their Health so hangs are visible."""
 
-    seq: int
+    seq: Seq
     estop: bool = False
 
 
@@ -76,33 +93,33 @@ class EStop(Message, kw_only=True):
     """Latched emergency stop state, republished on every change and periodically."""
 
     engaged: bool
-    reason: str = ""
-    seq: int = 0
+    reason: Reason = ""
+    seq: Seq = 0
 
 
 class Cycle(Message, kw_only=True):
     """Control-cycle tick: agents that work on request (the sonar) act on it."""
 
-    seq: int
-    phase: str = "measure"
+    seq: Seq
+    phase: Name = "measure"
 
 
 class SupervisorCommand(Message, kw_only=True):
     """Operator command to the supervisor (estop, release, down)."""
 
     command: Literal["estop", "release", "down"]
-    reason: str = ""
+    reason: Reason = ""
 
 
 class Health(Message, kw_only=True):
     """An agent's answer to the heartbeat: its pid, state and the last heartbeat seq seen."""
 
-    agent: str
-    pid: int
-    seq: int
-    state: str = "running"
-    detail: str = ""
-    rejected: int = 0
+    agent: Name
+    pid: Pid
+    seq: SeqOrNone
+    state: Name = "running"
+    detail: Text = ""
+    rejected: Count = 0
 
 
 # --- abstract sensors (thesis ch. 4) --------------------------------------------------------
@@ -117,7 +134,7 @@ class AbstractReading(Message, kw_only=True):
     stale or invented value.
     """
 
-    source: str
+    source: Name
     valid: bool
     status: ReadingStatus = "ok"
     distance: float | None = None
@@ -144,16 +161,16 @@ class AbstractReading(Message, kw_only=True):
 class SonarReading(AbstractReading, kw_only=True):
     """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
 
-    pings_used: int = 0
+    pings_used: Annotated[int, Meta(ge=0, le=100_000)] = 0
     duration_s: float = 0.0
     different_objects: bool = False
-    cycle_seq: int = -1
+    cycle_seq: SeqOrNone = -1
 
 
 class SonarPing(Message, kw_only=True):
     """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
 
-    sensor: int
+    sensor: Annotated[int, Meta(ge=0, le=1)]
     echo_s: float | None = None
     distance: float | None = None
     status: ReadingStatus = "ok"
@@ -166,15 +183,15 @@ class CameraState(Message, kw_only=True):
     pan: float | None = None
     tilt: float | None = None
     link_ok: bool = True
-    detail: str = ""
+    detail: Text = ""
 
 
 class CameraFrame(Message, kw_only=True):
     """A low-rate annotated JPEG for viewers."""
 
-    width: int
-    height: int
-    jpeg: bytes
+    width: Pixels
+    height: Pixels
+    jpeg: Annotated[bytes, Meta(max_length=MAX_JPEG)]
 
 
 # --- fusion (thesis ch. 5) -------------------------------------------------------------------
@@ -187,10 +204,12 @@ class FusionEstimate(Message, kw_only=True):
     obstacle: AbstractReading
     # raw fuzzy weights K per quantity and source (COG outputs in [0, 1], NOT normalised;
     # value = Σ K·x / Σ K, a gated-out or missing source has K = 0), see docs/fusion.md
-    weights: dict[str, dict[str, float]] = {}
-    firing: dict[str, list[float]] = {}
+    weights: Annotated[dict[Name, Annotated[dict[Name, float], Meta(max_length=16)]],
+                       Meta(max_length=16)] = {}
+    firing: Annotated[dict[Name, Annotated[list[float], Meta(max_length=1024)]],
+                      Meta(max_length=16)] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
-    gate: dict[str, bool] = {}
+    gate: Annotated[dict[Name, bool], Meta(max_length=32)] = {}
     sensed_at: float = 0.0  # wall-clock start of the newest sonar measurement behind it
 
 
@@ -200,7 +219,7 @@ class FusionEstimate(Message, kw_only=True):
 class MoveCommand(Message, kw_only=True):
     """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
 
-    seq: int
+    seq: Seq
     move: Move
     source: Literal["planner", "operator", "test"] = "planner"
 
@@ -212,24 +231,24 @@ PlannerStatus = Literal[
 
 class PlannerState(Message, kw_only=True):
     state: PlannerStatus
-    iterations: int = 0
+    iterations: Count = 0
     residual: float = 0.0
     solve_ms: float = 0.0
-    behaviour: str = "plan"
-    detail: str = ""
-    best_sequence: list[str] = []
+    behaviour: Name = "plan"
+    detail: Text = ""
+    best_sequence: Annotated[list[Name], Meta(max_length=64)] = []
 
 
 class PlannerMap(Message, kw_only=True):
     """A downsampled snapshot of the shared grid for viewers (uint8, row-major)."""
 
-    width: int
-    height: int
+    width: Pixels
+    height: Pixels
     resolution: float
     origin_x: float
     origin_y: float
-    potential: bytes
-    occupancy: bytes
+    potential: Annotated[bytes, Meta(max_length=MAX_MAP_BYTES)]
+    occupancy: Annotated[bytes, Meta(max_length=MAX_MAP_BYTES)]
     robot_x: float = 0.0
     robot_y: float = 0.0
     robot_theta: float = 0.0
@@ -243,14 +262,14 @@ Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 class MoveResult(Message, kw_only=True):
     """What became of one move: odometry (intended displacement) and bumper history."""
 
-    seq: int
-    move: str
-    source: str = "planner"
+    seq: SeqOrNone  # -1: a recovery step of dead reckoning (robot.completed_moves), never sent
+    move: Name
+    source: Name = "planner"
     outcome: Outcome
     duration_s: float = 0.0
-    bumper_events: int = 0
-    recovery: str = ""
-    detail: str = ""
+    bumper_events: Annotated[int, Meta(ge=0, le=1000)] = 0
+    recovery: Name = ""
+    detail: Text = ""
     dx: float = 0.0
     dy: float = 0.0
     dtheta: float = 0.0
@@ -258,10 +277,10 @@ class MoveResult(Message, kw_only=True):
 
 class MotionState(Message, kw_only=True):
     state: Literal["idle", "moving", "reflex", "recovering", "estop", "deadman", "fault"]
-    move: str | None = None
-    valves: list[bool] = []
+    move: Name | None = None
+    valves: Annotated[list[bool], Meta(max_length=8)] = []
     bumper: bool = False
-    detail: str = ""
+    detail: Text = ""
 
 
 # --- simulation ------------------------------------------------------------------------------
@@ -284,9 +303,9 @@ class Truth(Message, kw_only=True):
 
     robot: Pose
     ball: BallTruth
-    contacts: list[str] = []
-    valves: list[bool] = []
-    phase: str = ""
+    contacts: Annotated[list[Name], Meta(max_length=64)] = []
+    valves: Annotated[list[bool], Meta(max_length=8)] = []
+    phase: Name = ""
 
 
 # --- registry --------------------------------------------------------------------------------
@@ -313,6 +332,19 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "sim/truth": Truth,
     **{f"{agent}/health": Health for agent in AGENT_NAMES},
 }
+
+
+# Payload size caps, checked by every subscriber before it decodes (blackboard/bus.py).
+DEFAULT_MAX_PAYLOAD = 64 * 1024
+MAX_PAYLOAD: dict[str, int] = {
+    "camera/frame": 2 * MAX_JPEG,  # JSON carries bytes as base64
+    "planner/map": 4 * MAX_MAP_BYTES,
+}
+MAX_ANY_PAYLOAD = max(MAX_PAYLOAD.values())  # raw subscribers (echo, record)
+
+
+def max_payload(key: str) -> int:
+    return MAX_PAYLOAD.get(key, DEFAULT_MAX_PAYLOAD)
 
 
 def schema_for(key: str) -> type[msgspec.Struct]:

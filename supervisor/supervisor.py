@@ -32,6 +32,8 @@ from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 from pneurob.supervisor.stale import DeadRun, dead_run
 
+REASON_MAX = 200  # EStop.reason (blackboard/schemas.py)
+
 
 class AgentStatus(msgspec.Struct):
     pid: int | None
@@ -290,6 +292,7 @@ class Supervisor:
     # --- e-stop and heartbeat -------------------------------------------------------------
 
     def set_estop(self, engaged: bool, reason: str) -> None:
+        reason = reason[:REASON_MAX]  # EStop.reason's bound: a longer one would be rejected
         with self.lock:
             if engaged == self.estop and reason == self.estop_reason:
                 return

@@ -23,6 +23,7 @@ from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResu
 # A restarted agent reports its predecessor's move this long after announcing itself, so
 # that its publication has reached the router's subscribers.
 INHERITED_RESULT_DELAY_S = 0.2
+DETAIL_MAX = 2000  # MoveResult.detail's bound (blackboard/schemas.py)
 
 
 class MotionAgent:
@@ -136,7 +137,7 @@ class MotionAgent:
                        **fields: object) -> None:
         self.rt.publish("motion/result", MoveResult(
             seq=command.seq, move=command.move, source=command.source, outcome=outcome,
-            detail=detail, stamp=time.time(), **fields))
+            detail=detail[:DETAIL_MAX], stamp=time.time(), **fields))
 
     # --- loop ----------------------------------------------------------------------------
 
