@@ -111,6 +111,22 @@ class AgentRuntime:
         self.log.info("ready", state=state)
         self.beat(force=True)
 
+    def wait_for(self, what: str, ready: Callable[[], bool], timeout: float) -> None:
+        """Wait (bounded) for another agent's output before starting: state ``waiting``,
+        one log line, and a one-line exit (``give_up``) if it does not come in time."""
+        if ready():
+            return
+        self.state, self.detail = "waiting", f"waiting for {what}"
+        self.log.info("waiting", waiting_for=what, timeout_s=timeout)
+        deadline = time.monotonic() + timeout
+        while not ready():
+            if self.wait(0.01):
+                raise SystemExit(0)
+            if time.monotonic() > deadline:
+                give_up(self, TimeoutError(f"{what} did not come within {timeout:g} s"))
+        self.state, self.detail = "starting", ""
+        self.log.info("waited", waited_for=what)
+
     def set_state(self, state: str, detail: str = "") -> None:
         changed = (state, detail) != (self.state, self.detail)
         self.state, self.detail = state, detail

@@ -6,7 +6,12 @@ camera (the hardware stand-ins, not the agents' logic) read it here.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 from pneurob.blackboard import shm
+
+POSE_WAIT_S = 10.0  # real seconds a simulated sensor waits for the world's first pose
 
 
 class TruePose:
@@ -14,6 +19,21 @@ class TruePose:
 
     def __init__(self, robot_id: str) -> None:
         self.segment = shm.attach_daq(robot_id)
+
+    def published(self) -> bool:
+        return bool(self.segment.snapshot(("truth",))["truth"][7] == 1.0)
+
+    def wait_published(self, timeout: float = POSE_WAIT_S,
+                       stopping: Callable[[], bool] = lambda: False) -> bool:
+        """Wait (bounded) for the world's first pose: the agents start together, and a
+        sensor that needs the pose must not crash because the world came up a little later.
+        False if it did not come in time or the agent is stopping."""
+        deadline = time.monotonic() + timeout
+        while not self.published():
+            if stopping() or time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
     def __call__(self) -> tuple[float, float, float]:
         truth = self.segment.snapshot(("truth",))["truth"]

@@ -61,6 +61,11 @@ def body(rt: AgentRuntime) -> None:
                      cfg.world.slip_sigma_m, math.radians(cfg.world.slip_sigma_deg))
     if truth[7] == 1.0:  # a restarted world continues from the pose it had written
         mech.state.x, mech.state.y, mech.state.theta = (float(v) for v in truth[0:3])
+    else:  # the start pose, before announcing itself: the simulated sensors wait for it
+        segment.write_begin()
+        truth[0:3] = (mech.state.x, mech.state.y, mech.state.theta)
+        truth[7] = 1.0
+        segment.write_end()
     rt.ready()
     period = 1.0 / cfg.world.physics_hz
     truth_period = 1.0 / cfg.world.truth_hz

@@ -34,6 +34,19 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         pass
 
 
+def _child_setup(nice: int | None):
+    """What runs in the child before exec: die with the parent, and take the configured
+    priority before the agent's first instruction (not the supervisor's, inherited)."""
+    def setup() -> None:
+        _die_with_parent()
+        if nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, nice)
+            except OSError:
+                pass  # the supervisor tries again and logs why it failed
+    return setup
+
+
 @dataclass
 class Child:
     name: str
@@ -58,8 +71,9 @@ class Child:
         return self.popen.pid if self.popen else None
 
 
-def spawn(name: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
-    """Start one agent process; its stderr goes to <log_dir>/<name>.stderr."""
+def spawn(name: str, args: list[str], log_dir: str | None,
+          nice: int | None = None) -> subprocess.Popen:
+    """Start one agent process at priority ``nice``; its stderr goes to <log_dir>/<name>.stderr."""
     command = [sys.executable, "-m", AGENT_MODULES[name], *args]
     stderr = subprocess.DEVNULL
     if log_dir:
@@ -67,7 +81,7 @@ def spawn(name: str, args: list[str], log_dir: str | None) -> subprocess.Popen:
         stderr = open(Path(log_dir) / f"{name}.stderr", "ab")  # noqa: SIM115
     try:
         return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=stderr, preexec_fn=_die_with_parent,
+                                stderr=stderr, preexec_fn=_child_setup(nice),
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
     finally:
         if stderr is not subprocess.DEVNULL:

@@ -200,7 +200,8 @@ class Supervisor:
         """Router, segments, agents; returns when every agent announced itself."""
         self._check_modules()
         self._take_robot_lock()
-        self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
+        if self.config.supervisor.nice != 0:
+            self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
         self.bus = Bus(self.config.bus, mode="router")
         self._create_segments()
         bus = self.bus
@@ -234,18 +235,19 @@ class Supervisor:
         self.log.info("all agents up", agents=list(self.children))
 
     def _set_priority(self, pid: int, nice: int, who: str) -> None:
-        if nice == 0:
-            return
+        """Give a process its configured priority, 0 included: an agent must not inherit
+        the supervisor's own (raised) priority."""
         try:
-            os.setpriority(os.PRIO_PROCESS, pid, nice)
+            if os.getpriority(os.PRIO_PROCESS, pid) != nice:
+                os.setpriority(os.PRIO_PROCESS, pid, nice)
         except OSError as exc:
             self.log.warning("priority not set", child=who, nice=nice, error=exc.strerror)
 
     def _start_child(self, child: Child) -> None:
-        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None)
         spec = self.config.supervisor.agents.get(child.name)
-        if spec is not None:
-            self._set_priority(child.popen.pid, spec.nice, child.name)
+        nice = spec.nice if spec is not None else 0
+        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None, nice)
+        self._set_priority(child.popen.pid, nice, child.name)
         child.state = "starting"
         child.ready = False
         child.started_at = time.monotonic()

@@ -22,7 +22,7 @@ from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, run_agent
 from pneurob.blackboard.schemas import MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.sim.true_pose import TruePose
+from pneurob.sim.true_pose import POSE_WAIT_S, TruePose
 
 
 class TurnAccumulator:
@@ -63,6 +63,7 @@ def body(rt: AgentRuntime) -> None:
         except (ScenarioError, shm.ShmLayoutError) as exc:
             print(f"camera: {exc}", file=sys.stderr)
             raise SystemExit(4) from None
+        rt.wait_for("the world process's robot pose", pose.published, POSE_WAIT_S)
     turns = TurnAccumulator()
     rt.subscribe("motion/result", turns.on_result)
     try:

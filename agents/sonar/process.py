@@ -22,7 +22,7 @@ from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.sim.scenario import ScenarioError, load_scenario
-from pneurob.sim.true_pose import TruePose
+from pneurob.sim.true_pose import POSE_WAIT_S, TruePose
 
 
 class SonarAgent:
@@ -35,6 +35,7 @@ class SonarAgent:
         if self.config.backend == "sim":
             scenario = load_scenario(cfg.world.scenario)
             pose = TruePose(cfg.bus.robot_id)
+            rt.wait_for("the world process's robot pose", pose.published, POSE_WAIT_S)
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
