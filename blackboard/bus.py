@@ -29,7 +29,11 @@ _ENCODER = msgspec.json.Encoder()
 
 def zenoh_config(bus: BusConfig, mode: str) -> zenoh.Config:
     """A zenoh configuration: no multicast scouting, explicit loopback endpoints."""
-    return session_config(bus.host, bus.port, mode, bus.connect_timeout_s)
+    return session_config(bus.host, bus.port, mode, bus.connect_timeout_s, tls_files(bus))
+
+
+def tls_files(bus: BusConfig) -> dict[str, str] | None:
+    return bus.tls.files() if bus.tls.enabled else None
 
 
 def prefix(bus: BusConfig) -> str:
@@ -57,7 +61,8 @@ class Bus:
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
-        self.session = open_session(bus.host, bus.port, mode, bus.connect_timeout_s)
+        self.session = open_session(bus.host, bus.port, mode, bus.connect_timeout_s,
+                                    tls_files(bus))
 
     def key(self, relative: str) -> str:
         return f"{self.prefix}/{relative}"

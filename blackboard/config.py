@@ -9,6 +9,7 @@ needs the keys it changes. Unknown keys and wrong types fail with one line namin
 from __future__ import annotations
 
 import copy
+import ipaddress
 import math
 import re
 import tomllib
@@ -33,11 +34,31 @@ class _Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     pass
 
 
+class TlsConfig(_Table):
+    """Mutual TLS for every link (docs/security.md): all five PEM files, or none."""
+
+    ca: str = ""  # the CA that signs both certificates below; each end verifies the other
+    router_certificate: str = ""  # the supervisor's router (its name/IP in subjectAltName)
+    router_key: str = ""
+    client_certificate: str = ""  # agents and tools
+    client_key: str = ""
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.ca)
+
+    def files(self) -> dict[str, str]:
+        return {name: getattr(self, name) for name in self.__struct_fields__}
+
+
 class BusConfig(_Table):
     robot_id: str = DEFAULT_ROBOT_ID
-    host: str = DEFAULT_HOST  # the supervisor's router listens here; loopback by default
+    # The supervisor's router listens here. Loopback unless [bus.tls] is configured: a
+    # listener another machine can reach must authenticate both ends (docs/security.md).
+    host: str = DEFAULT_HOST
     port: int = DEFAULT_PORT
     connect_timeout_s: float = 5.0
+    tls: TlsConfig = msgspec.field(default_factory=TlsConfig)
 
 
 class ClockConfig(_Table):
@@ -274,6 +295,7 @@ def validate(config: Config, source: str) -> None:
         raise bad("bus.robot_id", "use 1-64 letters, digits, '-' or '_'")
     if not 0 <= config.bus.port <= 65535:
         raise bad("bus.port", f"must be 0..65535, got {config.bus.port}")
+    _validate_listener(config.bus, bad)
     ts = config.clock.time_scale
     if not math.isfinite(ts) or ts <= 0:
         raise bad("clock.time_scale", f"must be a finite number > 0, got {ts}")
@@ -322,6 +344,31 @@ def validate(config: Config, source: str) -> None:
         value = getattr(robot, key)
         if not math.isfinite(value) or value <= 0:
             raise bad(f"robot.{key}", f"must be a finite number > 0, got {value}")
+
+
+def _validate_listener(bus: BusConfig, bad) -> None:
+    """Loopback, or mutual TLS with every file present."""
+    files = bus.tls.files()
+    given = [name for name, path in files.items() if path]
+    if given and len(given) != len(files):
+        missing = ", ".join(f"bus.tls.{n}" for n in files if not files[n])
+        raise bad("bus.tls", f"mutual TLS needs all five files; missing {missing}")
+    for name, path in files.items():
+        if path and not Path(path).is_file():
+            raise bad(f"bus.tls.{name}", f"no such file: {path}")
+    if not is_loopback(bus.host) and not bus.tls.enabled:
+        raise bad("bus.host", f"{bus.host!r} is not a loopback address: a listener beyond this "
+                  "machine needs mutual TLS ([bus.tls], see docs/security.md)")
+
+
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or the name localhost (no name is resolved)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def to_toml(config: Config) -> str:

@@ -25,10 +25,25 @@ def key_prefix(robot_id: str) -> str:
     return f"pneurob/{robot_id}"
 
 
-def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5.0) -> zenoh.Config:
-    """A zenoh configuration: no multicast scouting, explicit endpoints on ``host``."""
-    endpoint = f"tcp/{host}:{port}"
+def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5.0,
+                   tls: dict[str, str] | None = None) -> zenoh.Config:
+    """A zenoh configuration: no multicast scouting, explicit endpoints on ``host``.
+
+    ``tls`` (the [bus.tls] files: ca, router_certificate, router_key, client_certificate,
+    client_key) makes the link mutual TLS: each end proves itself with a certificate the
+    CA signed, and the client checks the router's name against its certificate.
+    """
+    endpoint = f"{'tls' if tls else 'tcp'}/{host}:{port}"
     cfg = zenoh.Config()
+    if tls:
+        side = "router" if mode == "router" else "client"
+        way = "listen" if mode == "router" else "connect"
+        link = "transport/link/tls"
+        cfg.insert_json5(f"{link}/root_ca_certificate", json.dumps(tls["ca"]))
+        cfg.insert_json5(f"{link}/{way}_certificate", json.dumps(tls[f"{side}_certificate"]))
+        cfg.insert_json5(f"{link}/{way}_private_key", json.dumps(tls[f"{side}_key"]))
+        cfg.insert_json5(f"{link}/enable_mtls", "true")
+        cfg.insert_json5(f"{link}/verify_name_on_connect", "true")
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", "false")
@@ -43,9 +58,12 @@ def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5
     return cfg
 
 
-def open_session(host: str, port: int, mode: str, connect_timeout_s: float = 5.0) -> zenoh.Session:
+def open_session(host: str, port: int, mode: str, connect_timeout_s: float = 5.0,
+                 tls: dict[str, str] | None = None) -> zenoh.Session:
     """Open a session; ConnectionError naming the endpoint when that fails."""
     try:
-        return zenoh.open(session_config(host, port, mode, connect_timeout_s))
+        return zenoh.open(session_config(host, port, mode, connect_timeout_s, tls))
     except zenoh.ZError as exc:
-        raise ConnectionError(f"cannot open a zenoh {mode} on tcp/{host}:{port}: {exc}") from None
+        scheme = "tls" if tls else "tcp"
+        raise ConnectionError(f"cannot open a zenoh {mode} on {scheme}/{host}:{port}: {exc}") \
+            from None

@@ -12,6 +12,7 @@ Its JSON is the ``SupervisorCommand`` schema (``blackboard/schemas.py``), writte
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import re
 import sys
@@ -36,8 +37,21 @@ class UsageError(ValueError):
     pass
 
 
-def bus_settings(args: argparse.Namespace) -> tuple[str, str, int]:
-    """robot id, host and port: the file's [bus] table, then the command line."""
+TLS_FILES = ("ca", "router_certificate", "router_key", "client_certificate", "client_key")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def bus_settings(args: argparse.Namespace) -> tuple[str, str, int, dict[str, str] | None]:
+    """robot id, host, port and TLS files: the file's [bus] table, then the command line
+    (the same rules as blackboard/config.py, without importing it)."""
     bus: dict = {}
     if args.config:
         try:
@@ -59,7 +73,17 @@ def bus_settings(args: argparse.Namespace) -> tuple[str, str, int]:
         raise UsageError("bus.host: expected a host name or address")
     if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
         raise UsageError(f"bus.port: must be 0..65535, got {port!r}")
-    return robot_id, host, port
+    table = bus.get("tls", {})
+    tls = {name: table.get(name, "") for name in TLS_FILES} if isinstance(table, dict) else {}
+    if not all(isinstance(v, str) for v in tls.values()):
+        raise UsageError("bus.tls: expected file paths")
+    enabled = bool(tls.get("ca"))
+    if enabled and not all(tls.values()):
+        raise UsageError("bus.tls: mutual TLS needs all five files")
+    if not is_loopback(host) and not enabled:
+        raise UsageError(f"bus.host: {host!r} is not a loopback address: a listener beyond this "
+                         "machine needs mutual TLS ([bus.tls], see docs/security.md)")
+    return robot_id, host, port, tls if enabled else None
 
 
 def parser() -> argparse.ArgumentParser:
@@ -76,12 +100,12 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        robot_id, host, port = bus_settings(args)
+        robot_id, host, port, tls = bus_settings(args)
     except UsageError as exc:
         print(f"pneurob-supervisor: {exc}", file=sys.stderr)
         return 2
     try:
-        session = open_session(host, port, "client", connect_timeout_s=2.0)
+        session = open_session(host, port, "client", connect_timeout_s=2.0, tls=tls)
     except ConnectionError:
         print(f"pneurob-supervisor: no pneurob supervisor is running for robot {robot_id!r} on "
               f"tcp/{host}:{port} (start one with: pneurob-supervisor up)", file=sys.stderr)
