@@ -41,7 +41,7 @@ import tomli_w
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.config import load_config
-from pneurob.blackboard.schemas import MoveCommand, SupervisorCommand
+from pneurob.blackboard.schemas import EStopRequest, MoveCommand, SupervisorCommand
 from pneurob.cli.client import connect
 
 DOCS = Path("docs")
@@ -132,7 +132,11 @@ class Robot:
         return self.result_messages[seq]
 
     def command(self, command: str) -> None:
-        self.bus.publish("supervisor/command", SupervisorCommand(command=command, reason="bench"))
+        if command == "estop":  # the request key motion obeys at once (its fast path)
+            self.bus.publish("operator/estop", EStopRequest(reason="bench"))
+        else:
+            self.bus.publish("supervisor/command", SupervisorCommand(command=command,
+                                                                    reason="bench"))
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

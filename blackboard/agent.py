@@ -26,6 +26,9 @@ from pneurob.blackboard.clock import Clock
 from pneurob.blackboard.config import Config, ConfigError, load_config
 from pneurob.blackboard.log import get_logger, setup_logging
 from pneurob.blackboard.schemas import Health, Heartbeat
+from pneurob.blackboard.session import Identity, read_identity
+
+IDENTITY_ENV = "PNEUROB_IDENTITY"  # the credentials file the supervisor gives each agent
 
 
 def common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,11 +74,26 @@ class AgentRuntime:
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         try:
-            self.bus = Bus(self.config.bus, mode="client")
+            self.bus = Bus(self.config.bus, mode="client", identity=self._identity())
         except ConnectionError as exc:
             self.log.error("no bus", error=str(exc))
             raise SystemExit(3) from None
         self.bus.subscribe("supervisor/heartbeat", self._on_heartbeat)
+
+    def _identity(self) -> Identity | None:
+        """This agent's per-run credentials: the file the supervisor names in the
+        environment, else the one ``up`` wrote in the credentials directory, else none (a
+        router without authentication: a replay, a bench)."""
+        bus = self.config.bus
+        path = os.environ.get(IDENTITY_ENV) or (
+            f"{bus.credentials_dir}/{bus.robot_id}/{self.name}.secret" if bus.auth else "")
+        if not path:
+            return None
+        try:
+            return read_identity(path)
+        except ConnectionError as exc:
+            self.log.error("bad credentials", error=str(exc))
+            raise SystemExit(3) from None
 
     @property
     def stopping(self) -> bool:

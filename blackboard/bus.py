@@ -20,7 +20,13 @@ from pneurob.blackboard.config import BusConfig
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.rejects import RejectLog
 from pneurob.blackboard.schemas import MAX_ANY_PAYLOAD, max_payload, schema_for
-from pneurob.blackboard.session import key_prefix, open_session, session_config
+from pneurob.blackboard.session import (
+    Identity,
+    RouterSecurity,
+    key_prefix,
+    open_session,
+    session_config,
+)
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -52,7 +58,8 @@ def decode(key: str, payload: bytes) -> msgspec.Struct:
 class Bus:
     """One zenoh session plus the robot's key prefix, typed helpers and reject counting."""
 
-    def __init__(self, bus: BusConfig, mode: str = "client") -> None:
+    def __init__(self, bus: BusConfig, mode: str = "client", identity: Identity | None = None,
+                 router_security: RouterSecurity | None = None) -> None:
         self.config = bus
         self.prefix = prefix(bus)
         self.log = get_logger(component="bus")
@@ -62,7 +69,7 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
         self.session = open_session(bus.host, bus.port, mode, bus.connect_timeout_s,
-                                    tls_files(bus))
+                                    tls_files(bus), identity, router_security)
 
     def key(self, relative: str) -> str:
         return f"{self.prefix}/{relative}"

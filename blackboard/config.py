@@ -58,6 +58,12 @@ class BusConfig(_Table):
     host: str = DEFAULT_HOST
     port: int = DEFAULT_PORT
     connect_timeout_s: float = 5.0
+    # Every session authenticates to the router with per-run credentials that `up` writes
+    # under this directory (owner-only files), and the router allows each identity only
+    # what its manifest declares (docs/security.md). Off only for tests that play a
+    # compromised agent publishing on any key.
+    auth: bool = True
+    credentials_dir: str = "run/credentials"
     tls: TlsConfig = msgspec.field(default_factory=TlsConfig)
 
 

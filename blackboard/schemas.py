@@ -111,6 +111,13 @@ class SupervisorCommand(Message, kw_only=True):
     reason: Reason = ""
 
 
+class EStopRequest(Message, kw_only=True):
+    """A request to engage the e-stop (operator and observer tools): its own key, so that the
+    access rules can let more identities stop the robot than release it."""
+
+    reason: Reason = ""
+
+
 class Health(Message, kw_only=True):
     """An agent's answer to the heartbeat: its pid, state and the last heartbeat seq seen."""
 
@@ -317,6 +324,7 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "supervisor/estop": EStop,
     "supervisor/cycle": Cycle,
     "supervisor/command": SupervisorCommand,
+    "operator/estop": EStopRequest,
     "camera/reading": AbstractReading,
     "camera/state": CameraState,
     "camera/frame": CameraFrame,

@@ -12,6 +12,9 @@ endpoints on the configured host only (loopback by default).
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -25,13 +28,39 @@ def key_prefix(robot_id: str) -> str:
     return f"pneurob/{robot_id}"
 
 
+Identity = tuple[str, str]  # (user, password) for the router's user/password authentication
+
+
+def read_identity(path: str | os.PathLike) -> Identity | None:
+    """A credentials file ("user:password", written by ``up``), or None if there is none."""
+    try:
+        text = Path(path).read_text().strip()
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password or "\n" in text:
+        raise ConnectionError(f"{path}: not a pneurob credentials file")
+    return user, password
+
+
+@dataclass(frozen=True)
+class RouterSecurity:
+    """The router's side of authentication and authorisation (supervisor/access.py)."""
+
+    dictionary_file: str  # "user:password" lines, one per identity
+    access_control: dict  # zenoh's access_control section
+
+
 def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5.0,
-                   tls: dict[str, str] | None = None) -> zenoh.Config:
+                   tls: dict[str, str] | None = None, identity: Identity | None = None,
+                   router_security: RouterSecurity | None = None) -> zenoh.Config:
     """A zenoh configuration: no multicast scouting, explicit endpoints on ``host``.
 
     ``tls`` (the [bus.tls] files: ca, router_certificate, router_key, client_certificate,
     client_key) makes the link mutual TLS: each end proves itself with a certificate the
     CA signed, and the client checks the router's name against its certificate.
+    ``identity``: a client authenticates with user and password; ``router_security``: the
+    router checks them against its dictionary and enforces its access control.
     """
     endpoint = f"{'tls' if tls else 'tcp'}/{host}:{port}"
     cfg = zenoh.Config()
@@ -48,6 +77,13 @@ def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", "false")
     cfg.insert_json5("transport/shared_memory/enabled", "false")
+    if identity is not None:
+        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(identity[0]))
+        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(identity[1]))
+    if router_security is not None:
+        cfg.insert_json5("transport/auth/usrpwd/dictionary_file",
+                         json.dumps(router_security.dictionary_file))
+        cfg.insert_json5("access_control", json.dumps(router_security.access_control))
     if mode == "router":
         cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
         cfg.insert_json5("connect/endpoints", "[]")
@@ -59,10 +95,13 @@ def session_config(host: str, port: int, mode: str, connect_timeout_s: float = 5
 
 
 def open_session(host: str, port: int, mode: str, connect_timeout_s: float = 5.0,
-                 tls: dict[str, str] | None = None) -> zenoh.Session:
-    """Open a session; ConnectionError naming the endpoint when that fails."""
+                 tls: dict[str, str] | None = None, identity: Identity | None = None,
+                 router_security: RouterSecurity | None = None) -> zenoh.Session:
+    """Open a session; ConnectionError naming the endpoint when that fails (a refused
+    password looks the same as no router: zenoh gives the client no reason)."""
     try:
-        return zenoh.open(session_config(host, port, mode, connect_timeout_s, tls))
+        return zenoh.open(session_config(host, port, mode, connect_timeout_s, tls, identity,
+                                         router_security))
     except zenoh.ZError as exc:
         scheme = "tls" if tls else "tcp"
         raise ConnectionError(f"cannot open a zenoh {mode} on {scheme}/{host}:{port}: {exc}") \

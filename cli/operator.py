@@ -18,7 +18,7 @@ import msgspec
 from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.bus import decode
 from pneurob.blackboard.schemas import MOVES, SCHEMAS, MoveCommand, MoveResult
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 
 
 def cmd_move(args: argparse.Namespace) -> int:
@@ -90,7 +90,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
         print(f"pneurob echo: warning: no schema is registered for {args.key!r}; known keys: "
               f"{', '.join(sorted(SCHEMAS))}", file=sys.stderr)
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     lines: queue.Queue[str] = queue.Queue()
 
     def on_raw(key: str, payload: bytes) -> None:
@@ -119,7 +119,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 def cmd_keys(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     seen: dict[str, int] = {}
     lock = threading.Lock()
 

@@ -15,12 +15,12 @@ import time
 from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import Recorder, RecordingError, read_messages
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     recorder = Recorder(args.out)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

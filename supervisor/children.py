@@ -72,7 +72,7 @@ class Child:
 
 
 def spawn(name: str, args: list[str], log_dir: str | None,
-          nice: int | None = None) -> subprocess.Popen:
+          nice: int | None = None, env: dict[str, str] | None = None) -> subprocess.Popen:
     """Start one agent process at priority ``nice``; its stderr goes to <log_dir>/<name>.stderr."""
     command = [sys.executable, "-m", AGENT_MODULES[name], *args]
     stderr = subprocess.DEVNULL
@@ -82,7 +82,7 @@ def spawn(name: str, args: list[str], log_dir: str | None,
     try:
         return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=stderr, preexec_fn=_child_setup(nice),
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
     finally:
         if stderr is not subprocess.DEVNULL:
             stderr.close()

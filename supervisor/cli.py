@@ -12,7 +12,8 @@ import msgspec
 from pneurob.blackboard.agent import common_arguments, config_from_args
 from pneurob.blackboard.log import setup_logging
 from pneurob.blackboard.schemas import SupervisorCommand
-from pneurob.cli.client import NoSupervisorError, connect, fail, run_handler
+from pneurob.cli.client import OBSERVER, NoSupervisorError, connect, fail, run_handler
+from pneurob.supervisor.access import remove_credentials
 from pneurob.supervisor.stale import dead_run, remove
 from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
 
@@ -48,7 +49,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def query_status(args: argparse.Namespace, timeout: float = 2.0) -> SupervisorStatus:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     try:
         payload = bus.query("supervisor/status", timeout=timeout)
     finally:
@@ -71,7 +72,9 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def send_command(args: argparse.Namespace, command: str, reason: str = "") -> None:
+def send_command(args: argparse.Namespace, command: str, reason: str = "",
+                 keep_open: bool = False):
+    """Publish a command as the operator; the session is returned open with ``keep_open``."""
     config = config_from_args(args)
     bus = connect(config)
     try:
@@ -79,8 +82,13 @@ def send_command(args: argparse.Namespace, command: str, reason: str = "") -> No
         bus.publish("supervisor/command", SupervisorCommand(command=command, reason=reason,
                                                             stamp=time.time()))
         time.sleep(0.05)
-    finally:
+    except BaseException:
         bus.close()
+        raise
+    if keep_open:
+        return bus
+    bus.close()
+    return None
 
 
 def cmd_release(args: argparse.Namespace) -> int:
@@ -96,15 +104,16 @@ def cmd_release(args: argparse.Namespace) -> int:
 def cmd_down(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     try:
-        send_command(args, "down")
+        # one session throughout: the supervisor removes the run's credentials as it goes
+        bus = send_command(args, "down", keep_open=True)
     except NoSupervisorError:
         dead = dead_run(config.bus.robot_id)
         if dead is None:
             raise
         remove(dead)  # nobody to ask: clean up what the dead one left, and say so
+        remove_credentials(config.bus.credentials_dir, config.bus.robot_id)
         print(f"pneurob down: {dead.describe()}; removed them")
         return 0
-    bus = connect(config)
     try:
         deadline = time.monotonic() + config.supervisor.grace_s * 2 + 10
         while time.monotonic() < deadline:

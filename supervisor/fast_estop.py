@@ -4,9 +4,11 @@ An e-stop is only as fast as the command that sends it. The full command-line to
 the interpreter and imports the whole stack (numpy, msgspec, the configuration schemas of
 every agent) before it publishes anything; this path reads the ``[bus]`` table of the
 configuration file with ``tomllib``, opens one client session (``blackboard/session.py``),
-publishes the request on ``supervisor/command`` (the motion agent obeys it at once, the
+publishes the request on ``operator/estop`` (the motion agent obeys it at once, the
 supervisor latches it) and waits for the latched state on ``supervisor/estop`` to confirm.
-Its JSON is the ``SupervisorCommand`` schema (``blackboard/schemas.py``), written by hand.
+Its JSON is the ``EStopRequest`` schema (``blackboard/schemas.py``), written by hand. It
+authenticates as the ``observer`` identity (supervisor/access.py), which may stop the robot
+but not release it.
 """
 
 from __future__ import annotations
@@ -19,17 +21,22 @@ import sys
 import threading
 import time
 import tomllib
+from pathlib import Path
+from typing import NamedTuple
 
 from pneurob.blackboard.session import (
     DEFAULT_HOST,
     DEFAULT_PORT,
     DEFAULT_ROBOT_ID,
+    Identity,
     key_prefix,
     open_session,
+    read_identity,
 )
 
 CONFIRM_S = 2.0  # the supervisor republishes the latch every second
-REASON_MAX = 200  # as SupervisorCommand.reason (blackboard/schemas.py)
+REASON_MAX = 200  # as EStopRequest.reason (blackboard/schemas.py)
+IDENTITY = "observer"  # supervisor/access.py: may request an e-stop, nothing more
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -49,7 +56,15 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def bus_settings(args: argparse.Namespace) -> tuple[str, str, int, dict[str, str] | None]:
+class Settings(NamedTuple):
+    robot_id: str
+    host: str
+    port: int
+    tls: dict[str, str] | None
+    identity: Identity | None
+
+
+def bus_settings(args: argparse.Namespace) -> Settings:
     """robot id, host, port and TLS files: the file's [bus] table, then the command line
     (the same rules as blackboard/config.py, without importing it)."""
     bus: dict = {}
@@ -83,7 +98,17 @@ def bus_settings(args: argparse.Namespace) -> tuple[str, str, int, dict[str, str
     if not is_loopback(host) and not enabled:
         raise UsageError(f"bus.host: {host!r} is not a loopback address: a listener beyond this "
                          "machine needs mutual TLS ([bus.tls], see docs/security.md)")
-    return robot_id, host, port, tls if enabled else None
+    identity = None
+    if bus.get("auth", True):
+        base = bus.get("credentials_dir", "run/credentials")
+        if not isinstance(base, str):
+            raise UsageError("bus.credentials_dir: expected a directory path")
+        path = Path(base).absolute() / robot_id / f"{IDENTITY}.secret"
+        try:
+            identity = read_identity(path)
+        except ConnectionError as exc:
+            raise UsageError(str(exc)) from None
+    return Settings(robot_id, host, port, tls if enabled else None, identity)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -100,12 +125,13 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        robot_id, host, port, tls = bus_settings(args)
+        robot_id, host, port, tls, identity = bus_settings(args)
     except UsageError as exc:
         print(f"pneurob-supervisor: {exc}", file=sys.stderr)
         return 2
     try:
-        session = open_session(host, port, "client", connect_timeout_s=2.0, tls=tls)
+        session = open_session(host, port, "client", connect_timeout_s=2.0, tls=tls,
+                               identity=identity)
     except ConnectionError:
         print(f"pneurob-supervisor: no pneurob supervisor is running for robot {robot_id!r} on "
               f"tcp/{host}:{port} (start one with: pneurob-supervisor up)", file=sys.stderr)
@@ -122,8 +148,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         subscriber = session.declare_subscriber(f"{prefix}/supervisor/estop", on_estop)
-        request = {"command": "estop", "reason": args.reason[:REASON_MAX], "stamp": time.time()}
-        session.put(f"{prefix}/supervisor/command", json.dumps(request).encode())
+        request = {"reason": args.reason[:REASON_MAX], "stamp": time.time()}
+        session.put(f"{prefix}/operator/estop", json.dumps(request).encode())
         confirmed = engaged.wait(CONFIRM_S)
         subscriber.undeclare()
     finally:

@@ -21,12 +21,30 @@ import msgspec
 
 from pneurob.agents.daq import DaqError, drive_valves_safe
 from pneurob.agents.motion.journal import MoveJournal
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
-from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.agent import IDENTITY_ENV
+from pneurob.blackboard.bus import Bus, prefix
 from pneurob.blackboard.config import Config
 from pneurob.blackboard.log import get_logger
-from pneurob.blackboard.schemas import Cycle, EStop, Health, Heartbeat, SupervisorCommand
+from pneurob.blackboard.schemas import (
+    Cycle,
+    EStop,
+    EStopRequest,
+    Health,
+    Heartbeat,
+    SupervisorCommand,
+)
+from pneurob.blackboard.session import RouterSecurity
 from pneurob.sim.scenario import ScenarioError, load_scenario
+from pneurob.supervisor.access import (
+    ESTOP_REQUEST,
+    access_control,
+    grants,
+    issue_credentials,
+    remove_credentials,
+    secret_path,
+)
 from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
@@ -96,6 +114,7 @@ class Supervisor:
         self.bus: Bus | None = None
         self.stop_requested = False  # set from signal handlers (no locks there)
         self._lock_file: int | None = None
+        self._credentials = False
 
     # --- set-up --------------------------------------------------------------------------
 
@@ -189,6 +208,24 @@ class Supervisor:
         self.segments.append(shm.segment_name(self.robot_id, "motion"))
         return kept
 
+    def _router_security(self) -> RouterSecurity | None:
+        """Per-run credentials for every identity and the access rules from the manifests."""
+        bus = self.config.bus
+        if not bus.auth:
+            self.log.warning("bus authentication and access control are OFF (bus.auth = false)")
+            return None
+        manifests = registry()
+        table = grants(manifests[name] for name in self.children)
+        dictionary = issue_credentials(bus.credentials_dir, self.robot_id, table)
+        self._credentials = True
+        return RouterSecurity(str(dictionary), access_control(prefix(bus), table))
+
+    def _agent_env(self, name: str) -> dict[str, str]:
+        bus = self.config.bus
+        if not bus.auth:
+            return {}
+        return {IDENTITY_ENV: str(secret_path(bus.credentials_dir, self.robot_id, name))}
+
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
                 "--time-scale", repr(self.config.clock.time_scale)]
@@ -202,13 +239,14 @@ class Supervisor:
         self._take_robot_lock()
         if self.config.supervisor.nice != 0:
             self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
-        self.bus = Bus(self.config.bus, mode="router")
+        self.bus = Bus(self.config.bus, mode="router", router_security=self._router_security())
         self._create_segments()
         bus = self.bus
         bus.watch_alive(self._on_alive)
         for name in self.children:
             bus.subscribe(f"{name}/health", self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
+        bus.subscribe(ESTOP_REQUEST, self._on_estop_request)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
         bus.declare_token("supervisor")
         threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True).start()
@@ -246,7 +284,8 @@ class Supervisor:
     def _start_child(self, child: Child) -> None:
         spec = self.config.supervisor.agents.get(child.name)
         nice = spec.nice if spec is not None else 0
-        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None, nice)
+        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None, nice,
+                            self._agent_env(child.name))
         self._set_priority(child.popen.pid, nice, child.name)
         child.state = "starting"
         child.ready = False
@@ -281,6 +320,9 @@ class Supervisor:
                 child.state = "running"
                 self.log.info("agent ready", child=child.name, startup_s=round(
                     time.monotonic() - child.started_at, 3))
+
+    def _on_estop_request(self, request: EStopRequest) -> None:
+        self.set_estop(True, request.reason or "operator e-stop")
 
     def _on_command(self, command: SupervisorCommand) -> None:
         if command.command == "estop":
@@ -484,5 +526,7 @@ class Supervisor:
         if self.bus:
             self.bus.close()
             self.bus = None
+        if self._credentials:  # this run's passwords die with it
+            remove_credentials(self.config.bus.credentials_dir, self.robot_id)
         self.state = "stopped"
         self.log.info("down")

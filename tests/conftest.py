@@ -61,7 +61,14 @@ def write_config(directory: Path, overlay: dict, name: str = "pneurob.toml",
 
     Unless ``agents`` says otherwise, only the foundation's agents (world, motion) run.
     """
-    data = _deep_merge({"log": {"dir": str(directory / "logs")}},
+    data = _deep_merge({"log": {"dir": str(directory / "logs")},
+                        # absolute: the test process and every CLI find the run's credentials
+                        "bus": {"credentials_dir": str(directory / "credentials")},
+                        # The shipped 100 ms valve watchdog is for a robot PC; here ~8 test
+                        # robots share 2 cores and motion's loop can be starved past it,
+                        # aborting moves. 0.4 s still acts before the 0.6 s hang verdict
+                        # (bench.foundation measures the shipped value).
+                        "daq": {"watchdog_timeout_s": 0.4}},
                        FOUNDATION_AGENTS if agents is None else agents)
     data = _deep_merge(data, overlay)
     path = directory / name

@@ -48,7 +48,10 @@ def is_valid_for(key: str, payload: bytes) -> bool:
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
-    with robot_running(tmp_path_factory.mktemp("badinput"), {"world": {"scenario": "empty"}}) as r:
+    # bus.auth off: the test plays a compromised agent that publishes garbage on any key (with
+    # access control on, most of these keys would not even reach the agents)
+    with robot_running(tmp_path_factory.mktemp("badinput"),
+                       {"world": {"scenario": "empty"}, "bus": {"auth": False}}) as r:
         yield r
 
 

@@ -18,7 +18,7 @@ from pneurob.agents.motion.executor import MoveExecutor
 from pneurob.agents.motion.journal import MoveJournal, UnfinishedMove
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult, SupervisorCommand
+from pneurob.blackboard.schemas import EStop, EStopRequest, MotionState, MoveCommand, MoveResult
 
 # A restarted agent reports its predecessor's move this long after announcing itself, so
 # that its publication has reached the router's subscribers.
@@ -61,15 +61,14 @@ class MotionAgent:
         if message.engaged:
             self.executor.safe()
 
-    def on_command(self, command: SupervisorCommand) -> None:
+    def on_estop_request(self, _request: EStopRequest) -> None:
         """E-stop fast path: obey an e-stop request at once, before the supervisor latches it.
 
         The request holds until the supervisor publishes an e-stop state newer than the one
         seen when it arrived; only the supervisor's latch can release it.
         """
-        if command.command == "estop":
-            self.requested_estop = self.estop_seq
-            self.executor.safe()
+        self.requested_estop = self.estop_seq
+        self.executor.safe()
 
     def estopped(self) -> bool:
         return self.estop or self.rt.estop or self.requested_estop is not None
@@ -152,7 +151,7 @@ class MotionAgent:
         rt = self.rt
         self.executor.safe()
         rt.subscribe("supervisor/estop", self.on_estop)
-        rt.subscribe("supervisor/command", self.on_command)
+        rt.subscribe("operator/estop", self.on_estop_request)
         rt.subscribe("planner/move", self.on_move)
         rt.subscribe("operator/move", self.on_move)
         rt.ready()

@@ -93,12 +93,12 @@ def _clock(args: argparse.Namespace, config: SonarConfig):
 def _reading_from_robot(args: argparse.Namespace) -> SonarReading | None:
     """The next reading of a running robot's sonar agent, or None when none is running."""
     from pneurob.blackboard.config import load_config as load_robot_config
-    from pneurob.cli.client import NoSupervisorError, connect
+    from pneurob.cli.client import OBSERVER, NoSupervisorError, connect
 
     robot = load_robot_config(args.config if args.config.exists() else None,
                               robot_id=args.robot_id, port=args.port)
     try:
-        bus = connect(robot, timeout_s=1.0)
+        bus = connect(robot, timeout_s=1.0, identity=OBSERVER)
     except NoSupervisorError:
         return None
     readings: queue.Queue[SonarReading] = queue.Queue()
