@@ -38,11 +38,12 @@ import msgspec
 import numpy as np
 import tomli_w
 
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import load_config
 from pneurob.blackboard.schemas import EStopRequest, MoveCommand, SupervisorCommand
 from pneurob.cli.client import connect
+from pneurob.system.config import load_config
 
 DOCS = Path("docs")
 GOALS = {"estop": 0.020, "estop_command": 0.100, "watchdog": 0.150, "bumper": 0.005,
@@ -461,8 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     random.seed(1)
     results: dict = {"load": os.getloadavg()}
-    only = {name: {"enabled": name in ("world", "motion")} for name in
-            ("world", "motion", "sonar", "camera", "fusion", "planner")}
+    only = {name: {"enabled": name in ("world", "motion")} for name in registry()}
     robot = Robot("a", {"world": {"scenario": "empty"},
                         "supervisor": {"restart_intensity": 1000, "agents": only}},
                   time_scale=5.0)
@@ -477,7 +477,7 @@ def main(argv: list[str] | None = None) -> int:
         results["estop_command"] = bench_estop_command(robot, args.command_samples)
         results["load_command"] = (load_before, os.getloadavg()[0])
         print("valve watchdog ...", flush=True)
-        results["watchdog_timeout_s"] = robot.config.daq.watchdog_timeout_s
+        results["watchdog_timeout_s"] = robot.config.motion.daq.watchdog_timeout_s
         results["watchdog"] = bench_watchdog(robot, args.watchdog_samples)
         print("restart after SIGKILL ...", flush=True)
         results["restart"] = bench_restart(robot, ("world", "motion"), 16)

@@ -57,9 +57,12 @@ GRID_ARRAYS = (
 )
 
 VALVE_EVENTS = 256
+# The simulated board's lines: what a DAQ card's digital port holds (thesis Fig. 3).
+VALVE_LINES = 4  # lines 0-3: valves V1-V4
+BUMPER_LINE = 4  # line 4: the bumper switch BS
 DAQ_ARRAYS = (
     ArraySpec("lines", "<u1", False, 16),  # 0-3 valves V1-V4, 4 bumper
-    ArraySpec("truth", "<f8", False, 8),  # world-written: x, y, theta, sim time, ...
+    ArraySpec("truth", "<f8", False, 8),  # world-written, indices TRUTH_* below
     # Every valve write as (monotonic time, bit mask), a ring the world replays in order,
     # so the simulated mechanics see each phase for its true length however late the world
     # process gets the CPU. "event_head" counts writes.
@@ -71,6 +74,9 @@ DAQ_ARRAYS = (
 )
 
 
+# The "truth" array of the simulated board: the world's pose and its simulated time.
+TRUTH_X, TRUTH_Y, TRUTH_THETA, TRUTH_TIME = 0, 1, 2, 3
+TRUTH_VALID = 7  # 1.0 once the world has written a pose
 # The motion agent's journal of the move it is executing (agents/motion/journal.py): it
 # outlives the motion process, so a restarted agent reports what became of that move.
 JOURNAL_FIELDS = 16
@@ -263,3 +269,35 @@ def create_motion(robot_id: str) -> Segment:
 
 def attach_motion(robot_id: str) -> Segment:
     return attach_segment(segment_name(robot_id, "motion"), KIND_MOTION, MOTION_ARRAYS)
+
+
+# The simulated board's valve watchdog ("watchdog" array): the contract a real card's
+# watchdog timer keeps, here written by the motion agent (timeout, feeds) and enforced by
+# the world process, which plays the hardware (agents/motion/daq.py, sim/world_process.py).
+WD_TIMEOUT, WD_FED, WD_EXPIRED, WD_EXPIRED_AT = 0, 1, 2, 3
+
+
+def record_valve_write(segment: Segment, bits, at: float) -> None:
+    """Set the simulated valve lines and log the write in the ring the world replays."""
+    lines, events, head_view = segment["lines"], segment["valve_events"], segment["event_head"]
+    lines[0:VALVE_LINES] = bits
+    head = int(head_view[0])
+    slot = head % VALVE_EVENTS
+    events[2 * slot] = at
+    events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
+    head_view[0] = head + 1  # published last: a reader never sees a half-written event
+
+
+def enforce_watchdog(segment: Segment, now: float) -> bool:
+    """The simulated board's watchdog timer: True when it expired on this call (the valve
+    lines are low from the moment of expiry, which the ring records for the world)."""
+    wd = segment["watchdog"]
+    timeout = float(wd[WD_TIMEOUT])
+    if timeout <= 0 or wd[WD_EXPIRED] or now - float(wd[WD_FED]) <= timeout:
+        return False
+    expired_at = float(wd[WD_FED]) + timeout
+    wd[WD_EXPIRED_AT] = expired_at
+    wd[WD_EXPIRED] = 1.0
+    if segment["lines"][0:VALVE_LINES].any():
+        record_valve_write(segment, [0] * VALVE_LINES, expired_at)
+    return True

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config
+from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.session import Identity, read_identity
 
 
@@ -20,7 +21,7 @@ OPERATOR = "operator"  # moves, release, down (supervisor/access.py)
 OBSERVER = "observer"  # reads everything, may request an e-stop
 
 
-def identity_for(config: Config, name: str) -> tuple[Identity | None, str]:
+def identity_for(config: Any, name: str) -> tuple[Identity | None, str]:
     """The per-run credentials ``up`` wrote for ``name``, and where they were looked for."""
     if not config.bus.auth:
         return None, ""
@@ -31,7 +32,7 @@ def identity_for(config: Config, name: str) -> tuple[Identity | None, str]:
         raise NoSupervisorError(str(exc)) from None
 
 
-def connect(config: Config, timeout_s: float = 2.0, identity: str = OPERATOR) -> Bus:
+def connect(config: Any, timeout_s: float = 2.0, identity: str = OPERATOR) -> Bus:
     """A client session as ``identity`` (operator or observer, supervisor/access.py)."""
     bus_config = msgspec.structs.replace(config.bus, connect_timeout_s=timeout_s)
     credentials, path = identity_for(config, identity)
@@ -52,8 +53,6 @@ def fail(message: str, code: int = 1) -> int:
 
 def run_handler(prog: str, handler, args) -> int:
     """Run a command handler with the tools' shared exit codes and one-line errors."""
-    from pneurob.blackboard.config import ConfigError
-
     try:
         return int(handler(args) or 0)
     except ConfigError as exc:

@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable
 
 from pneurob.blackboard import shm
+from pneurob.sim.scenario import Scenario, load_scenario
 
 POSE_WAIT_S = 10.0  # real seconds a simulated sensor waits for the world's first pose
 
@@ -21,7 +22,7 @@ class TruePose:
         self.segment = shm.attach_daq(robot_id)
 
     def published(self) -> bool:
-        return bool(self.segment.snapshot(("truth",))["truth"][7] == 1.0)
+        return bool(self.segment.snapshot(("truth",))["truth"][shm.TRUTH_VALID] == 1.0)
 
     def wait_published(self, timeout: float = POSE_WAIT_S,
                        stopping: Callable[[], bool] = lambda: False) -> bool:
@@ -37,6 +38,12 @@ class TruePose:
 
     def __call__(self) -> tuple[float, float, float]:
         truth = self.segment.snapshot(("truth",))["truth"]
-        if truth[7] != 1.0:  # the world has not written a pose yet
+        if truth[shm.TRUTH_VALID] != 1.0:  # the world has not written a pose yet
             raise RuntimeError("the world process has not published the robot pose yet")
-        return float(truth[0]), float(truth[1]), float(truth[2])
+        return (float(truth[shm.TRUTH_X]), float(truth[shm.TRUTH_Y]),
+                float(truth[shm.TRUTH_THETA]))
+
+
+def simulated_world(scenario: str, robot_id: str) -> tuple[Scenario, TruePose]:
+    """The room and the true pose a simulated sensor works from (ScenarioError, ShmLayoutError)."""
+    return load_scenario(scenario), TruePose(robot_id)

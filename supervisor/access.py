@@ -55,12 +55,16 @@ class Grant:
     watch_alive: bool = True  # see who is alive (presence is no secret among identities)
 
 
-def grants(agents: Iterable[Declared]) -> dict[str, Grant]:
-    """Every identity's grant: one per agent from its manifest, plus the operator's two."""
+OPERATOR_PUTS = ("operator/move", ESTOP_REQUEST, COMMAND)  # the registry's operator peer
+
+
+def grants(agents: Iterable[Declared], operator_puts: Iterable[str] = OPERATOR_PUTS
+           ) -> dict[str, Grant]:
+    """Every identity's grant: one per agent from its manifest, plus the operator's two
+    (``operator_puts``: the outputs the registry declares for the operator's tools)."""
     out = {m.name: Grant(m.name, puts=tuple(m.outputs), reads=tuple(m.inputs),
                          alive_token=True) for m in agents}
-    out[OPERATOR] = Grant(OPERATOR, puts=("operator/move", ESTOP_REQUEST, COMMAND),
-                          reads=("**",), queries=(STATUS,))
+    out[OPERATOR] = Grant(OPERATOR, puts=tuple(operator_puts), reads=("**",), queries=(STATUS,))
     out[OBSERVER] = Grant(OBSERVER, puts=(ESTOP_REQUEST,), reads=("**",), queries=(STATUS,))
     return out
 

@@ -16,17 +16,18 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import msgspec
 
-from pneurob.agents.daq import DaqError, drive_valves_safe
+from pneurob.agents.motion.daq import DaqError, drive_valves_safe
 from pneurob.agents.motion.journal import MoveJournal
-from pneurob.agents.registry import registry
+from pneurob.agents.registry import peers, registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import IDENTITY_ENV
 from pneurob.blackboard.bus import Bus, prefix
-from pneurob.blackboard.config import Config
 from pneurob.blackboard.log import get_logger
+from pneurob.blackboard.manifest import health_key
 from pneurob.blackboard.schemas import (
     Cycle,
     EStop,
@@ -36,7 +37,6 @@ from pneurob.blackboard.schemas import (
     SupervisorCommand,
 )
 from pneurob.blackboard.session import RouterSecurity
-from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.supervisor.access import (
     ESTOP_REQUEST,
     access_control,
@@ -45,7 +45,7 @@ from pneurob.supervisor.access import (
     remove_credentials,
     secret_path,
 )
-from pneurob.supervisor.children import AGENT_MODULES, START_ORDER, Child, kill, spawn, terminate
+from pneurob.supervisor.children import Child, kill, spawn, terminate
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 from pneurob.supervisor.stale import DeadRun, dead_run
@@ -87,7 +87,7 @@ class EscalationError(RuntimeError):
 
 
 class Supervisor:
-    def __init__(self, config: Config, config_path: str | None = None,
+    def __init__(self, config: Any, config_path: str | None = None,
                  notify: Callable[[str], None] | None = None) -> None:
         self.config = config
         self.notify = notify or (lambda line: None)  # one-line notices for the operator
@@ -97,7 +97,8 @@ class Supervisor:
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
         self.children: dict[str, Child] = {}
-        for name in START_ORDER:
+        self.manifests = registry()
+        for name in self.manifests:  # the registry's order is the start order
             spec = config.supervisor.agents.get(name)
             if spec is not None and spec.enabled:
                 self.children[name] = Child(name=name, restart=spec.restart)
@@ -120,11 +121,14 @@ class Supervisor:
 
     def _check_modules(self) -> None:
         for name in self.children:
-            if importlib.util.find_spec(AGENT_MODULES[name]) is None:
-                raise RuntimeError(f"agent {name!r} has no process module {AGENT_MODULES[name]}")
+            entry = self.manifests[name].entry
+            if importlib.util.find_spec(entry) is None:
+                raise RuntimeError(f"agent {name!r} has no process module {entry}")
         if "world" in self.children:
-            # A bad scenario would only show as "world exited with code 5" and a log line:
+            # A bad scenario would only show as "world exited with code 4" and a log line:
             # check it here so that `up` fails with one line naming the problem.
+            from pneurob.sim.scenario import ScenarioError, load_scenario
+
             try:
                 load_scenario(self.config.world.scenario)
             except ScenarioError as exc:
@@ -194,10 +198,10 @@ class Supervisor:
                       -planner.rows * res * planner.start_fraction_y)
             shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
-        if self.config.daq.backend == "sim":
+        if self.config.motion.daq.backend == "sim":
             if self._adopt("daq", shm.attach_daq):
                 kept.append("daq")
-                drive_valves_safe(self.config.daq, self.robot_id)  # whatever they were left at
+                drive_valves_safe(self.config.motion.daq, self.robot_id)  # whatever was left
             else:
                 shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
@@ -214,8 +218,8 @@ class Supervisor:
         if not bus.auth:
             self.log.warning("bus authentication and access control are OFF (bus.auth = false)")
             return None
-        manifests = registry()
-        table = grants(manifests[name] for name in self.children)
+        table = grants((self.manifests[name] for name in self.children),
+                       operator_puts=peers()["operator"].outputs)
         dictionary = issue_credentials(bus.credentials_dir, self.robot_id, table)
         self._credentials = True
         return RouterSecurity(str(dictionary), access_control(prefix(bus), table))
@@ -244,7 +248,7 @@ class Supervisor:
         bus = self.bus
         bus.watch_alive(self._on_alive)
         for name in self.children:
-            bus.subscribe(f"{name}/health", self._on_health)
+            bus.subscribe(health_key(name), self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
         bus.subscribe(ESTOP_REQUEST, self._on_estop_request)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
@@ -284,8 +288,8 @@ class Supervisor:
     def _start_child(self, child: Child) -> None:
         spec = self.config.supervisor.agents.get(child.name)
         nice = spec.nice if spec is not None else 0
-        child.popen = spawn(child.name, self._agent_args(), self.config.log.dir or None, nice,
-                            self._agent_env(child.name))
+        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(),
+                            self.config.log.dir or None, nice, self._agent_env(child.name))
         self._set_priority(child.popen.pid, nice, child.name)
         child.state = "starting"
         child.ready = False
@@ -472,7 +476,7 @@ class Supervisor:
 
     def _valves_safe(self) -> None:
         try:
-            drive_valves_safe(self.config.daq, self.robot_id)
+            drive_valves_safe(self.config.motion.daq, self.robot_id)
             self.log.warning("motion down: valve lines driven safe by the supervisor")
         except DaqError as exc:
             self.log.critical("could not drive the valves safe", error=str(exc))

@@ -23,11 +23,13 @@ import msgspec
 import pytest
 import tomli_w
 
+from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import Config, load_config, merge_tables
+from pneurob.blackboard.config import merge_tables
 from pneurob.blackboard.schemas import MoveCommand, MoveResult, Truth
 from pneurob.cli.client import connect
+from pneurob.system.config import Config, load_config
 
 TIME_SCALE = 20.0
 _ids = itertools.count()
@@ -47,8 +49,7 @@ def unique_robot_id() -> str:
 # The foundation's tests run the foundation's agents only; other agents have their own tests
 # (and ``FULL_STACK`` below runs whatever the default configuration enables).
 FOUNDATION_AGENTS = {"supervisor": {"agents": {
-    name: {"enabled": name in ("world", "motion")}
-    for name in ("world", "motion", "sonar", "camera", "fusion", "planner")}}}
+    name: {"enabled": name in ("world", "motion")} for name in registry()}}}
 FULL_STACK: dict = {}  # marker overlay: keep the default agent set
 
 
@@ -68,7 +69,7 @@ def write_config(directory: Path, overlay: dict, name: str = "pneurob.toml",
                         # robots share 2 cores and motion's loop can be starved past it,
                         # aborting moves. 0.4 s still acts before the 0.6 s hang verdict
                         # (bench.foundation measures the shipped value).
-                        "daq": {"watchdog_timeout_s": 0.4}},
+                        "motion": {"daq": {"watchdog_timeout_s": 0.4}}},
                        FOUNDATION_AGENTS if agents is None else agents)
     data = _deep_merge(data, overlay)
     path = directory / name

@@ -10,15 +10,16 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from pneurob.agents.daq import SAFE_VALVES
+from pneurob.agents.motion.config import MotionConfig
+from pneurob.agents.motion.daq import SAFE_VALVES
 from pneurob.agents.motion.executor import MotionError, MoveExecutor
 from pneurob.agents.motion.process import MotionAgent
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import Config, MotionConfig
 from pneurob.blackboard.robot import RobotGeometry
 from pneurob.blackboard.schemas import EStop, MoveCommand
 from pneurob.sim.mechanics import Mechanics
 from pneurob.sim.scenario import Ball, Scenario, StartPose, Wall
+from pneurob.system.config import Config
 
 SCALE = 50.0  # a move takes 40 ms
 GEOM = RobotGeometry()
@@ -366,13 +367,13 @@ def test_valves_without_lifted_feet_do_not_move_the_robot() -> None:
 def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
     """The fast path: an e-stop command closes the valves at once; only a newer latch state
     from the supervisor can lift it, not a stale periodic 'released'."""
-    from pneurob.blackboard.schemas import EStop, SupervisorCommand
+    from pneurob.blackboard.schemas import EStop, EStopRequest
 
     rt, dio = FakeRuntime(), FakeDIO()
     agent = agent_with(dio, rt)
     agent.on_estop(EStop(engaged=False, seq=4))
     dio.write_valves([True, True, False, False])
-    agent.on_command(SupervisorCommand(command="estop"))
+    agent.on_estop_request(EStopRequest(reason="operator"))
     assert dio.last == [False, False, False, False]
     assert agent.refusal() and "e-stop" in agent.refusal()
     agent.on_estop(EStop(engaged=False, seq=4))  # periodic state sent before the request
@@ -380,6 +381,4 @@ def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
     agent.on_estop(EStop(engaged=True, seq=5, reason="operator e-stop"))  # latched
     assert agent.estopped() and agent.requested_estop is None
     agent.on_estop(EStop(engaged=False, seq=6))  # released by the supervisor
-    assert not agent.estopped()
-    agent.on_command(SupervisorCommand(command="release"))  # a release request alone does nothing
-    assert not agent.estopped()
+    assert not agent.estopped()  # (release requests go to the supervisor only, never here)

@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import threading
 import time
+import tomllib
 
 import msgspec
 import pytest
+import tomli_w
 from conftest import Robot, free_port, shm_segments
 from tls_ca import have_openssl, issue, make_ca, tls_table
 
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import BusConfig, ConfigError, TlsConfig, config_from_dict, is_loopback
+from pneurob.blackboard.config import BusConfig, ConfigError, TlsConfig, is_loopback
 from pneurob.blackboard.schemas import Heartbeat
+from pneurob.system.config import config_from_dict
 
 
 @pytest.mark.parametrize("host, loopback", [
@@ -27,7 +30,9 @@ def test_loopback_test(host: str, loopback: bool) -> None:
 @pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.20"])
 def test_up_on_a_non_loopback_host_without_tls_is_one_line(tmp_path, host: str) -> None:
     r = Robot(tmp_path)
-    r.config_path.write_text(r.config_path.read_text() + f'\n[bus]\nhost = "{host}"\n')
+    data = tomllib.loads(r.config_path.read_text())
+    data["bus"]["host"] = host  # written after Robot() loaded (and would have refused) it
+    r.config_path.write_text(tomli_w.dumps(data))
     out = r.supervisor_cli("up", timeout=60)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()

@@ -12,12 +12,12 @@ import uuid
 import pytest
 from conftest import Robot
 
+from pneurob.agents.motion.config import MotionConfig
 from pneurob.agents.motion.executor import MoveExecutor
 from pneurob.agents.motion.journal import MoveJournal
 from pneurob.agents.motion.odometry import MoveOdometry
 from pneurob.blackboard import shm
 from pneurob.blackboard.clock import Clock
-from pneurob.blackboard.config import MotionConfig
 from pneurob.blackboard.robot import RobotGeometry, completed_moves, partial_displacement
 from pneurob.blackboard.schemas import MoveResult, SupervisorCommand
 

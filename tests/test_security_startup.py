@@ -16,8 +16,8 @@ from conftest import free_port, write_config
 
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.config import load_config
 from pneurob.sim.true_pose import TruePose
+from pneurob.system.config import load_config
 
 
 @pytest.fixture

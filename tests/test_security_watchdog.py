@@ -12,9 +12,9 @@ import uuid
 import pytest
 from conftest import pid_alive
 
-from pneurob.agents import daq
+from pneurob.agents.motion import daq
+from pneurob.agents.motion.config import DaqConfig
 from pneurob.blackboard import shm
-from pneurob.blackboard.config import DaqConfig
 
 
 @pytest.fixture
@@ -32,9 +32,9 @@ def test_simulated_watchdog_expires_without_feed_and_holds_the_valves_safe(sim_b
     dio = daq.SimDigitalIO(robot_id, watchdog_s=0.05)
     dio.write_valves([True, True, False, False])
     fed = float(segment["watchdog"][daq.WD_FED])
-    assert not daq.enforce_watchdog(segment, fed + 0.04)  # fed recently enough
+    assert not shm.enforce_watchdog(segment, fed + 0.04)  # fed recently enough
     assert segment["lines"][0:4].tolist() == [1, 1, 0, 0]
-    assert daq.enforce_watchdog(segment, fed + 0.2)  # starved: the board acts
+    assert shm.enforce_watchdog(segment, fed + 0.2)  # starved: the board acts
     assert segment["lines"][0:4].tolist() == [0, 0, 0, 0]
     head = int(segment["event_head"][0])
     slot = (head - 1) % shm.VALVE_EVENTS
@@ -49,16 +49,16 @@ def test_simulated_watchdog_expires_without_feed_and_holds_the_valves_safe(sim_b
     assert dio.watchdog_expired_at() is None
     dio.write_valves([True, False, False, False])
     dio.feed_watchdog()
-    assert not daq.enforce_watchdog(segment, time.monotonic())
+    assert not shm.enforce_watchdog(segment, time.monotonic())
     dio.close()  # an orderly close disarms it
-    assert not daq.enforce_watchdog(segment, time.monotonic() + 10)
+    assert not shm.enforce_watchdog(segment, time.monotonic() + 10)
 
 
 def test_supervisor_side_io_does_not_arm_the_watchdog(sim_board) -> None:
     robot_id, segment = sim_board
     daq.drive_valves_safe(DaqConfig(), robot_id)
     assert segment["watchdog"][daq.WD_TIMEOUT] == 0.0
-    assert not daq.enforce_watchdog(segment, time.monotonic() + 10)
+    assert not shm.enforce_watchdog(segment, time.monotonic() + 10)
 
 
 class FakeWatchdogTask:

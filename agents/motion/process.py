@@ -13,12 +13,14 @@ import queue
 import sys
 import time
 
-from pneurob.agents.daq import DaqError, open_digital_io
+from pneurob.agents.motion.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
 from pneurob.agents.motion.journal import MoveJournal, UnfinishedMove
+from pneurob.agents.motion.manifest import MANIFEST
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.blackboard.schemas import EStop, EStopRequest, MotionState, MoveCommand, MoveResult
+from pneurob.system.config import config_from_args
 
 # A restarted agent reports its predecessor's move this long after announcing itself, so
 # that its publication has reached the router's subscribers.
@@ -35,7 +37,7 @@ class MotionAgent:
         self.requested_estop: int | None = None
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
-        self.dio = open_digital_io(rt.config.daq, rt.config.bus.robot_id, watchdog=True)
+        self.dio = open_digital_io(rt.config.motion.daq, rt.config.bus.robot_id, watchdog=True)
         self.journal: MoveJournal | None = None
         try:
             self.journal = MoveJournal.attach(rt.config.bus.robot_id)
@@ -195,7 +197,7 @@ class MotionAgent:
             return
         if self.journal is not None:
             self.journal.begin(command.seq, command.move, command.source,
-                               self.rt.config.daq.watchdog_timeout_s)
+                               self.rt.config.motion.daq.watchdog_timeout_s)
         try:
             if self.dio.watchdog_expired_at() is not None:  # the loop starved past it once
                 self.rt.log.warning("valve watchdog had expired; re-armed before the move")
@@ -233,7 +235,7 @@ class MotionAgent:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return serve("motion", argv, MotionAgent, (DaqError,))
+    return serve(MANIFEST, argv, MotionAgent, (DaqError,), load=config_from_args)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,12 @@
-"""The digital lines of the DAQ board shared by the motion (valves, bumper) and sonar agents.
+"""Motion's driver: the valve and bumper lines of the DAQ board, behind one interface.
 
-Two backends behind one interface: the simulated board (a shared-memory segment the
-world process reads and writes, with a real card's semantics: a line keeps its last state
-when its writer dies) and the NI board through ``nidaqmx`` (thesis ch. 2: PCI-6025E,
-valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3).
+Two backends and one factory (``open_digital_io``): the simulated board (a shared-memory
+segment the world process reads and writes, with a real card's semantics: a line keeps its
+last state when its writer dies) and the NI board through ``nidaqmx`` (thesis ch. 2:
+PCI-6025E, valves V1-V4 and the bumper line BS, cable lines 21-25 of Fig. 3). Neither
+imports the simulator: the simulated board is only a segment layout (blackboard/shm.py).
+The supervisor uses ``drive_valves_safe`` when motion dies. The sonar's lines and counters
+are its own driver (agents/sonar/daq.py); nothing else shares these lines.
 
 The valve lines have a watchdog when the motion agent opens them: on the card a DAQmx
 watchdog task whose expiration states drive the valve lines low; on the simulated board
@@ -18,11 +21,10 @@ import time
 from collections.abc import Sequence
 from typing import Protocol
 
+from pneurob.agents.motion.config import DaqConfig
 from pneurob.blackboard import shm
-from pneurob.blackboard.config import DaqConfig
 
-SAFE_VALVES = (False, False, False, False)  # all valves closed: feet down, slider at rest
-BUMPER_LINE = 4
+SAFE_VALVES = (False,) * shm.VALVE_LINES  # all valves closed: feet down, slider at rest
 
 
 class DaqError(RuntimeError):
@@ -38,36 +40,9 @@ class DigitalIO(Protocol):
     def close(self) -> None: ...
 
 
-WD_TIMEOUT, WD_FED, WD_EXPIRED, WD_EXPIRED_AT = 0, 1, 2, 3
+WD_TIMEOUT, WD_FED, WD_EXPIRED, WD_EXPIRED_AT = (shm.WD_TIMEOUT, shm.WD_FED, shm.WD_EXPIRED,
+                                               shm.WD_EXPIRED_AT)
 EXPIRED_MESSAGE = "valve watchdog expired: the board holds the valves safe until it is re-armed"
-
-
-def record_valve_write(segment: shm.Segment, bits: Sequence[int], at: float) -> None:
-    """Set the simulated valve lines and log the write in the ring the world replays."""
-    lines, events, head_view = segment["lines"], segment["valve_events"], segment["event_head"]
-    lines[0:4] = bits
-    head = int(head_view[0])
-    slot = head % shm.VALVE_EVENTS
-    events[2 * slot] = at
-    events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
-    head_view[0] = head + 1  # published last: a reader never sees a half-written event
-
-
-def enforce_watchdog(segment: shm.Segment, now: float) -> bool:
-    """The simulated board's watchdog timer (run by the world, which plays the hardware).
-
-    True when it expired on this call: the valves are low from the moment of expiry.
-    """
-    wd = segment["watchdog"]
-    timeout = float(wd[WD_TIMEOUT])
-    if timeout <= 0 or wd[WD_EXPIRED] or now - float(wd[WD_FED]) <= timeout:
-        return False
-    expired_at = float(wd[WD_FED]) + timeout
-    wd[WD_EXPIRED_AT] = expired_at
-    wd[WD_EXPIRED] = 1.0
-    if segment["lines"][0:4].any():
-        record_valve_write(segment, [0, 0, 0, 0], expired_at)
-    return True
 
 
 class SimDigitalIO:
@@ -88,15 +63,15 @@ class SimDigitalIO:
             self._armed = True
 
     def write_valves(self, states: Sequence[bool]) -> None:
-        if len(states) != 4:
-            raise DaqError(f"expected 4 valve states, got {len(states)}")
+        if len(states) != shm.VALVE_LINES:
+            raise DaqError(f"expected {shm.VALVE_LINES} valve states, got {len(states)}")
         bits = [1 if s else 0 for s in states]
         if any(bits) and self.watchdog[WD_EXPIRED]:
             raise DaqError(EXPIRED_MESSAGE)
-        record_valve_write(self.segment, bits, time.monotonic())
+        shm.record_valve_write(self.segment, bits, time.monotonic())
 
     def read_bumper(self) -> bool:
-        return bool(self.lines[BUMPER_LINE])
+        return bool(self.lines[shm.BUMPER_LINE])
 
     def feed_watchdog(self) -> None:
         if self._armed:
