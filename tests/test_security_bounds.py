@@ -140,9 +140,24 @@ def test_a_burst_of_rejected_messages_is_counted_not_logged_line_by_line(robot) 
         robot.bus.put_raw("operator/move", b'{"seq": 1, "move": "jump"}')
         sent += 1
     assert sent > 50
-    assert wait_rejected(robot, rejected_before + sent) == rejected_before + sent
+    # zenoh may drop part of a flood on the way (congestion control): count what arrived
+    rejected = wait_stable(robot)
+    assert rejected - rejected_before > 50
     time.sleep(1.5)  # the interval's count line
     new = log_events(robot, "motion")[lines_before:]
-    assert 1 <= len(new) <= 4, f"{len(new)} log lines for {sent} rejected messages"
-    assert sum(e["count"] for e in new) == sent
+    assert 1 <= len(new) <= 4, f"{len(new)} log lines for {rejected - rejected_before} rejects"
+    assert sum(e["count"] for e in new) == rejected - rejected_before
     assert "jump" in new[0]["reason"]  # the first of the interval is logged with its reason
+
+
+def wait_stable(robot, timeout: float = 20.0) -> int:
+    """Motion's reject count once it has stopped growing."""
+    deadline = time.monotonic() + timeout
+    last = -1
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        n = motion_rejected(robot)
+        if n == last:
+            return n
+        last = n
+    return last
