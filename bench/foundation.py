@@ -64,7 +64,9 @@ class Robot:
         self.dir = Path(self.tmp.name)
         self.robot_id = f"bench{os.getpid()}{name}"
         self.port = free_port()
-        overlay = {**overlay, "log": {"dir": str(self.dir / "logs"), "level": "warning"}}
+        bus = {"credentials_dir": str(self.dir / "credentials"), **overlay.get("bus", {})}
+        overlay = {**overlay, "log": {"dir": str(self.dir / "logs"), "level": "warning"},
+                   "bus": bus}
         path = self.dir / "pneurob.toml"
         path.write_text(tomli_w.dumps(overlay))
         self.args = ["--config", str(path), "--robot-id", self.robot_id, "--port", str(self.port),
@@ -412,6 +414,9 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
             restart_goal),
         "",
         "Notes:",
+        "- robot a (e-stop, watchdog, restart) runs with authentication and access control on"
+        " (docs/security.md); robot b (pub→sub, bumper) without, since the pub→sub helpers"
+        " publish a key no manifest declares.",
         "- pub→sub is one-way (sender and receiver read the same CLOCK_MONOTONIC), 200 messages/s"
         " of about 80 bytes.",
         "- e-stop path: bench client → router (in the supervisor) → motion agent, which obeys"
@@ -432,9 +437,8 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
         " change of the drive valves.",
         "- priorities: the supervisor runs motion at nice -10, world and itself at -5 (best"
         " effort; here as root they applied).",
-        "- tails (p99, max) follow the machine's load: with 60 samples an earlier run the same"
-        " day gave e-stop p99 33.6 ms (max 66 ms) against 13.9 ms here; the medians stay at"
-        " 1.5-3 ms (e-stop) and 0.6-0.8 ms (bumper).",
+        "- tails (p99, max) follow the machine's load (the load averages above); the medians"
+        " much less.",
         "- restart: each kill is more than 2 s after the previous start, so the first backoff"
         f" ({results['backoff_s'] * 1000:g} ms) applies; world and motion alternate.",
         "",
@@ -468,8 +472,6 @@ def main(argv: list[str] | None = None) -> int:
                   time_scale=5.0)
     try:
         results["backoff_s"] = robot.config.supervisor.backoff_s
-        print("pub/sub latency ...", flush=True)
-        results["pubsub"] = bench_pubsub(robot)
         print("e-stop latency ...", flush=True)
         results["estop"] = bench_estop(robot, args.samples)
         print("e-stop command latency ...", flush=True)
@@ -483,9 +485,14 @@ def main(argv: list[str] | None = None) -> int:
         results["restart"] = bench_restart(robot, ("world", "motion"), 16)
     finally:
         robot.close()
+    # robot b: the bench writes the bumper line itself, and its pub/sub helper processes
+    # publish a key no manifest declares, so the bus runs without access control here
     robot = Robot("b", {"supervisor": {"agents": {**only, "world": {"enabled": False}}},
-                        "motion": {"recovery_steps": 1}}, time_scale=20.0)
+                        "motion": {"recovery_steps": 1}, "bus": {"auth": False}},
+                  time_scale=20.0)
     try:
+        print("pub/sub latency ...", flush=True)
+        results["pubsub"] = bench_pubsub(robot)
         print("bumper reflex latency ...", flush=True)
         results["bumper"] = bench_bumper(robot, args.samples)
     finally:
