@@ -31,7 +31,7 @@ BAD_PAYLOADS = [
     encode(MoveCommand(seq=1, move="forward")),
     encode(SupervisorCommand(command="down"))[:-3],  # truncated
 ]
-MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "supervisor/command", "planner/move",
+MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "operator/estop", "planner/move",
                "operator/move"]  # motion hears e-stop requests directly (its fast path)
 SUPERVISOR_KEYS = ["supervisor/command", "world/health", "motion/health"]
 
