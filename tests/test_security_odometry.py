@@ -227,3 +227,91 @@ def test_motion_killed_mid_move_reports_the_move_after_restart(robot_factory) ->
     assert 0.03 < moved < 0.2
     assert result.dx == pytest.approx(moved, abs=0.02), (result.dx, moved)
     assert r.move("backward").outcome == "completed"  # and the new agent works
+
+
+# --- the planner after a motion restart -------------------------------------------------
+
+
+class FakePlanner:
+    def __init__(self) -> None:
+        self.seq = 10
+        self.estimates = 0
+
+    def is_new_result(self, result) -> bool:
+        return True
+
+    def on_move_result(self, result) -> None:
+        pass
+
+    def on_partial_move(self, delta) -> None:
+        self.partial = delta
+
+    def on_estimate(self, estimate) -> None:
+        self.estimates += 1
+
+    def plan(self):
+        from pneurob.blackboard.schemas import MoveCommand, PlannerState
+
+        self.seq += 1
+        return MoveCommand(seq=self.seq, move="forward"), PlannerState(state="planning")
+
+
+def planner_agent():
+    import threading
+    from types import SimpleNamespace
+
+    from pneurob.agents.planner.process import PlannerAgent
+    from pneurob.blackboard.robot import RobotGeometry
+
+    published: list = []
+    agent = PlannerAgent.__new__(PlannerAgent)
+    agent.rt = SimpleNamespace(
+        config=SimpleNamespace(robot=RobotGeometry()),
+        log=SimpleNamespace(warning=lambda *a, **k: None),
+        publish=lambda key, message: published.append((key, message)))
+    agent.planner = FakePlanner()
+    agent.lock = threading.Lock()
+    agent.wake = threading.Event()
+    agent.pending, agent.outstanding, agent.outstanding_since = None, None, 0.0
+    agent.last_result_at, agent.move_timeout, agent.motion_back_at = 0.0, 20.0, None
+    return agent, published
+
+
+def estimate(sensed_at: float):
+    from pneurob.blackboard.schemas import AbstractReading, FusionEstimate
+
+    none = AbstractReading(source="x", valid=False, status="lost")
+    return FusionEstimate(target=none, obstacle=none, sensed_at=sensed_at)
+
+
+def test_planner_replans_when_motion_reports_the_interrupted_move() -> None:
+    agent, published = planner_agent()
+    agent.on_estimate(estimate(time.time()))
+    agent.step()
+    seq = agent.outstanding
+    assert seq == 11 and [k for k, _ in published] == ["planner/state", "planner/move"]
+    agent.on_estimate(estimate(time.time() + 1))
+    agent.step()  # our move is in flight: no new move
+    assert agent.outstanding == seq and len(published) == 2
+    # the restarted motion agent reports the move it inherited: re-plan at once, not after
+    # move_timeout (20 s here), from an estimate sensed after that result
+    agent.on_result(MoveResult(seq=seq, move="forward", outcome="aborted", dx=0.1,
+                               stamp=time.time()))
+    assert agent.planner.partial == pytest.approx((0.1, 0.0, 0.0))
+    agent.on_estimate(estimate(time.time() + 1))
+    agent.step()
+    assert agent.outstanding == 12
+
+
+def test_planner_replans_soon_after_motion_returns_without_a_result() -> None:
+    from pneurob.agents.planner.process import MOTION_BACK_GRACE_S
+
+    agent, _ = planner_agent()
+    agent.on_estimate(estimate(time.time()))
+    agent.step()
+    assert agent.outstanding == 11
+    agent.on_alive("motion", True)  # a new motion agent, and no result for our move
+    agent.motion_back_at -= MOTION_BACK_GRACE_S + 0.1  # the grace has passed
+    agent.on_estimate(estimate(time.time() + 1))
+    agent.step()
+    assert agent.outstanding == 12  # re-planned, well before the 20 s move timeout
