@@ -212,7 +212,10 @@ def test_sonar_measure_reads_the_running_robot(run: Run) -> None:
     import sys
 
     r = run.robot
+    # --config: the robot's file names the directory of this run's credentials (the tool
+    # authenticates as the observer, docs/security.md)
     out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "sonar", "measure", "--json",
+                          "--config", str(r.config_path),
                           "--robot-id", r.robot_id, "--port", str(r.port), "--wait", "20"],
                          capture_output=True, text=True, timeout=60)
     assert "no robot running" not in out.stderr, out.stderr
