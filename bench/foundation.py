@@ -243,11 +243,33 @@ def bench_pubsub(robot: Robot, count: int = 1000, period: float = 0.005) -> dict
 # --- the measurements on a running robot ----------------------------------------------------
 
 
+def start_turn(robot: Robot, i: int) -> int | None:
+    """Publish a turn and wait for its lift phase; a move refused because motion had not yet
+    seen the release (its heartbeat's e-stop flag lags the latch by up to 0.1 s) is retried.
+    None if the bench missed the phase (descheduled on a loaded machine): skip the sample."""
+    detail = ""
+    for _ in range(20):
+        seq = robot.move("left" if i % 2 == 0 else "right")
+        try:
+            wait_lines(robot.lines, [1, 0, 0, 0], timeout=2.0)
+            return seq
+        except RuntimeError:
+            result = robot.result_messages.get(seq)
+            if result is not None and result.outcome != "refused":
+                return None  # it ran while the bench was not looking
+            if result is None:
+                raise
+            detail = result.detail
+            time.sleep(0.1)
+    raise RuntimeError(f"every move was refused: {detail}; status {robot.status()}")
+
+
 def bench_estop(robot: Robot, samples: int) -> dict:
     latencies = []
     for i in range(samples):
-        seq = robot.move("left" if i % 2 == 0 else "right")  # turns in place: no collision
-        wait_lines(robot.lines, [1, 0, 0, 0])  # the lift phase has begun
+        seq = start_turn(robot, i)  # turns in place: no collision; the lift has begun
+        if seq is None:
+            continue
         time.sleep(random.uniform(0.0, 0.15))  # somewhere in lift or drive
         if not robot.lines[0:4].any():
             continue
@@ -270,8 +292,9 @@ def bench_estop_command(robot: Robot, samples: int) -> dict:
     script = Path(sys.executable).with_name("pneurob-supervisor")
     latencies = []
     for i in range(samples):
-        seq = robot.move("left" if i % 2 == 0 else "right")
-        wait_lines(robot.lines, [1, 0, 0, 0])
+        seq = start_turn(robot, i)
+        if seq is None:
+            continue
         time.sleep(random.uniform(0.0, 0.05))
         if not robot.lines[0:4].any():
             continue
@@ -336,7 +359,12 @@ def bench_bumper(robot: Robot, samples: int) -> dict:
     lines = robot.lines
     for _ in range(samples):
         seq = robot.move("forward")
-        wait_lines(lines, [1, 1, 0, 0])  # the drive phase
+        try:
+            wait_lines(lines, [1, 1, 0, 0])  # the drive phase
+        except RuntimeError:
+            if seq in robot.results:
+                continue  # the bench was descheduled through the whole drive phase
+            raise
         time.sleep(random.uniform(0.0, 0.02))
         t0 = time.monotonic()
         lines[4] = 1
