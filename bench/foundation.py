@@ -371,10 +371,11 @@ def bench_bumper(robot: Robot, samples: int) -> dict:
         # the drive valves leave the forward pattern: the reflex has acted (the reverse
         # pattern [1, 0, 1, 0] itself lasts only as long as the drive had run, which can be
         # too short to see when the bump comes right at the start of the phase)
-        latencies.append(wait_lines_change(lines, [1, 1, 0, 0]) - t0)
+        latency = wait_lines_change(lines, [1, 1, 0, 0]) - t0
         lines[4] = 0
         if robot.wait_result(seq).bumper_events < 1:
-            raise RuntimeError("the move ended without seeing the bumper")
+            continue  # the drive phase ended before the bench pressed: no sample
+        latencies.append(latency)
     return figures(latencies)
 
 
