@@ -75,7 +75,14 @@ def _non_finite(value: object) -> float | None:
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """Base of every bus message: strict fields and finite floats."""
+    """Base of every bus message: strict fields and finite floats.
+
+    Clocks, one per field: ``stamp`` is WALL-CLOCK seconds since the epoch
+    (``Clock.stamp()``), set once by the agent that publishes the message, when it
+    publishes. Fields ending in ``_at`` are wall-clock too. Durations ending in ``_s`` are
+    ROBOT (nominal) seconds, the clock that ``clock.time_scale`` divides; they never mix
+    with stamps without ``Clock.seconds``.
+    """
 
     stamp: float = 0.0
 
@@ -155,25 +162,42 @@ class AbstractReading(Message, kw_only=True):
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        values = (self.distance, self.sigma_distance, self.angle, self.sigma_angle)
-        if not self.valid and any(v is not None for v in values):
-            raise ValueError("an invalid reading carries no distance, angle or sigma")
-        if self.valid:
-            if any(v is None for v in values):
-                raise ValueError("a valid reading needs distance, sigma_distance, angle, sigma_angle")
-            if self.distance < 0:  # type: ignore[operator]
-                raise ValueError(f"distance must be >= 0, got {self.distance}")
-            if self.sigma_distance <= 0 or self.sigma_angle <= 0:  # type: ignore[operator]
-                raise ValueError("sigma_distance and sigma_angle must be > 0")
-            if abs(self.angle) > math.pi:  # type: ignore[arg-type]
-                raise ValueError(f"angle must be within [-pi, pi], got {self.angle}")
+        problem = reading_problem(self)
+        if problem:
+            raise ValueError(problem)
+
+
+def reading_problem(r: AbstractReading) -> str | None:
+    """What is wrong with an abstract reading, or None: the one statement of its rules.
+
+    The schema applies it at decode time; fusion and the planner apply it again only to
+    readings handed to them directly in code (fields can be assigned after construction).
+    """
+    values = {"distance": r.distance, "sigma_distance": r.sigma_distance, "angle": r.angle,
+              "sigma_angle": r.sigma_angle}
+    if not r.valid:
+        if any(v is not None for v in values.values()):
+            return "an invalid reading carries no distance, angle or sigma"
+        return None
+    for key, value in values.items():
+        if not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{key} must be a finite number, got {value!r}"
+    if r.distance < 0:  # type: ignore[operator]
+        return f"distance must be >= 0, got {r.distance}"
+    if r.sigma_distance <= 0 or r.sigma_angle <= 0:  # type: ignore[operator]
+        return (f"sigma must be > 0, got sigma_distance={r.sigma_distance}, "
+                f"sigma_angle={r.sigma_angle}")
+    if abs(r.angle) > math.pi:  # type: ignore[arg-type]
+        return f"angle {r.angle} rad is outside [-pi, pi]"
+    return None
 
 
 class SonarReading(AbstractReading, kw_only=True):
     """The sonar pair as one abstract sensor (thesis Fig. 26), with its bookkeeping."""
 
     pings_used: Annotated[int, Meta(ge=0, le=100_000)] = 0
-    duration_s: float = 0.0
+    duration_s: float = 0.0  # robot seconds the series took
+    started_at: float = 0.0  # wall clock: when its first ping fired (the sonar sets it)
     different_objects: bool = False
     cycle_seq: SeqOrNone = -1
 
@@ -209,7 +233,10 @@ class CameraFrame(Message, kw_only=True):
 
 
 class FusionEstimate(Message, kw_only=True):
-    """Fused target and obstacle, the weights behind them and the behaviour hint."""
+    """Fused target and obstacle, the weights behind them and the behaviour hint.
+
+    ``stamp`` is the source time of the newest input it fuses (agents/fusion/process.py).
+    """
 
     target: AbstractReading
     obstacle: AbstractReading
@@ -221,14 +248,18 @@ class FusionEstimate(Message, kw_only=True):
                       Meta(max_length=16)] = {}
     behaviour: Literal["plan", "straight_ahead"] = "plan"
     gate: Annotated[dict[Name, bool], Meta(max_length=32)] = {}
-    sensed_at: float = 0.0  # wall-clock start of the newest sonar measurement behind it
+    sensed_at: float = 0.0  # wall clock: SonarReading.started_at of the newest sonar behind it
 
 
 # --- planner (thesis ch. 6) ------------------------------------------------------------------
 
 
 class MoveCommand(Message, kw_only=True):
-    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn)."""
+    """A request for one discrete move (thesis ch. 2: 23 cm step, 16° turn).
+
+    From the planner, ``stamp`` is the stamp of the estimate the move was planned from (its
+    evidence's age); an operator's move is stamped when it is sent.
+    """
 
     seq: Seq
     move: Move
@@ -271,7 +302,11 @@ Outcome = Literal["completed", "reversed", "recovered", "aborted", "refused"]
 
 
 class MoveResult(Message, kw_only=True):
-    """What became of one move: odometry (intended displacement) and bumper history."""
+    """What became of one move: odometry (intended displacement) and bumper history.
+
+    dx, dy, dtheta are the nominal displacement motion applied (robot frame); consumers
+    read a result through ``robot.completed_moves``/``robot.result_delta``, one way.
+    """
 
     seq: SeqOrNone  # -1: a recovery step of dead reckoning (robot.completed_moves), never sent
     move: Name
@@ -374,3 +409,28 @@ def has_schema(key: str) -> bool:
     except KeyError:
         return False
     return True
+
+
+# --- replay comparison (docs/replay.md) ------------------------------------------------------
+#
+# When ``pneurob replay --check`` compares a replayed message with the recorded one, a float
+# field agrees within an absolute tolerance: FLOAT_TOLERANCE unless declared below. Times
+# are on the recording's clock in both, so they agree within the live agent's own latency
+# (TIME_TOLERANCE_S). A measured compute time is not behaviour: ``None`` means not compared.
+
+FLOAT_TOLERANCE = 1e-9
+TIME_TOLERANCE_S = 0.25
+
+TOLERANCES: dict[type, dict[str, float | None]] = {
+    Message: {"stamp": TIME_TOLERANCE_S},
+    PlannerState: {"solve_ms": None},
+}
+
+
+def tolerance_for(schema: type, field_name: str) -> float | None:
+    """The declared tolerance of ``schema.field_name`` (inherited along the class tree)."""
+    for cls in schema.__mro__:
+        declared = TOLERANCES.get(cls)
+        if declared is not None and field_name in declared:
+            return declared[field_name]
+    return FLOAT_TOLERANCE

@@ -23,7 +23,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
     sup = Supervisor(config, args.config,
-                     notify=lambda line: print(f"pneurob-supervisor: {line}", flush=True))
+                     notify=lambda line: print(f"pneurob-supervisor: {line}", flush=True),
+                     record_path=args.record)
 
     def on_signal(signum: int, _frame: object) -> None:
         # only a flag: Event.set() takes a lock, and a second signal arriving while the
@@ -155,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Start, watch and stop the pneurob agents.")
     sub = parser.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="start every configured agent and supervise them")
+    up.add_argument("--record", metavar="FILE",
+                    help="record every key to this .mcap from before the first agent starts")
     status = sub.add_parser("status", help="each agent's pid, state, restarts, last error")
     status.add_argument("--json", action="store_true", help="one JSON object")
     estop = sub.add_parser("estop", help="engage the latched emergency stop")
@@ -167,8 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", help="scenario name or TOML file (default: from config)")
     agents = sub.add_parser("agents", help="the registry: each agent's keys, table, backends")
     agents.add_argument("--json", action="store_true", help="one JSON object")
-    for p in (up, status, estop, release, down, run):
+    handlers = {up: cmd_up, status: cmd_status, release: cmd_release,
+                down: cmd_down, run: cmd_run, agents: cmd_agents}
+    for p, handler in handlers.items():
         common_arguments(p)
+        p.set_defaults(handler=handler)
     return parser
 
 
@@ -179,9 +185,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return fast_estop(raw[1:])
     args = build_parser().parse_args(argv)
-    handlers = {"up": cmd_up, "status": cmd_status, "release": cmd_release,
-                "down": cmd_down, "run": cmd_run, "agents": cmd_agents}
-    return run_handler("pneurob-supervisor", handlers[args.command], args)
+    return run_handler("pneurob-supervisor", args.handler, args)
 
 
 if __name__ == "__main__":
