@@ -268,6 +268,7 @@ def planner_agent():
     agent.rt = SimpleNamespace(
         config=SimpleNamespace(robot=RobotGeometry()),
         log=SimpleNamespace(warning=lambda *a, **k: None),
+        clock=SimpleNamespace(now=time.monotonic, stamp=time.time),
         publish=lambda key, message: published.append((key, message)))
     agent.planner = FakePlanner()
     agent.lock = threading.Lock()
