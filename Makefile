@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# the doorway-turn room needs a turn and a doorway; the picture and recording go to run/last/
 run: $(STAMP)
-	$(BIN)/pneurob-supervisor run
+	$(BIN)/pneurob-supervisor run --scenario doorway-turn --mode automatic --out run/last
 
 test: $(STAMP)  # both tiers: the fast tests, then the slow system tests
 	$(BIN)/ruff check .

@@ -109,10 +109,27 @@ class EStop(Message, kw_only=True):
 
 
 class Cycle(Message, kw_only=True):
-    """Control-cycle tick: agents that work on request (the sonar) act on it."""
+    """The supervisor's control cycle (thesis Fig. 8) on ``supervisor/cycle``.
+
+    ``phase`` "measure": a request to sense now (the sonar in cycle mode measures once);
+    "report": the stage times of the cycle that just ended, real milliseconds from the
+    move's result to the sonar reading (sense), to the fused estimate (fuse), to the
+    planner's move (plan), and the move itself (move); ``cycle_s`` is the robot time from
+    the result to the next move command (the thesis's "thinking time", ch. 8). "missed":
+    ``stage`` missed its deadline; ``detail`` says what the supervisor did about it.
+    """
 
     seq: Seq
     phase: Name = "measure"
+    mode: Name = ""
+    stage: Name = ""
+    sense_ms: float = 0.0
+    fuse_ms: float = 0.0
+    plan_ms: float = 0.0
+    move_ms: float = 0.0
+    cycle_s: float = 0.0
+    waits: Count = 0  # planner answers without a move inside this cycle (search, reached)
+    detail: Text = ""
 
 
 class SupervisorCommand(Message, kw_only=True):
@@ -202,6 +219,20 @@ class SonarReading(AbstractReading, kw_only=True):
     cycle_seq: SeqOrNone = -1
 
 
+class CameraReading(AbstractReading, kw_only=True):
+    """The camera as an abstract sensor, with how sure the segmentation is (docs/camera.md).
+
+    ``quality`` is the chosen candidate's score (0..1); ``reason`` says why a reading is
+    invalid (or what widened its σ); ``zoom`` is the VISCA zoom position it was taken at.
+    """
+
+    quality: float = 0.0
+    reason: str = ""
+    candidates: int = 0
+    radius_px: float | None = None
+    zoom: int = 0
+
+
 class SonarPing(Message, kw_only=True):
     """One raw ping of one Polaroid channel (0 = left, 1 = right)."""
 
@@ -268,6 +299,7 @@ class MoveCommand(Message, kw_only=True):
 
 PlannerStatus = Literal[
     "idle", "planning", "straight_ahead", "reached", "unreachable", "boxed_in", "no_target", "flat",
+    "searching", "not_found",
 ]
 
 
@@ -279,6 +311,7 @@ class PlannerState(Message, kw_only=True):
     behaviour: Name = "plan"
     detail: Text = ""
     best_sequence: Annotated[list[Name], Meta(max_length=64)] = []
+    move_seq: SeqOrNone = -1  # seq of the planner/move published with this state; -1: no move
 
 
 class PlannerMap(Message, kw_only=True):
@@ -362,7 +395,7 @@ SCHEMAS: dict[str, type[msgspec.Struct]] = {
     "supervisor/cycle": Cycle,
     "supervisor/command": SupervisorCommand,
     "operator/estop": EStopRequest,
-    "camera/reading": AbstractReading,
+    "camera/reading": CameraReading,
     "camera/state": CameraState,
     "camera/frame": CameraFrame,
     "sonar/reading": SonarReading,

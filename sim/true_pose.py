@@ -10,16 +10,21 @@ import time
 from collections.abc import Callable
 
 from pneurob.blackboard import shm
-from pneurob.sim.scenario import Scenario, load_scenario
+from pneurob.sim.scenario import Ball, Scenario, load_scenario
 
 POSE_WAIT_S = 10.0  # real seconds a simulated sensor waits for the world's first pose
 
 
 class TruePose:
-    """Callable returning (x, y, theta) from the world's part of the simulated DAQ segment."""
+    """Callable returning (x, y, theta) from the world's part of the simulated DAQ segment.
 
-    def __init__(self, robot_id: str) -> None:
+    Given the sensor's ``scenario``, it also puts the ball where the world moved it
+    (scenario ``ball_moves``), so the simulated camera and sonar see the moved ball.
+    """
+
+    def __init__(self, robot_id: str, scenario: Scenario | None = None) -> None:
         self.segment = shm.attach_daq(robot_id)
+        self.scenario = scenario
 
     def published(self) -> bool:
         return bool(self.segment.snapshot(("truth",))["truth"][shm.TRUTH_VALID] == 1.0)
@@ -40,10 +45,16 @@ class TruePose:
         truth = self.segment.snapshot(("truth",))["truth"]
         if truth[shm.TRUTH_VALID] != 1.0:  # the world has not written a pose yet
             raise RuntimeError("the world process has not published the robot pose yet")
+        s = self.scenario
+        bx, by = float(truth[shm.TRUTH_BALL_X]), float(truth[shm.TRUTH_BALL_Y])
+        if s is not None and truth[shm.TRUTH_BALL_MOVES] >= 1.0 and (s.ball.x, s.ball.y) != (bx, by):
+            s.ball = Ball(bx, by, s.ball.radius)
         return (float(truth[shm.TRUTH_X]), float(truth[shm.TRUTH_Y]),
                 float(truth[shm.TRUTH_THETA]))
 
 
 def simulated_world(scenario: str, robot_id: str) -> tuple[Scenario, TruePose]:
-    """The room and the true pose a simulated sensor works from (ScenarioError, ShmLayoutError)."""
-    return load_scenario(scenario), TruePose(robot_id)
+    """The room and the true pose a simulated sensor works from (ScenarioError, ShmLayoutError);
+    the pose follows a ball the world moved (scenario ``ball_moves``)."""
+    room = load_scenario(scenario)
+    return room, TruePose(robot_id, room)

@@ -27,15 +27,19 @@ from pneurob.agents.registry import peers, registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import IDENTITY_ENV
 from pneurob.blackboard.bus import Bus, prefix
-from pneurob.blackboard.config import to_toml
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.manifest import health_key
 from pneurob.blackboard.schemas import (
     Cycle,
     EStop,
     EStopRequest,
+    FusionEstimate,
     Health,
     Heartbeat,
+    MoveCommand,
+    MoveResult,
+    PlannerState,
+    SonarReading,
     SupervisorCommand,
 )
 from pneurob.blackboard.session import RouterSecurity
@@ -48,9 +52,11 @@ from pneurob.supervisor.access import (
     secret_path,
 )
 from pneurob.supervisor.children import Child, kill, spawn, terminate
+from pneurob.supervisor.cycle import CycleReport, CycleTracker, Deadlines
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
 from pneurob.supervisor.stale import DeadRun, dead_run
+from pneurob.system.config import to_toml
 
 REASON_MAX = 200  # EStop.reason (blackboard/schemas.py)
 
@@ -88,10 +94,26 @@ class EscalationError(RuntimeError):
     """Restart intensity exceeded: the system is shut down."""
 
 
+# the agents a serial cycle (automatic, continuous) needs up before it asks for a measurement
+CYCLE_AGENTS = ("motion", "sonar", "fusion", "planner")
+MIN_REAL_DEADLINE_S = 2.0
+
+
+def mode_config(config: Any) -> Any:
+    """The configuration the agents run with in the chosen operation mode: the serial
+    modes measure on the supervisor's request (sonar mode "cycle") unless the sonar was
+    configured to measure continuously."""
+    if config.supervisor.mode != "blackboard" and config.sonar.mode == "stationary":
+        return msgspec.structs.replace(
+            config, sonar=msgspec.structs.replace(config.sonar, mode="cycle"))
+    return config
+
+
 class Supervisor:
     def __init__(self, config: Any, config_path: str | None = None,
                  notify: Callable[[str], None] | None = None,
                  record_path: str | None = None) -> None:
+        config = mode_config(config)
         self.config = config
         self.notify = notify or (lambda line: None)  # one-line notices for the operator
         self.dead: DeadRun | None = None  # leftovers of a supervisor that died
@@ -99,6 +121,19 @@ class Supervisor:
         self.record_path = record_path
         self.recorder: subprocess.Popen | None = None
         self.recorder_ready = threading.Event()
+        self.mode = config.supervisor.mode
+        scale = config.clock.time_scale
+        sup = config.supervisor
+        # robot-time deadlines never below MIN_REAL_DEADLINE_S: a loaded machine is no fault
+        self.deadlines = Deadlines(
+            sense=max(sup.sense_deadline_s / scale, MIN_REAL_DEADLINE_S), fuse=sup.fuse_deadline_s,
+            plan=sup.plan_deadline_s, move=max(sup.move_deadline_s / scale, MIN_REAL_DEADLINE_S))
+        self.cycle = CycleTracker(scale)
+        self.cycle_lock = threading.Lock()
+        self.measure_pending = False
+        self.measure_seq = 0
+        self.next_look = 0.0
+        self._cycle_ready = False
         self.robot_id = config.bus.robot_id
         self.log = get_logger(component="supervisor")
         self.lock = threading.RLock()
@@ -246,6 +281,17 @@ class Supervisor:
             return {}
         return {IDENTITY_ENV: str(secret_path(bus.credentials_dir, self.robot_id, name))}
 
+    def _write_effective_config(self) -> None:
+        """Every agent reads the supervisor's own configuration (mode, scenario, seed and
+        command-line overrides included) from one file beside the logs."""
+        folder = self.config.log.dir or os.path.join("run", "logs")
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, f"config-{self.robot_id}.toml")
+        with open(path, "w") as handle:
+            handle.write("# written by pneurob-supervisor: the configuration every agent runs\n")
+            handle.write(to_toml(self.config))
+        self.config_path = path
+
     def _agent_args(self) -> list[str]:
         args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
                 "--time-scale", repr(self.config.clock.time_scale)]
@@ -259,6 +305,7 @@ class Supervisor:
         self._take_robot_lock()
         if self.config.supervisor.nice != 0:
             self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
+        self._write_effective_config()
         self.bus = Bus(self.config.bus, mode="router", router_security=self._router_security())
         self._create_segments()
         bus = self.bus
@@ -267,6 +314,11 @@ class Supervisor:
             bus.subscribe(health_key(name), self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
         bus.subscribe(ESTOP_REQUEST, self._on_estop_request)
+        bus.subscribe("motion/result", self._on_result)
+        bus.subscribe("sonar/reading", self._on_sonar)
+        bus.subscribe("fusion/estimate", self._on_estimate)
+        bus.subscribe("planner/move", self._on_move)
+        bus.subscribe("planner/state", self._on_planner_state)
         bus.queryable("supervisor/status", lambda: msgspec.json.encode(self.status()))
         # the effective configuration (time scale included), so a recording can store the
         # one the run used (docs/replay.md)
@@ -295,7 +347,11 @@ class Supervisor:
         else:
             raise RuntimeError(f"agents did not announce themselves in time: {', '.join(waiting)}")
         self.state = "running"
-        self.log.info("all agents up", agents=list(self.children))
+        self.log.info("all agents up", agents=list(self.children), mode=self.mode)
+        if self.mode != "blackboard":
+            with self.cycle_lock:
+                self.cycle.begin(time.monotonic(), time.time())
+                self.measure_pending = True
 
     def _set_priority(self, pid: int, nice: int, who: str) -> None:
         """Give a process its configured priority, 0 included: an agent must not inherit
@@ -412,6 +468,108 @@ class Supervisor:
                 self.log.error("heartbeat publish failed", error=repr(exc))
             self.stop_event.wait(period)
 
+    # --- the control cycle (thesis Fig. 8, ch. 8 modes) -------------------------------------
+
+    def _serial(self) -> bool:
+        return self.mode in ("automatic", "continuous")
+
+    def _cycle_agents_ready(self) -> bool:
+        with self.lock:
+            return all(self.children[n].state == "running" and self.children[n].ready
+                       for n in CYCLE_AGENTS if n in self.children)
+
+    def _publish_cycle(self, **fields: object) -> None:
+        if self.bus is not None:
+            self.measure_seq += 1
+            self.bus.publish("supervisor/cycle", Cycle(seq=self.measure_seq, mode=self.mode,
+                                                       stamp=time.time(), **fields))
+
+    def cycle_tick(self, now: float) -> None:
+        """Ask for a measurement when one is due and the agents are up; act on deadlines."""
+        with self.cycle_lock:
+            if (self.mode == "continuous" and self.cycle.stage == "done"
+                    and now >= self.next_look):
+                self.cycle.restart_sense(now)
+                self.measure_pending = True
+            stage = self.cycle.overdue(now, self.deadlines)
+            if stage is not None:
+                waiting = [n for n in CYCLE_AGENTS if n in self.children
+                           and self.children[n].state != "running"]
+                why = (f"agents restarting: {', '.join(waiting)}" if waiting
+                       else "no answer in time")
+                # a running sonar that is only slow (a loaded machine) keeps its measurement:
+                # asking again would queue a second one behind it
+                again = self._serial() and stage in ("fuse", "plan")
+                action = ("measuring again; the robot waits" if again else
+                          "the robot waits" if self._serial() else "reported")
+                self.log.warning("cycle stage missed its deadline", stage=stage, why=why,
+                                 action=action)
+                self._publish_cycle(phase="missed", stage=stage, detail=f"{why}; {action}")
+                if again:
+                    self.cycle.restart_sense(now)
+                    self.measure_pending = True
+                else:
+                    self.cycle.since = now  # report each stall once per deadline
+            ready = self._cycle_agents_ready()
+            if ready and not self._cycle_ready and self._serial() \
+                    and self.cycle.stage not in ("move", "done", "idle"):
+                self.measure_pending = True  # an agent is back: start the stage afresh
+            self._cycle_ready = ready
+            if (self.measure_pending and self._serial() and self.cycle.stage != "move"
+                    and ready):  # never measure while the robot walks or an agent restarts
+                self.measure_pending = False
+                self.cycle.restart_sense(now)
+                self._publish_cycle(phase="measure", stage="sense")
+
+    def _on_result(self, result: MoveResult) -> None:
+        with self.cycle_lock:
+            report = self.cycle.on_result(time.monotonic(), result.stamp)
+            if self._serial():
+                self.measure_pending = True
+        if report is not None:
+            self._report(report)
+
+    def _report(self, r: CycleReport) -> None:
+        self._publish_cycle(phase="report", sense_ms=round(r.sense_ms, 3),
+                            fuse_ms=round(r.fuse_ms, 3), plan_ms=round(r.plan_ms, 3),
+                            move_ms=round(r.move_ms, 3), cycle_s=round(r.cycle_s, 4),
+                            waits=r.waits)
+
+    def _on_sonar(self, reading: SonarReading) -> None:
+        started = reading.stamp - reading.duration_s / self.config.clock.time_scale
+        with self.cycle_lock:
+            self.cycle.on_sonar(time.monotonic(), started)
+
+    def _on_estimate(self, estimate: FusionEstimate) -> None:
+        with self.cycle_lock:
+            self.cycle.on_estimate(time.monotonic(), estimate.sensed_at)
+            if self._serial() and "planner" not in self.children and self.cycle.stage == "plan":
+                self.measure_pending = True  # nobody plans: keep the serial sensing going
+
+    def _on_move(self, command: MoveCommand) -> None:
+        if command.source != "planner":
+            return
+        with self.cycle_lock:
+            self.cycle.on_move(time.monotonic())
+
+    def _on_planner_state(self, state: PlannerState) -> None:
+        now = time.monotonic()
+        with self.cycle_lock:
+            if not self.cycle.on_state(now, state.state, state.move_seq >= 0) or not self._serial():
+                return
+            if state.state == "reached":
+                # automatic: the run is over; continuous: keep looking for a moved ball
+                self.next_look = now + self.config.supervisor.continuous_period_s / \
+                    self.config.clock.time_scale
+                if self.mode == "automatic":
+                    self.cycle.stage = "done"
+                    self.next_look = float("inf")
+            elif state.state == "not_found":
+                self.cycle.stage = "done"
+                self.next_look = float("inf")
+            else:
+                self.measure_pending = True
+
     # --- watching -------------------------------------------------------------------------
 
     def watch(self) -> None:
@@ -432,6 +590,7 @@ class Supervisor:
                             child.last_health_at = now
             last = now
             self.check_children()
+            self.cycle_tick(now)
         if self.escalated:
             raise EscalationError(self.escalated)
 

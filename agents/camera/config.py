@@ -69,10 +69,32 @@ class CameraConfig(Table):
     ground_check: bool = True
     sigma_angle_floor_deg: Positive = 0.5  # pan readback (0.11°/unit) and centroid noise
 
+    # --- zoom (thesis ch. 7 "Zooming target tracking", future work; appendix C CAM_Zoom) --
+    # The lens is a 12x zoom, f = 5.4 to 64.8 mm, 48.8° to 4.3° horizontal (appendix C).
+    # The datasheet gives only the ends; the magnification between them is modelled as
+    # exponential in the VISCA zoom position 0000h..03FFh (the ends match the datasheet);
+    # zoom_table, when given, replaces it with measured [position, magnification] pairs.
+    zoom_enabled: bool = True
+    zoom_max_mag: between(1.0, 100.0) = 12.0  # 64.8 mm / 5.4 mm (appendix C)
+    zoom_table: list[list[Finite]] = msgspec.field(default_factory=list)
+    # zoom in when the locked ball's radius is below this share of the image width, to the
+    # target share; zoom out (wide) above the out share or when the ball is lost
+    # (at the wide end a 24 cm ball's radius is 0.03 of the width at 4.1 m, 0.06 at 2 m)
+    zoom_in_radius_frac: Fraction = 0.03
+    zoom_target_radius_frac: Fraction = 0.06
+    zoom_out_radius_frac: Fraction = 0.12
+    zoom_centre_frac: Fraction = 0.25  # zoom only with the ball this close to the image centre
+    zoom_limit: int_between(0, 0x3FF) = 0x3FF  # highest zoom position used (VISCA tele 03FFh)
+    # zoom in only on a steady ball: locked this many frames, bearing rate below this
+    zoom_steady_frames: AtLeastOne = 10
+    zoom_steady_dps: Positive = 2.0
+
     # --- hue classification (ch. 4 "Colour classification") ------------------------------
     # OpenCV hue is 0..179 (degrees / 2); red wraps around 0/180.
     hue_center: between(0.0, 180.0, open_high=True) = 0.0  # prior for red before any training
-    hue_halfwidth: Finite = 10.0  # prior half-width, OpenCV hue units
+    # prior half-width, OpenCV hue units: red balls measured 173..5; skin and brown wood sit
+    # at 8..15 (ours, tests/data/trackball and the synthetic cases in tests/camera_helpers.py)
+    hue_halfwidth: Finite = 8.0
     hue_halfwidth_min: Positive = 4.0
     hue_halfwidth_max: between(0.0, 90.0, open_low=True, open_high=True) = 18.0
     # The learned centre may move this far from the prior: the brown floor sits ~12 units
@@ -92,18 +114,45 @@ class CameraConfig(Table):
     min_area_px: AtLeastOne = 20  # smallest accepted blob (a ball 4.5 m away is ~37 px across)
     # a blob larger than this share of the image is a red wall, not the ball
     max_area_frac: between(0.0, 1.0, open_low=True) = 0.45
-    min_fill: Fraction = 0.45  # area / area of the bounding circle: rejects streaks and floors
+    # --- choosing the ball among the candidates (docs/camera.md "Choosing the ball"; ours) --
+    # A full ball: area / area of the enclosing circle, second-moment aspect, convexity, and
+    # the share of the circumference on which the outline follows the fitted circle.
+    min_fill: Fraction = 0.65  # a square fills 0.64 of its circle, a disc ~0.9
+    min_aspect: Fraction = 0.55  # a rolling ball smears along its motion; a 2:1 plank is 0.5
+    min_solidity: Fraction = 0.85
+    round_coverage: Fraction = 0.8  # below this the blob is a cut ball (or not a ball)
+    partial_coverage_min: Fraction = 0.3  # a cut ball keeps a circular arc at least this long
+    round_fit_rms_rel: Positive = 0.12  # rms of the outline about the circle, share of radius
+    colour_sat_sigma: Positive = 45.0  # saturation spread of the ball between frames
+    gate_sigma: Positive = 4.0  # Kalman/size gate once a track exists
+    min_score: Fraction = 0.02  # below this a candidate is too doubtful to be the ball
+    acquire_min_score: Fraction = 0.1  # shape × colour × area needed to start a track
+    # A cut ball starts a track only with this many outline points on its arc (a short arc
+    # fits a circle to almost anything); a smaller one may only continue a track.
+    partial_acquire_inliers: AtLeastOne = 30
+    acquire_inliers: AtLeastOne = 12  # the same for a full blob (a ball of radius ~3 px and up)
+    # A locked track hands over to a full round candidate outside its gate that looks this
+    # many times more like the ball than the one inside it (a wrong first lock heals).
+    switch_ratio: Positive = 4.0
+    # A reading whose quality (candidate score) is below this is reported invalid.
+    min_quality: Fraction = 0.05
+    # A ball with more than this share of its disc outside the image gives no distance.
+    max_clipped: Fraction = 0.5
+    # Hue and saturation are learned only from full, round detections scored at least this.
+    learn_min_score: Fraction = 0.3
+    learn_every: AtLeastOne = 4  # after the learning phase, learn from every 4th accepted frame
     # Nearest possible ball: the robot's front (RobotGeometry.body_front_m); a blob larger
     # than the ball would look from there is not the ball.
     min_range_m: Positive = 0.36
-    min_fill_partial: Fraction = 0.2  # a ball cut by the robot body or the image border
+    min_fill_partial: Fraction = 0.5  # a ball cut by the robot body or the image border
     # Fit a circle to the visible outline of a cut ball instead of taking its chord: removes
     # most of the thesis's short-range over-estimate (ch. 4 Fig. 13). Ours.
     partial_circle_fit: bool = True
 
     # --- window, Kalman filter and PI controller (ch. 4 "Camera control", "Window") ------
     use_window: bool = True
-    window_scale: Positive = 3.0  # window side = scale · ball diameter in px + margin
+    # window side = scale · ball diameter in px + 2·margin (+ the prediction's 4σ)
+    window_scale: Positive = 2.0
     window_margin_px: Count = 24
     kalman_q_dps2: Positive = 60.0  # process noise (angular acceleration, °/s²)
     kalman_r_deg: Positive = 0.3  # measurement noise of the pan/tilt bearing
@@ -154,3 +203,14 @@ class CameraConfig(Table):
             raise ValueError("search_pan_deg: every position must be within ±pan_limit_deg")
         if abs(self.search_tilt_deg) > self.tilt_limit_deg:
             raise ValueError("search_tilt_deg: must be within ±tilt_limit_deg")
+        if not (self.zoom_in_radius_frac < self.zoom_target_radius_frac
+                < self.zoom_out_radius_frac):
+            raise ValueError("zoom_target_radius_frac: needs zoom_in_radius_frac < "
+                             "zoom_target_radius_frac < zoom_out_radius_frac")
+        if self.zoom_table:
+            from .zoom import ZoomError, ZoomOptics
+
+            try:
+                ZoomOptics.from_config(self)
+            except ZoomError as exc:
+                raise ValueError(f"zoom_table: {exc}") from None

@@ -22,7 +22,7 @@ from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry, completed_moves, partial_displacement
+from pneurob.blackboard.robot import RobotGeometry, partial_displacement
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 from pneurob.system.config import config_from_args
 
@@ -96,6 +96,10 @@ class PlannerAgent:
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
         self.motion_back_at: float | None = None  # motion re-announced itself (a restart)
 
+    def robot_time(self) -> float:
+        """Nominal robot seconds (the search's head-scan wait runs on robot time)."""
+        return self.rt.clock.now() * self.rt.clock.time_scale
+
     # --- inputs --------------------------------------------------------------------------
 
     def on_estimate(self, estimate: FusionEstimate) -> None:
@@ -108,14 +112,11 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
-        step = self.rt.config.robot.step_m
-        moves = completed_moves(result, step)
-        rest = partial_displacement(result, step)
+        rest = partial_displacement(result, self.rt.config.robot.step_m)
         with self.lock:
-            try:
+            try:  # a contact is stamped, then each complete move dead-reckoned
                 fresh = self.planner.is_new_result(result)
-                for move in moves or [result]:  # no move: the seq bookkeeping only
-                    self.planner.on_move_result(move)
+                self.planner.on_motion_result(result)
                 if rest is not None and fresh:  # a move cut short: what it really moved
                     self.planner.on_partial_move(rest)
             except PlannerInputError as exc:
@@ -164,7 +165,7 @@ class PlannerAgent:
             except PlannerInputError as exc:
                 self.rt.log.warning("estimate rejected", reason=str(exc))
                 return False
-            command, state = self.planner.plan()
+            command, state = self.planner.plan(now=self.robot_time())
             if command is not None:
                 self.outstanding = command.seq
                 self.outstanding_since = self.rt.clock.now()
@@ -172,9 +173,10 @@ class PlannerAgent:
         # age of its evidence (the solve's own time is solve_ms), the same live and replayed
         stamp = estimate.stamp if estimate.stamp > 0 else self.rt.clock.stamp()
         self.planned_from = stamp
-        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
-        if command is not None:
+        if command is not None:  # the move first: motion starts, the state follows
             self.rt.publish("planner/move", msgspec.structs.replace(command, stamp=stamp))
+            state = msgspec.structs.replace(state, move_seq=command.seq)
+        self.rt.publish("planner/state", msgspec.structs.replace(state, stamp=stamp))
         return True
 
     def tick(self) -> None:

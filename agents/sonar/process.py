@@ -78,6 +78,8 @@ class SonarAgent:
         self.still_pending = True
 
     def on_cycle(self, cycle: Cycle) -> None:
+        if cycle.phase != "measure":
+            return  # the supervisor's stage reports are no measurement request
         self.cycle_seq = cycle.seq
         self.cycle_request.set()
 
