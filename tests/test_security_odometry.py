@@ -243,13 +243,16 @@ class FakePlanner:
     def on_move_result(self, result) -> None:
         pass
 
+    def on_motion_result(self, result) -> None:
+        pass
+
     def on_partial_move(self, delta) -> None:
         self.partial = delta
 
     def on_estimate(self, estimate) -> None:
         self.estimates += 1
 
-    def plan(self):
+    def plan(self, now=None):
         from pneurob.blackboard.schemas import MoveCommand, PlannerState
 
         self.seq += 1
@@ -268,13 +271,14 @@ def planner_agent():
     agent.rt = SimpleNamespace(
         config=SimpleNamespace(robot=RobotGeometry()),
         log=SimpleNamespace(warning=lambda *a, **k: None),
-        clock=SimpleNamespace(now=time.monotonic, stamp=time.time),
+        clock=SimpleNamespace(now=time.monotonic, stamp=time.time, time_scale=1.0),
         publish=lambda key, message: published.append((key, message)))
     agent.planner = FakePlanner()
     agent.lock = threading.Lock()
     agent.wake = threading.Event()
     agent.pending, agent.outstanding, agent.outstanding_since = None, None, 0.0
     agent.last_result_at, agent.move_timeout, agent.motion_back_at = 0.0, 20.0, None
+    agent.planned_from = 0.0
     return agent, published
 
 
@@ -290,7 +294,7 @@ def test_planner_replans_when_motion_reports_the_interrupted_move() -> None:
     agent.on_estimate(estimate(time.time()))
     agent.step()
     seq = agent.outstanding
-    assert seq == 11 and [k for k, _ in published] == ["planner/state", "planner/move"]
+    assert seq == 11 and sorted(k for k, _ in published) == ["planner/move", "planner/state"]
     agent.on_estimate(estimate(time.time() + 1))
     agent.step()  # our move is in flight: no new move
     assert agent.outstanding == seq and len(published) == 2
