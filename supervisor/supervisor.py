@@ -410,7 +410,9 @@ class Supervisor:
                 return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
-            if not child.ready:
+            # running once it echoes a heartbeat: the runtime drops inputs until its first
+            # heartbeat (blackboard/agent.py), so before that a move sent to it is lost
+            if not child.ready and health.seq >= 0:
                 child.ready = True
                 child.state = "running"
                 self.log.info("agent ready", child=child.name, startup_s=round(
