@@ -52,6 +52,7 @@ class Grant:
     reads: tuple[str, ...]
     queries: tuple[str, ...] = ()
     alive_token: bool = False  # declare @alive/<name>
+    tokens: tuple[str, ...] = ()  # other liveliness tokens it may declare
     watch_alive: bool = True  # see who is alive (presence is no secret among identities)
 
 
@@ -65,7 +66,9 @@ def grants(agents: Iterable[Declared], operator_puts: Iterable[str] = OPERATOR_P
     out = {m.name: Grant(m.name, puts=tuple(m.outputs), reads=tuple(m.inputs),
                          alive_token=True) for m in agents}
     out[OPERATOR] = Grant(OPERATOR, puts=tuple(operator_puts), reads=("**",), queries=(STATUS,))
-    out[OBSERVER] = Grant(OBSERVER, puts=(ESTOP_REQUEST,), reads=("**",), queries=(STATUS,))
+    # the recorder (`up --record`) runs as the observer and announces itself as "recorder"
+    out[OBSERVER] = Grant(OBSERVER, puts=(ESTOP_REQUEST,), reads=("**",), queries=(STATUS,),
+                          tokens=("recorder",))
     return out
 
 
@@ -96,9 +99,10 @@ def access_control(prefix: str, table: dict[str, Grant]) -> dict:
             mine.append(rule(f"{name}-queryables", ["declare_queryable"], "egress",
                              keys(g.queries)))
             mine.append(rule(f"{name}-reply", ["reply"], "egress", keys(g.queries)))
-        if g.alive_token:
+        own = ((name,) if g.alive_token else ()) + g.tokens
+        if own:
             mine.append(rule(f"{name}-token", ["liveliness_token"], "ingress",
-                             keys([f"{ALIVE}/{name}"])))
+                             keys([f"{ALIVE}/{t}" for t in own])))
         if g.watch_alive:
             mine.append(rule(f"{name}-watch", ["declare_liveliness_subscriber",
                                                "liveliness_query"], "ingress",
