@@ -204,7 +204,9 @@ class PlannerAgent:
     def start(self) -> None:
         self.rt.subscribe("fusion/estimate", self.on_estimate)
         self.rt.subscribe("motion/result", self.on_result)
-        self.rt.bus.watch_alive(self.on_alive)
+        watch = getattr(getattr(self.rt, "bus", None), "watch_alive", None)
+        if watch is not None:  # a replay runs the planner without a live bus
+            watch(self.on_alive)
         self.rt.ready()
 
     def run(self) -> None:
