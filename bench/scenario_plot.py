@@ -18,9 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from pneurob.sim.lockstep import RunResult  # noqa: E402
-from pneurob.sim.rooms import LOW_BOX_M  # noqa: E402
 from pneurob.sim.scenario import Scenario  # noqa: E402
+from pneurob.system.lockstep import RunResult  # noqa: E402
+from pneurob.system.rooms import LOW_BOX_M  # noqa: E402
 
 
 def plot_run(scenario: Scenario, result: RunResult, path: Path, title: str) -> None:

@@ -2,7 +2,7 @@
 
 Run: ``python -m bench.scenarios --rooms 100 --seed 1`` (options: ``--mode``, ``--size``,
 ``--planner``, ``--jobs``, ``--write-docs``; ``--help``). Every run is ``sim.lockstep`` on a
-room from ``sim.rooms.generate_room``: the same rooms for every mode and planner, so the
+room from ``system.rooms.generate_room``: the same rooms for every mode and planner, so the
 table compares like with like. The thesis's two rooms (``thesis-room``, ``narrow-door``) run
 in every mode and with every planner too.
 
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pneurob.sim.lockstep import MODES, PLANNERS, LockstepRun
-from pneurob.sim.rooms import SIZES, generate_room, shortest_path_m
 from pneurob.sim.scenario import load_scenario
+from pneurob.system.lockstep import MODES, PLANNERS, LockstepRun
+from pneurob.system.rooms import SIZES, generate_room, shortest_path_m
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"

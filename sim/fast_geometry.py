@@ -1,4 +1,4 @@
-"""Exact speed-ups of the simulated world for the lock-step benchmark (sim/lockstep.py).
+"""Exact speed-ups of the simulated world for the lock-step benchmark (system/lockstep.py).
 
 One thing dominates the mechanics of a simulated control cycle and does not change a number:
 

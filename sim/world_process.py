@@ -56,7 +56,7 @@ def advance_body(mech: Mechanics, valves, dt: float, step_m: float):
     the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
     a loaded machine at a high time scale moves, which left the body pushing at a wall
     with the bumper open; here the probe is as long as this step's stroke. (The world
-    process and the lock-step runner, sim/lockstep.py, both integrate with it.)"""
+    process and the lock-step runner, system/lockstep.py, both integrate with it.)"""
     st = mech.step(valves, dt)
     v1, v2, v3, v4 = valves
     if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:

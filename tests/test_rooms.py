@@ -11,18 +11,18 @@ from pneurob.agents.planner.config import PlannerConfig
 from pneurob.agents.planner.khatib import KhatibPlanner, khatib_value
 from pneurob.agents.planner.planner import Planner
 from pneurob.blackboard.schemas import MoveResult
-from pneurob.sim.camera_reading import CameraReadingModel
 from pneurob.sim.fast_geometry import FastClearance
-from pneurob.sim.lockstep import LockstepRun
-from pneurob.sim.rooms import (
+from pneurob.sim.scenario import Ball, BallMove, load_scenario, parse_scenario
+from pneurob.sim.scenario_writer import scenario_table, scenario_toml
+from pneurob.system.camera_reading import CameraReadingModel
+from pneurob.system.lockstep import LockstepRun
+from pneurob.system.rooms import (
     MIN_DOOR_M,
     door_widths,
     generate_room,
     reach_check,
     shortest_path_m,
 )
-from pneurob.sim.scenario import Ball, BallMove, load_scenario, parse_scenario
-from pneurob.sim.scenario_writer import scenario_table, scenario_toml
 
 CASES = [(seed, size, variant) for seed in range(3) for size in (5.0, 10.0)
          for variant in ("open", "hidden")]
@@ -166,8 +166,8 @@ def test_khatib_planner_steps_toward_a_target_ahead_and_sticks_in_a_trap():
 
 
 def test_camera_sees_over_a_low_box_not_over_a_tall_one():
-    from pneurob.sim.camera_reading import sight_clear
     from pneurob.sim.scenario import PolygonObstacle
+    from pneurob.system.camera_reading import sight_clear
 
     base = load_scenario("empty")  # robot (1, 2.5) facing the ball at (4, 2.5)
     eye = (base.start.x, base.start.y, 0.45)
@@ -180,7 +180,7 @@ def test_camera_sees_over_a_low_box_not_over_a_tall_one():
 
 
 def test_written_room_loads_with_the_scenario_loader(tmp_path, capsys):
-    from pneurob.sim.rooms import main
+    from pneurob.system.rooms import main
 
     assert main(["--seed", "5", "--size", "10", "--variant", "hidden"]) == 0
     path = tmp_path / "room.toml"

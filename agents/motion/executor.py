@@ -8,7 +8,7 @@ real collision the robot takes three steps back; any problem during those is a f
 The executor knows nothing of the bus: it reads the bumper and writes the valves through a
 ``DigitalIO`` and asks a ``stop_reason`` callable (e-stop, dead-man, shutdown) every poll.
 Time comes from injectable ``now``/``sleep`` (real monotonic seconds by default), so the
-lock-step benchmark (sim/lockstep.py) runs the same phases on a virtual clock.
+lock-step benchmark (system/lockstep.py) runs the same phases on a virtual clock.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The camera at reading level: what the hue tracker would report, without rendering pixels.
 
-The lock-step benchmark (``sim/lockstep.py``) runs thousands of control cycles; rendering and
+The lock-step benchmark (``system/lockstep.py``) runs thousands of control cycles; rendering and
 tracking frames for each would cost more than everything else together. This model keeps what
 decides the robot's behaviour and drops the pixels (docs/scenarios.md says what that leaves out):
 
@@ -31,8 +31,7 @@ from pneurob.agents.camera.tracking import DistanceModel
 from pneurob.blackboard.robot import RobotGeometry, wrap_angle
 from pneurob.blackboard.schemas import AbstractReading
 from pneurob.blackboard.visca_units import pan_speed_rad_s
-
-from .scenario import Ball, Scenario
+from pneurob.sim.scenario import Ball, Scenario
 
 # Below this range the robot body cuts the ball's lower part out of the image and the
 # tracker's σ triples (docs/camera.md: σ 21-27 cm at 0.5-0.75 m, 2 cm at 1 m).

@@ -10,7 +10,7 @@ instead of waiting:
   the displacement it reports, thesis ch. 3), polled at ``poll_hz`` nominal;
 * sonar: ``agents.sonar.procedure.SonarProcedure`` (thesis Fig. 26) over the simulated DAQ
   and ``sim.sonar_model.SonarWorld``;
-* camera: ``sim.camera_reading.CameraReadingModel`` (reading level: no frames are rendered
+* camera: ``system.camera_reading.CameraReadingModel`` (reading level: no frames are rendered
   or tracked, see its docstring and docs/scenarios.md);
 * fusion: ``agents.fusion.fusion.Fusion`` (the agent's state machine: frames, predictions);
 * planner: ``agents.planner.planner.Planner`` (``thesis`` mode via its configuration) or the
@@ -51,14 +51,13 @@ from pneurob.agents.sonar.procedure import SonarProcedure
 from pneurob.blackboard.clock import Clock
 from pneurob.blackboard.robot import completed_moves, wrap_angle
 from pneurob.blackboard.schemas import MoveResult
+from pneurob.sim.fast_geometry import FastClearance
+from pneurob.sim.mechanics import Mechanics, slip_model
+from pneurob.sim.scenario import Ball, BallScript, Scenario
+from pneurob.sim.sonar_model import SonarWorld
+from pneurob.sim.world_process import advance_body, drive_time
+from pneurob.system.camera_reading import CameraReadingModel
 from pneurob.system.config import load_config
-
-from .camera_reading import CameraReadingModel
-from .fast_geometry import FastClearance
-from .mechanics import Mechanics, slip_model
-from .scenario import Ball, BallScript, Scenario
-from .sonar_model import SonarWorld
-from .world_process import advance_body, drive_time
 
 Mode = Literal["automatic", "continuous", "blackboard"]
 PlannerKind = Literal["harmonic", "thesis", "khatib"]
