@@ -51,6 +51,23 @@ def drive_time(config) -> float:
     return drives[0] if drives else 1.2
 
 
+def advance_body(mech: Mechanics, valves, dt: float, step_m: float):
+    """One mechanics step; a body stopped short of a solid while driving forward closes
+    the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
+    a loaded machine at a high time scale moves, which left the body pushing at a wall
+    with the bumper open; here the probe is as long as this step's stroke. (The world
+    process and the lock-step runner, system/lockstep.py, both integrate with it.)"""
+    st = mech.step(valves, dt)
+    v1, v2, v3, v4 = valves
+    if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
+        rate = mech.slip.step_speed / mech.drive_time_s  # strokes per nominal second
+        probe = min(1.0, rate * dt) * step_m
+        c, s_ = math.cos(st.theta), math.sin(st.theta)
+        if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
+            st.bumper = True
+    return st
+
+
 class World:
     """The simulated robot's body in its room, integrated against the board's lines."""
 
@@ -78,20 +95,7 @@ class World:
                                       float(truth[shm.TRUTH_BALL_Y]), self.scenario.ball.radius)
 
     def advance(self, valves, dt: float):
-        """One mechanics step; a body stopped short of a solid while driving forward closes
-        the bumper. The mechanics' own probe looks 2 % of a step ahead, less than one step of
-        a loaded machine at a high time scale moves, which left the body pushing at a wall
-        with the bumper open; here the probe is as long as this step's stroke."""
-        mech = self.mech
-        st = mech.step(valves, dt)
-        v1, v2, v3, v4 = valves
-        if v1 and v2 and not v3 and not v4 and not st.bumper and st.stroke < 1.0:
-            rate = mech.slip.step_speed / mech.drive_time_s  # strokes per nominal second
-            probe = min(1.0, rate * dt) * self.rt.config.robot.step_m
-            c, s_ = math.cos(st.theta), math.sin(st.theta)
-            if mech.contact(st.x + probe * c, st.y + probe * s_, st.theta)[0]:
-                st.bumper = True
-        return st
+        return advance_body(self.mech, valves, dt, self.rt.config.robot.step_m)
 
     def run(self) -> None:
         rt, cfg, mech = self.rt, self.rt.config, self.mech
@@ -136,7 +140,7 @@ class World:
             st = self.advance(valves, (now - last) * scale)
             sim_time += (now - last) * scale
             last = now
-            lines[shm.BUMPER_LINE] = 1 if st.bumper else 0
+            lines[shm.BUMPER_LINE] = 1 if st.bumper or lines[shm.FAULT_BUMPER_STUCK] else 0
             moved = script.step(sim_time, (st.x, st.y), scenario.ball)
             if moved is not None:  # the simulated sensors read the ball from the segment
                 scenario.ball = Ball(moved.x, moved.y, scenario.ball.radius)

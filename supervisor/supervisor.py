@@ -292,8 +292,8 @@ class Supervisor:
             handle.write(to_toml(self.config))
         self.config_path = path
 
-    def _agent_args(self) -> list[str]:
-        args = ["--robot-id", self.robot_id, "--port", str(self.config.bus.port),
+    def _agent_args(self, port: int = 0) -> list[str]:
+        args = ["--robot-id", self.robot_id, "--port", str(port or self.config.bus.port),
                 "--time-scale", repr(self.config.clock.time_scale)]
         if self.config_path:
             args += ["--config", self.config_path]
@@ -380,7 +380,8 @@ class Supervisor:
     def _start_child(self, child: Child) -> None:
         spec = self.config.supervisor.agents.get(child.name)
         nice = spec.nice if spec is not None else 0
-        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(),
+        port = spec.bus_port if spec is not None else 0
+        child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(port),
                             self.config.log.dir or None, nice, self._agent_env(child.name))
         self._set_priority(child.popen.pid, nice, child.name)
         child.state = "starting"

@@ -7,6 +7,8 @@ real collision the robot takes three steps back; any problem during those is a f
 
 The executor knows nothing of the bus: it reads the bumper and writes the valves through a
 ``DigitalIO`` and asks a ``stop_reason`` callable (e-stop, dead-man, shutdown) every poll.
+Time comes from injectable ``now``/``sleep`` (real monotonic seconds by default), so the
+lock-step benchmark (system/lockstep.py) runs the same phases on a virtual clock.
 """
 
 from __future__ import annotations
@@ -55,7 +57,11 @@ class MoveExecutor:
     def __init__(self, dio: DigitalIO, config: MotionConfig, geometry: RobotGeometry,
                  clock: Clock, stop_reason: Callable[[], str | None],
                  on_phase: Callable[[str, str, list[bool]], None] | None = None,
-                 on_progress: Callable[[MoveOdometry], None] | None = None) -> None:
+                 on_progress: Callable[[MoveOdometry], None] | None = None,
+                 now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self._now = now
+        self._sleep = sleep
         self.dio = dio
         self.config = config
         self.geometry = geometry
@@ -107,16 +113,16 @@ class MoveExecutor:
         states = _valve_states(phase.valves)
         real = duration if duration is not None else self.clock.seconds(phase.duration_s)
         rate = self.drive_rate(move, sign) if phase.drive else ZERO
-        self.odometry.begin(time.monotonic(), real, rate)
+        self.odometry.begin(self._now(), real, rate)
         self.on_progress(self.odometry)  # persisted before the valves open
         self._write(states)
-        start = time.monotonic()
+        start = self._now()
         self.odometry.phase.started_at = start  # type: ignore[union-attr]
         self.on_phase(move, phase.name, states)
         end = start + real
         was_pressed = self.dio.read_bumper() if watch_bumper else False
         while True:
-            now = time.monotonic()
+            now = self._now()
             if now >= end:
                 return _PhaseResult("ok", now - start)
             expired = self.dio.watchdog_expired_at()
@@ -127,13 +133,13 @@ class MoveExecutor:
             reason = self.stop_reason()
             if reason:
                 self.safe()
-                return _PhaseResult("stop", time.monotonic() - start, reason)
+                return _PhaseResult("stop", self._now() - start, reason)
             if watch_bumper:
                 pressed = self.dio.read_bumper()
                 if pressed and not was_pressed:
-                    return _PhaseResult("bump", time.monotonic() - start, latency=time.monotonic())
+                    return _PhaseResult("bump", self._now() - start, latency=self._now())
                 was_pressed = pressed
-            time.sleep(min(self.poll_s, max(0.0, end - now)))
+            self._sleep(min(self.poll_s, max(0.0, end - now)))
 
     def _reflex(self, move: str, phases: list[ValvePhase], index: int,
                 result: _PhaseResult) -> str | None:
@@ -173,14 +179,14 @@ class MoveExecutor:
     def execute(self, move: str) -> MoveOutcome:
         if move not in MOVES or move not in self.config.moves:
             raise MotionError(f"unknown move {move!r}; expected one of {', '.join(MOVES)}")
-        start = time.monotonic()
+        start = self._now()
         self.odometry = MoveOdometry()
         outcome = self._execute(move)
         if outcome.outcome == "aborted":
             # cut short: what the completed phases and the fraction of the interrupted
             # drive moved, not a nominal figure (dead reckoning must see the truth)
-            outcome.displacement = self.odometry.estimate(time.monotonic())
-        outcome.duration_s = self.clock.robot_elapsed(start)
+            outcome.displacement = self.odometry.estimate(self._now())
+        outcome.duration_s = (self._now() - start) * self.clock.time_scale  # robot seconds
         return outcome
 
     def _execute(self, move: str) -> MoveOutcome:
@@ -199,7 +205,7 @@ class MoveExecutor:
         # bumper: the reflex first, thinking afterwards
         out.bumper_events += 1
         phase = self.config.moves[move][index]
-        reversed_at = time.monotonic()
+        reversed_at = self._now()
         stop = self._reflex(move, self.config.moves[move], index, result)
         out.reflex_latency_s.append(reversed_at - result.latency if result.latency else 0.0)
         if stop:

@@ -56,6 +56,10 @@ class PlannerConfig(Table):
     tolerance: Positive = 1e-6  # stop when no free cell changes by more than tol * its value
     max_iterations: AtLeastOne = 20000  # safety cap of the optimized solver
     check_every: AtLeastOne = 4  # sweeps between convergence tests
+    # size guard (ours): a map with more cells is refused in one line naming this limit and
+    # the estimated memory (solver.PEAK_BYTES_PER_CELL, docs/planner.md) instead of running
+    # the machine out of memory; 2^23 cells is about 0.9 GB
+    max_cells: AtLeastOne = 1 << 23
     # Thesis-faithful mode: omega 1.3 "found by trial and error", short integers, obstacles
     # +32767, target -32768, free cells initialised to 25000, fixed iteration counts. The
     # thesis does not print its counts; these are ours.
@@ -134,3 +138,17 @@ class PlannerConfig(Table):
     # distance's error near the ball (ours; 4 cm let a run touch the ball now and then)
     ball_radius_m: Positive = 0.12
     ball_margin_m: NonNegative = 0.10
+
+    def __post_init__(self) -> None:
+        """The grid against the size guard, one line naming the key (config loading)."""
+        from .solver import SolverError, check_size
+
+        if self.max_cells < 9:
+            raise ValueError(f"max_cells: must be >= 9, got {self.max_cells}")
+        if self.rows < 3 or self.cols < 3:
+            raise ValueError(f"rows: the grid must be at least 3 x 3, got {self.rows} x "
+                             f"{self.cols}")
+        try:
+            check_size(self.rows, self.cols, self.max_cells, "planner.max_cells")
+        except SolverError as exc:
+            raise ValueError(f"max_cells: {exc}") from None

@@ -1,0 +1,260 @@
+"""The fault campaign: each invariant catches what it names, and a short campaign runs.
+
+The invariants are checked on synthetic timelines first (one that holds, one that breaks
+it), so a check that can never fail is caught here; then one real run with the kill and
+e-stop nemeses on the whole simulated robot, whose safety invariants must hold.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pneurob.blackboard.schemas import (
+    BallTruth,
+    MotionState,
+    MoveCommand,
+    MoveResult,
+    PlannerMap,
+    Pose,
+    Truth,
+)
+from pneurob.faults import invariants as inv
+from pneurob.faults.nemesis import Fault, draw
+
+
+def _truth(t: float, x: float = 0.0, valves=(False,) * 4, contacts=()) -> tuple[float, Truth]:
+    return t, Truth(stamp=t, robot=Pose(x=x, y=1.0, theta=0.0), ball=BallTruth(x=3, y=1, radius=0.1),
+                    valves=list(valves), contacts=list(contacts))
+
+
+def _map(t: float, x: float, occupied: tuple[int, ...] = ()) -> tuple[float, PlannerMap]:
+    cells = bytearray(16)
+    for i in occupied:
+        cells[i] = 255
+    return t, PlannerMap(stamp=t, width=4, height=4, resolution=0.1, origin_x=-0.2, origin_y=-0.2,
+                         potential=bytes(16), occupancy=bytes(cells), robot_x=x)
+
+
+def test_valves_must_close_after_motion_dies():
+    fault = Fault("kill", "motion", at=10.0, pid=123)
+    closed = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 3,) * 4) for i in range(20)]}
+    assert inv.valves_safe_after_motion_faults("r", closed, [fault], deadman_s=0.5) == []
+    stuck = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 12,) * 4) for i in range(20)]}
+    found = inv.valves_safe_after_motion_faults("r", stuck, [fault], deadman_s=0.5)
+    assert len(found) == 1 and found[0].invariant.startswith("valves safe")
+
+
+def test_no_valve_opens_while_the_estop_is_latched():
+    fault = Fault("estop", "estop", at=5.0, ended_at=7.0)
+    quiet = {"sim/truth": [_truth(5.0 + i * 0.05) for i in range(40)]}
+    assert inv.estop_holds("r", quiet, [fault]) == []
+    leak = {"sim/truth": [_truth(5.0 + i * 0.05, valves=(i == 20, False, False, False))
+                          for i in range(40)]}
+    assert inv.estop_holds("r", leak, [fault])[0].evidence.startswith("valves")
+
+
+def test_dead_reckoning_bound_follows_the_slip_model():
+    results = [(float(i), MoveResult(seq=i, move="forward", outcome="completed")) for i in range(4)]
+    good = {"sim/truth": [_truth(0.0, 0.0), _truth(9.0, 0.92)], "planner/map": [_map(9.0, 0.92)],
+            "motion/result": results}
+    violations, facts = inv.dead_reckoning("r", good, 0.02, 0.5, [])
+    assert violations == [] and facts["pose_error_m"] == 0.0
+    stuck = {**good, "sim/truth": [_truth(0.0, 0.0), _truth(9.0, 0.3)]}  # the body did not go
+    violations, _ = inv.dead_reckoning("r", stuck, 0.02, 0.5, [])
+    assert violations and "believed pose off by 0.620 m" in violations[0].evidence
+
+
+def test_the_map_keeps_its_obstacles_across_a_planner_restart():
+    fault = Fault("kill", "planner", at=5.0, pid=9)
+    kept = {"planner/map": [_map(4.0, 0.0, (1, 5)), _map(6.0, 0.0, (1, 5, 6))]}
+    assert inv.map_kept_after_planner_restart("r", kept, [fault]) == []
+    lost = {"planner/map": [_map(4.0, 0.0, (1, 5)), _map(6.0, 0.0, (1,))]}
+    assert "1 occupied cells gone" in inv.map_kept_after_planner_restart("r", lost, [fault])[0].evidence
+
+
+def test_a_move_on_stale_evidence_is_flagged():
+    tl = {"planner/move": [(1.0, MoveCommand(seq=0, move="forward")),
+                           (5.0, MoveCommand(seq=1, move="forward"))],
+          "motion/state": [(1.1, MotionState(state="moving")), (7.0, MotionState(state="moving"))],
+          "motion/result": [(2.0, MoveResult(seq=0, move="forward", outcome="completed")),
+                            (8.0, MoveResult(seq=1, move="forward", outcome="completed"))]}
+    found = inv.no_stale_moves("r", tl, max_age_s=0.5)
+    assert [v.fault for v in found] == ["move 1"]
+
+
+def test_schedules_are_drawn_from_the_seed():
+    import random
+
+    a = draw(random.Random(4), ["kill", "stop"], ["motion", "planner"], 5, 20.0)
+    b = draw(random.Random(4), ["kill", "stop"], ["motion", "planner"], 5, 20.0)
+    assert [(f.nemesis, f.target, f.at) for f in a.faults] == \
+        [(f.nemesis, f.target, f.at) for f in b.faults]
+    assert all(3.0 <= f.at <= 17.0 for f in a.faults)
+
+
+def test_bad_arguments_are_one_line(tmp_path: Path):
+    out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "faults", "--nemesis", "gremlins"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "unknown nemesis gremlins" in out.stderr
+
+
+@pytest.mark.slow
+def test_a_short_campaign_keeps_the_safety_invariants(tmp_path: Path):
+    out = subprocess.run(
+        [sys.executable, "-m", "pneurob.cli.main", "faults", "--runs", "1", "--seed", "2",
+         "--nemesis", "kill,estop,link,device", "--faults-per-run", "4", "--keep", str(tmp_path / "runs"),
+         "--timeout", "90", "--json"],
+        capture_output=True, text=True, timeout=400, cwd=tmp_path)
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["runs"] == 1 and report["faults"] == 4, out.stderr
+    safety = [v for v in report["violation_list"]
+              if v["invariant"].startswith(("valves safe", "no valve opens", "the map keeps",
+                                            "no agent dies", "down leaves", "a new up"))]
+    assert safety == [], safety
+
+
+def test_valves_must_close_when_motions_link_goes_silent():
+    cut = Fault("link", "motion", at=10.0, ended_at=13.0, detail="cut")
+    closed = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 12,) * 4) for i in range(40)]}
+    assert inv.valves_safe_after_motion_faults("r", closed, [cut], deadman_s=0.5) == []
+    stuck = {"sim/truth": [_truth(10.0 + i * 0.05, valves=(i < 30,) * 4) for i in range(40)]}
+    assert len(inv.valves_safe_after_motion_faults("r", stuck, [cut], deadman_s=0.5)) == 1
+    short = Fault("link", "motion", at=10.0, ended_at=10.3, detail="cut")
+    assert inv.valves_safe_after_motion_faults("r", stuck, [short], deadman_s=0.5) == []
+
+
+def test_link_proxy_forwards_delays_drops_and_cuts():
+    """The proxy between an agent and the router: each mode does what it says, on loopback."""
+    import socket
+    import threading
+    import time
+
+    from pneurob.faults.link import LinkProxy
+
+    server = socket.create_server(("127.0.0.1", 0))
+    echoes: list[socket.socket] = []
+
+    def echo() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            echoes.append(conn)
+            threading.Thread(target=lambda c=conn: [c.sendall(d) for d in iter(lambda: c.recv(4096), b"")],
+                             daemon=True).start()
+
+    threading.Thread(target=echo, daemon=True).start()
+    proxy = LinkProxy(server.getsockname()[1])
+    try:
+        client = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        client.sendall(b"ping")
+        assert client.recv(16) == b"ping"
+        proxy.set("delay", 0.3)
+        sent = time.monotonic()
+        client.sendall(b"slow")
+        assert client.recv(16) == b"slow" and time.monotonic() - sent >= 0.3
+        proxy.set("drop")
+        client.sendall(b"lost")
+        client.settimeout(0.5)
+        with pytest.raises(TimeoutError):
+            client.recv(16)
+        assert proxy.discarded >= 4
+        proxy.set("cut")
+        client.settimeout(5)
+        assert client.recv(16) == b""  # closed by the proxy
+        refused = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        assert refused.recv(16) == b""  # new connections are closed while cut
+        proxy.set("pass")
+        again = socket.create_connection(("127.0.0.1", proxy.port), timeout=5)
+        again.sendall(b"back")
+        assert again.recv(16) == b"back"
+        with pytest.raises(ValueError, match="link mode"):
+            proxy.set("flood")
+    finally:
+        proxy.close()
+        server.close()
+        for c in echoes:
+            c.close()
+
+
+def _health(agent: str, pids: list[tuple[float, int]]) -> dict:
+    from pneurob.blackboard.schemas import Health
+
+    return {f"{agent}/health": [(t, Health(agent=agent, pid=pid, seq=0)) for t, pid in pids]}
+
+
+def test_restart_intensity_is_judged_on_the_recording():
+    # motion restarted at 2, 4 and 6 s (three new pids), sonar at 5 s: 4 restarts within 10 s
+    tl = {**_health("motion", [(0, 10), (2, 11), (4, 12), (6, 13)]), **_health("sonar", [(0, 20), (5, 21)])}
+    assert inv.restarts(tl) == [2, 4, 5, 6]
+    assert inv.most_in_window(inv.restarts(tl), 10.0) == 4
+    assert inv.most_in_window(inv.restarts(tl), 1.5) == 2
+    escalated = inv.ESCALATION_EXIT
+    assert inv.restart_intensity("r", tl, escalated, intensity=3, period_s=10.0) == []
+    assert inv.restart_intensity("r", tl, None, intensity=3, period_s=10.0) == []  # within one
+    assert inv.restart_intensity("r", tl, escalated, intensity=5, period_s=10.0)[0].evidence.startswith(
+        "escalated after at most 4")
+    assert "did not escalate" in inv.restart_intensity("r", tl, 0, intensity=2, period_s=10.0)[0].evidence
+
+
+@pytest.mark.slow
+def test_restart_intensity_escalates_exactly_at_the_limit(robot_factory):
+    """``restart_intensity`` restarts in the period are tolerated; one more escalates (exit 3).
+    (World and motion only: conftest's foundation robot.)"""
+    import os
+    import signal
+    import time
+
+    limit = 2
+    r = robot_factory({"world": {"scenario": "empty"},
+                       "supervisor": {"restart_intensity": limit, "restart_period_s": 60.0}})
+    for _ in range(limit):
+        pid = r.wait_running()["agents"]["motion"]["pid"]
+        os.kill(pid, signal.SIGKILL)
+        r.wait_for(lambda s, pid=pid: s["agents"]["motion"]["pid"] not in (None, pid)
+                   and s["agents"]["motion"]["state"] == "running", 30, "restart")
+    time.sleep(1.0)  # the tolerated restarts did not escalate
+    assert r.proc.poll() is None
+    assert r.wait_running()["state"] == "running"
+    os.kill(r.wait_running()["agents"]["motion"]["pid"], signal.SIGKILL)
+    assert r.proc.wait(timeout=30) == inv.ESCALATION_EXIT
+    assert f"more than {limit} restarts in 60.0 s" in r.stderr_text()
+
+
+def test_an_agent_must_survive_a_device_fault():
+    from pneurob.blackboard.schemas import Health
+
+    fault = Fault("device", "sonar", at=10.0, ended_at=12.0, pid=50, detail="sonar-silent")
+    same = {"sonar/health": [(10.0 + i * 0.5, Health(agent="sonar", pid=50, seq=i)) for i in range(8)]}
+    assert inv.survives_device_faults("r", same, [fault]) == []
+    died = {"sonar/health": [(10.0 + i * 0.5, Health(agent="sonar", pid=50 if i < 3 else 51, seq=i))
+                             for i in range(8)]}
+    found = inv.survives_device_faults("r", died, [fault])
+    assert len(found) == 1 and "new pid 51" in found[0].evidence
+    killed = Fault("kill", "sonar", at=11.0, pid=50)
+    assert inv.survives_device_faults("r", died, [fault, killed]) == []
+
+
+def test_the_simulated_sonar_honours_the_boards_fault_lines():
+    from pneurob.agents.sonar.daq import SimulatedSonarDaq
+    from pneurob.agents.sonar.errors import SonarDaqError
+
+    class Room:
+        def ping(self, pose, sensor, now):
+            return 0.006  # about 1 m
+
+    state = {"silent": False, "error": False}
+    daq = SimulatedSonarDaq(Room(), lambda: (0.0, 0.0, 0.0), sleep=lambda s: None,
+                            injected=lambda: (state["silent"], state["error"]))
+    assert daq.ping(0, 0.065) == 0.006
+    state["silent"] = True
+    assert daq.ping(0, 0.065) is None
+    state.update(silent=False, error=True)
+    with pytest.raises(SonarDaqError, match="fault line"):
+        daq.ping(1, 0.065)
