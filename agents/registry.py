@@ -23,13 +23,14 @@ _ROSTER: tuple[AgentManifest, ...] = (WORLD, MOTION, SONAR, CAMERA, FUSION, PLAN
 _PEERS: tuple[AgentManifest, ...] = (
     AgentManifest(
         name="supervisor", summary="router, process table, e-stop latch, heartbeat",
-        inputs=("supervisor/command", *(f"{m.name}/health" for m in _ROSTER)),
+        inputs=("supervisor/command", "operator/estop", *(f"{m.name}/health" for m in _ROSTER)),
         outputs=(HEARTBEAT_KEY, "supervisor/estop", "supervisor/cycle"),
         config="supervisor", config_type=None, backends=(),
         entry="pneurob.supervisor.cli", lifecycle_keys=False),
     AgentManifest(
-        name="operator", summary="pneurob move and pneurob-supervisor estop/release/down",
-        inputs=("motion/result",), outputs=("operator/move", "supervisor/command"),
+        name="operator", summary="pneurob move and pneurob-supervisor release/down",
+        inputs=("motion/result",),
+        outputs=("operator/move", "operator/estop", "supervisor/command"),
         config=None, backends=(), entry="pneurob.cli.main", lifecycle_keys=False),
 )
 

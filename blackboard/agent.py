@@ -30,6 +30,9 @@ from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.log import get_logger, setup_logging
 from pneurob.blackboard.manifest import AgentManifest, health_key
 from pneurob.blackboard.schemas import Health, Heartbeat
+from pneurob.blackboard.session import Identity, read_identity
+
+IDENTITY_ENV = "PNEUROB_IDENTITY"  # the credentials file the supervisor gives each agent
 
 
 def common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,9 +81,24 @@ class AgentRuntime:
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         try:
-            self.bus = Bus(self.config.bus, mode="client")
+            self.bus = Bus(self.config.bus, mode="client", identity=self._identity())
         except ConnectionError as exc:
             self.log.error("no bus", error=str(exc))
+            raise SystemExit(3) from None
+
+    def _identity(self) -> Identity | None:
+        """This agent's per-run credentials: the file the supervisor names in the
+        environment, else the one ``up`` wrote in the credentials directory, else none (a
+        router without authentication: a replay, a bench)."""
+        bus = self.config.bus
+        path = os.environ.get(IDENTITY_ENV) or (
+            f"{bus.credentials_dir}/{bus.robot_id}/{self.name}.secret" if bus.auth else "")
+        if not path:
+            return None
+        try:
+            return read_identity(path)
+        except ConnectionError as exc:
+            self.log.error("bad credentials", error=str(exc))
             raise SystemExit(3) from None
 
     @property
@@ -139,6 +157,22 @@ class AgentRuntime:
         self.bus.declare_token(self.name)
         self.log.info("ready", state=state)
         self.beat(force=True)
+
+    def wait_for(self, what: str, ready: Callable[[], bool], timeout: float) -> None:
+        """Wait (bounded) for another agent's output before starting: state ``waiting``,
+        one log line, and a one-line exit (``give_up``) if it does not come in time."""
+        if ready():
+            return
+        self.state, self.detail = "waiting", f"waiting for {what}"
+        self.log.info("waiting", waiting_for=what, timeout_s=timeout)
+        deadline = time.monotonic() + timeout
+        while not ready():
+            if self.wait(0.01):
+                raise SystemExit(0)
+            if time.monotonic() > deadline:
+                give_up(self, TimeoutError(f"{what} did not come within {timeout:g} s"))
+        self.state, self.detail = "starting", ""
+        self.log.info("waited", waited_for=what)
 
     def set_state(self, state: str, detail: str = "") -> None:
         changed = (state, detail) != (self.state, self.detail)

@@ -22,14 +22,14 @@ from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.config import to_toml
 from pneurob.blackboard.recording import Recorder, RecordingError, read_recording
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 from pneurob.cli.replay_agent import CONFIG_METADATA, cmd_replay_agent
 from pneurob.system.config import config_from_args
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     recorder = Recorder(args.out)
     # the running robot's own configuration if a supervisor answers, else the local one
     answer = bus.query("supervisor/config", timeout=1.0)

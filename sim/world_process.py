@@ -83,6 +83,12 @@ class World:
         if truth[shm.TRUTH_VALID] == 1.0:  # a restarted world continues from its last pose
             self.mech.state.x, self.mech.state.y, self.mech.state.theta = (
                 float(v) for v in truth[shm.TRUTH_X:shm.TRUTH_THETA + 1])
+        else:  # the start pose, before announcing itself: the simulated sensors wait for it
+            st = self.mech.state
+            self.segment.write_begin()
+            truth[shm.TRUTH_X:shm.TRUTH_THETA + 1] = (st.x, st.y, st.theta)
+            truth[shm.TRUTH_VALID] = 1.0
+            self.segment.write_end()
         self.script = BallScript(self.scenario.ball_moves, done=int(truth[shm.TRUTH_BALL_MOVES]))
         if self.script.done:  # ... and from where it had put the ball
             self.scenario.ball = Ball(float(truth[shm.TRUTH_BALL_X]),
@@ -123,6 +129,8 @@ class World:
         while not rt.stopping:
             rt.beat()
             now = time.monotonic()
+            if shm.enforce_watchdog(segment, now):  # the board's own timer: motion stopped
+                rt.log.warning("valve watchdog expired: valve lines driven safe by the board")
             events = replay.since()
             for at, new_valves in events:  # each valve phase for its true length
                 at = min(max(at, last), now)

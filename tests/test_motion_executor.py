@@ -46,6 +46,15 @@ class FakeDIO:
     def close(self) -> None:
         pass
 
+    def feed_watchdog(self) -> None:
+        pass
+
+    def watchdog_expired_at(self) -> float | None:
+        return None
+
+    def rearm_watchdog(self) -> None:
+        pass
+
     @property
     def last(self) -> list[bool]:
         return self.writes[-1]
@@ -200,6 +209,7 @@ def agent_with(dio: FakeDIO, rt: FakeRuntime) -> MotionAgent:
 
     agent.commands = queue.Queue(maxsize=agent.config.max_queue)
     agent.dio = dio
+    agent.journal, agent.inherited = None, None
     agent.executor = MoveExecutor(dio, agent.config, rt.config.robot, rt.clock,
                                   agent.stop_reason, on_phase=agent._on_phase)
     agent.state, agent.current, agent._state_at = "idle", None, 0.0
@@ -374,13 +384,13 @@ def test_valves_without_lifted_feet_do_not_move_the_robot() -> None:
 def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
     """The fast path: an e-stop command closes the valves at once; only a newer latch state
     from the supervisor can lift it, not a stale periodic 'released'."""
-    from pneurob.blackboard.schemas import EStop, SupervisorCommand
+    from pneurob.blackboard.schemas import EStop, EStopRequest
 
     rt, dio = FakeRuntime(), FakeDIO()
     agent = agent_with(dio, rt)
     agent.on_estop(EStop(engaged=False, seq=4))
     dio.write_valves([True, True, False, False])
-    agent.on_command(SupervisorCommand(command="estop"))
+    agent.on_estop_request(EStopRequest(reason="operator"))
     assert dio.last == [False, False, False, False]
     assert agent.refusal() and "e-stop" in agent.refusal()
     agent.on_estop(EStop(engaged=False, seq=4))  # periodic state sent before the request
@@ -388,6 +398,4 @@ def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
     agent.on_estop(EStop(engaged=True, seq=5, reason="operator e-stop"))  # latched
     assert agent.estopped() and agent.requested_estop is None
     agent.on_estop(EStop(engaged=False, seq=6))  # released by the supervisor
-    assert not agent.estopped()
-    agent.on_command(SupervisorCommand(command="release"))  # a release request alone does nothing
-    assert not agent.estopped()
+    assert not agent.estopped()  # (release requests go to the supervisor only, never here)

@@ -6,7 +6,8 @@ from pneurob.blackboard.manifest import AgentManifest
 MANIFEST = AgentManifest(
     name="motion",
     summary="valve phases of one move at a time, the bumper reflex inside (thesis ch. 3)",
-    inputs=("planner/move", "operator/move", "supervisor/estop", "supervisor/command"),
+    # operator/estop: e-stop requests, obeyed at once (the supervisor's latch follows)
+    inputs=("planner/move", "operator/move", "supervisor/estop", "operator/estop"),
     outputs=("motion/state", "motion/result"),
     config="motion", config_type=MotionConfig,
     backends=("sim", "nidaqmx"), backend_key="motion.daq.backend",

@@ -22,12 +22,13 @@ from pneurob.agents.planner.manifest import MANIFEST
 from pneurob.agents.planner.planner import Planner, PlannerInputError
 from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.robot import RobotGeometry
+from pneurob.blackboard.robot import RobotGeometry, partial_displacement
 from pneurob.blackboard.schemas import FusionEstimate, MoveResult
 from pneurob.system.config import config_from_args
 
 MODE_CODES = {"optimized": 1.0, "thesis": 2.0}
 MAX_SOLVE_S = 60.0  # a plan step longer than this is a hang: stop answering the heartbeat
+MOTION_BACK_GRACE_S = 1.0  # real seconds a restarted motion agent has to report our move
 
 
 def attach(rt: AgentRuntime) -> tuple[shm.Segment, Grid]:
@@ -93,6 +94,7 @@ class PlannerAgent:
         self.busy_since: float | None = None
         self.planned_from = 0.0  # stamp of the estimate behind the last plan
         self.move_timeout = rt.clock.seconds(rt.config.robot.move_time_s * 10, minimum=2.0)
+        self.motion_back_at: float | None = None  # motion re-announced itself (a restart)
 
     def robot_time(self) -> float:
         """Nominal robot seconds (the search's head-scan wait runs on robot time)."""
@@ -110,15 +112,29 @@ class PlannerAgent:
         self.wake.set()
 
     def on_result(self, result: MoveResult) -> None:
+        rest = partial_displacement(result, self.rt.config.robot.step_m)
         with self.lock:
             try:  # a contact is stamped, then each complete move dead-reckoned
+                fresh = self.planner.is_new_result(result)
                 self.planner.on_motion_result(result)
+                if rest is not None and fresh:  # a move cut short: what it really moved
+                    self.planner.on_partial_move(rest)
             except PlannerInputError as exc:
                 self.rt.log.warning("move result rejected", reason=str(exc))
             if result.source == "planner" and result.seq == self.outstanding:
                 self.outstanding = None
+                self.motion_back_at = None
                 self.last_result_at = result.stamp
         self.wake.set()
+
+    def on_alive(self, agent: str, alive: bool) -> None:
+        """Motion came back after a crash: its result for our move (reported by the new
+        agent from its journal) is due at once; do not wait out ``move_timeout``."""
+        if agent == "motion" and alive:
+            with self.lock:
+                if self.outstanding is not None:
+                    self.motion_back_at = self.rt.clock.now()
+            self.wake.set()
 
     # --- planning ------------------------------------------------------------------------
 
@@ -126,10 +142,20 @@ class PlannerAgent:
         """Plan once if there is a fresh estimate and no move of ours in flight."""
         with self.lock:
             if self.outstanding is not None:
-                if self.rt.clock.now() - self.outstanding_since < self.move_timeout:
-                    return False
-                self.rt.log.warning("no result for planner move", seq=self.outstanding)
+                now = self.rt.clock.now()
+                back = self.motion_back_at
+                if back is not None and now - back >= MOTION_BACK_GRACE_S:
+                    # a restarted motion agent reports an inherited move at once; none came:
+                    # the move never started (it was queued when motion died)
+                    self.rt.log.warning("motion restarted without a result for planner move",
+                                        seq=self.outstanding)
+                    self.last_result_at = self.rt.clock.stamp()  # an estimate sensed from now
+                elif now - self.outstanding_since < self.move_timeout:
+                    return False  # the worker looks again within 0.1 s
+                else:
+                    self.rt.log.warning("no result for planner move", seq=self.outstanding)
                 self.outstanding = None
+                self.motion_back_at = None
             estimate = self.pending
             if estimate is None or estimate.sensed_at <= self.last_result_at:
                 return False
@@ -178,6 +204,9 @@ class PlannerAgent:
     def start(self) -> None:
         self.rt.subscribe("fusion/estimate", self.on_estimate)
         self.rt.subscribe("motion/result", self.on_result)
+        watch = getattr(getattr(self.rt, "bus", None), "watch_alive", None)
+        if watch is not None:  # a replay runs the planner without a live bus
+            watch(self.on_alive)
         self.rt.ready()
 
     def run(self) -> None:

@@ -1,0 +1,166 @@
+"""``pneurob-supervisor estop`` on a minimal import path: zenoh and the standard library.
+
+An e-stop is only as fast as the command that sends it. The full command-line tool starts
+the interpreter and imports the whole stack (numpy, msgspec, the configuration schemas of
+every agent) before it publishes anything; this path reads the ``[bus]`` table of the
+configuration file with ``tomllib``, opens one client session (``blackboard/session.py``),
+publishes the request on ``operator/estop`` (the motion agent obeys it at once, the
+supervisor latches it) and waits for the latched state on ``supervisor/estop`` to confirm.
+Its JSON is the ``EStopRequest`` schema (``blackboard/schemas.py``), written by hand. It
+authenticates as the ``observer`` identity (supervisor/access.py), which may stop the robot
+but not release it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+import re
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+from typing import NamedTuple
+
+from pneurob.blackboard.session import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    DEFAULT_ROBOT_ID,
+    Identity,
+    key_prefix,
+    open_session,
+    read_identity,
+)
+
+CONFIRM_S = 2.0  # the supervisor republishes the latch every second
+REASON_MAX = 200  # as EStopRequest.reason (blackboard/schemas.py)
+IDENTITY = "observer"  # supervisor/access.py: may request an e-stop, nothing more
+_ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class UsageError(ValueError):
+    pass
+
+
+TLS_FILES = ("ca", "router_certificate", "router_key", "client_certificate", "client_key")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(NamedTuple):
+    robot_id: str
+    host: str
+    port: int
+    tls: dict[str, str] | None
+    identity: Identity | None
+
+
+def bus_settings(args: argparse.Namespace) -> Settings:
+    """robot id, host, port and TLS files: the file's [bus] table, then the command line
+    (the same rules as blackboard/config.py, without importing it)."""
+    bus: dict = {}
+    if args.config:
+        try:
+            with open(args.config, "rb") as handle:
+                data = tomllib.load(handle)
+        except OSError as exc:
+            raise UsageError(f"{args.config}: cannot read: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise UsageError(f"{args.config}: not valid TOML: {exc}") from None
+        bus = data.get("bus", {})
+        if not isinstance(bus, dict):
+            raise UsageError(f"{args.config}: bus: expected a table")
+    robot_id = args.robot_id if args.robot_id is not None else bus.get("robot_id", DEFAULT_ROBOT_ID)
+    host = bus.get("host", DEFAULT_HOST)
+    port = args.port if args.port is not None else bus.get("port", DEFAULT_PORT)
+    if not isinstance(robot_id, str) or not _ROBOT_ID.match(robot_id):
+        raise UsageError("bus.robot_id: use 1-64 letters, digits, '-' or '_'")
+    if not isinstance(host, str) or not host:
+        raise UsageError("bus.host: expected a host name or address")
+    if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
+        raise UsageError(f"bus.port: must be 0..65535, got {port!r}")
+    table = bus.get("tls", {})
+    tls = {name: table.get(name, "") for name in TLS_FILES} if isinstance(table, dict) else {}
+    if not all(isinstance(v, str) for v in tls.values()):
+        raise UsageError("bus.tls: expected file paths")
+    enabled = bool(tls.get("ca"))
+    if enabled and not all(tls.values()):
+        raise UsageError("bus.tls: mutual TLS needs all five files")
+    if not is_loopback(host) and not enabled:
+        raise UsageError(f"bus.host: {host!r} is not a loopback address: a listener beyond this "
+                         "machine needs mutual TLS ([bus.tls], see docs/security.md)")
+    identity = None
+    if bus.get("auth", True):
+        base = bus.get("credentials_dir", "run/credentials")
+        if not isinstance(base, str):
+            raise UsageError("bus.credentials_dir: expected a directory path")
+        path = Path(base).absolute() / robot_id / f"{IDENTITY}.secret"
+        try:
+            identity = read_identity(path)
+        except ConnectionError as exc:
+            raise UsageError(str(exc)) from None
+    return Settings(robot_id, host, port, tls if enabled else None, identity)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pneurob-supervisor estop",
+                                description="engage the latched emergency stop")
+    p.add_argument("--reason", default="operator e-stop")
+    p.add_argument("--config")
+    p.add_argument("--robot-id")
+    p.add_argument("--port", type=int)
+    p.add_argument("--time-scale", type=float, help=argparse.SUPPRESS)  # accepted, unused
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        robot_id, host, port, tls, identity = bus_settings(args)
+    except UsageError as exc:
+        print(f"pneurob-supervisor: {exc}", file=sys.stderr)
+        return 2
+    try:
+        session = open_session(host, port, "client", connect_timeout_s=2.0, tls=tls,
+                               identity=identity)
+    except ConnectionError:
+        print(f"pneurob-supervisor: no pneurob supervisor is running for robot {robot_id!r} on "
+              f"tcp/{host}:{port} (start one with: pneurob-supervisor up)", file=sys.stderr)
+        return 1
+    prefix = key_prefix(robot_id)
+    engaged = threading.Event()
+
+    def on_estop(sample) -> None:
+        try:
+            if json.loads(sample.payload.to_bytes()).get("engaged") is True:
+                engaged.set()
+        except (ValueError, AttributeError):
+            pass
+
+    try:
+        subscriber = session.declare_subscriber(f"{prefix}/supervisor/estop", on_estop)
+        request = {"reason": args.reason[:REASON_MAX], "stamp": time.time()}
+        session.put(f"{prefix}/operator/estop", json.dumps(request).encode())
+        confirmed = engaged.wait(CONFIRM_S)
+        subscriber.undeclare()
+    finally:
+        session.close()
+    if confirmed:
+        print("e-stop engaged")
+        return 0
+    print("pneurob-supervisor: e-stop was sent but the supervisor does not report it engaged",
+          file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
