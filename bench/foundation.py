@@ -5,7 +5,10 @@ Run from the repo root: ``python -m bench.foundation`` (about 2 minutes). Measur
 - zenoh publish -> subscribe latency of a small message between two client processes
   through the supervisor's router (one-way, both ends read the same CLOCK_MONOTONIC);
 - e-stop latency: ``supervisor/command`` estop published -> valve lines safe in the simulated
-  DAQ, during a move;
+  DAQ, during a move; and the same from launching the ``pneurob-supervisor estop`` command
+  (interpreter start, the minimal-import path, session, publish);
+- valve watchdog: motion SIGSTOPped during a drive phase -> valve lines safe (the board's
+  watchdog, enforced in simulation by the world process);
 - bumper reflex latency: the bumper line set in the simulated DAQ during a drive phase ->
   the valve lines show the reverse pattern (world disabled so nothing else drives the line);
 - restart time after SIGKILL of an agent: until its new liveliness token, and until the
@@ -38,12 +41,13 @@ import tomli_w
 from pneurob.agents.registry import registry
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
-from pneurob.blackboard.schemas import MoveCommand, SupervisorCommand
+from pneurob.blackboard.schemas import EStopRequest, MoveCommand, SupervisorCommand
 from pneurob.cli.client import connect
 from pneurob.system.config import load_config
 
 DOCS = Path("docs")
-GOALS = {"estop": 0.020, "bumper": 0.005, "restart": 1.0}
+GOALS = {"estop": 0.020, "estop_command": 0.100, "watchdog": 0.150, "bumper": 0.005,
+         "restart": 1.0}
 
 
 def free_port() -> int:
@@ -60,7 +64,9 @@ class Robot:
         self.dir = Path(self.tmp.name)
         self.robot_id = f"bench{os.getpid()}{name}"
         self.port = free_port()
-        overlay = {**overlay, "log": {"dir": str(self.dir / "logs"), "level": "warning"}}
+        bus = {"credentials_dir": str(self.dir / "credentials"), **overlay.get("bus", {})}
+        overlay = {**overlay, "log": {"dir": str(self.dir / "logs"), "level": "warning"},
+                   "bus": bus}
         path = self.dir / "pneurob.toml"
         path.write_text(tomli_w.dumps(overlay))
         self.args = ["--config", str(path), "--robot-id", self.robot_id, "--port", str(self.port),
@@ -129,7 +135,11 @@ class Robot:
         return self.result_messages[seq]
 
     def command(self, command: str) -> None:
-        self.bus.publish("supervisor/command", SupervisorCommand(command=command, reason="bench"))
+        if command == "estop":  # the request key motion obeys at once (its fast path)
+            self.bus.publish("operator/estop", EStopRequest(reason="bench"))
+        else:
+            self.bus.publish("supervisor/command", SupervisorCommand(command=command,
+                                                                    reason="bench"))
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -233,11 +243,33 @@ def bench_pubsub(robot: Robot, count: int = 1000, period: float = 0.005) -> dict
 # --- the measurements on a running robot ----------------------------------------------------
 
 
+def start_turn(robot: Robot, i: int) -> int | None:
+    """Publish a turn and wait for its lift phase; a move refused because motion had not yet
+    seen the release (its heartbeat's e-stop flag lags the latch by up to 0.1 s) is retried.
+    None if the bench missed the phase (descheduled on a loaded machine): skip the sample."""
+    detail = ""
+    for _ in range(20):
+        seq = robot.move("left" if i % 2 == 0 else "right")
+        try:
+            wait_lines(robot.lines, [1, 0, 0, 0], timeout=2.0)
+            return seq
+        except RuntimeError:
+            result = robot.result_messages.get(seq)
+            if result is not None and result.outcome != "refused":
+                return None  # it ran while the bench was not looking
+            if result is None:
+                raise
+            detail = result.detail
+            time.sleep(0.1)
+    raise RuntimeError(f"every move was refused: {detail}; status {robot.status()}")
+
+
 def bench_estop(robot: Robot, samples: int) -> dict:
     latencies = []
     for i in range(samples):
-        seq = robot.move("left" if i % 2 == 0 else "right")  # turns in place: no collision
-        wait_lines(robot.lines, [1, 0, 0, 0])  # the lift phase has begun
+        seq = start_turn(robot, i)  # turns in place: no collision; the lift has begun
+        if seq is None:
+            continue
         time.sleep(random.uniform(0.0, 0.15))  # somewhere in lift or drive
         if not robot.lines[0:4].any():
             continue
@@ -252,6 +284,61 @@ def bench_estop(robot: Robot, samples: int) -> dict:
                 raise RuntimeError("release not seen")
             time.sleep(0.01)
         time.sleep(0.1)  # motion sees the released heartbeat
+    return figures(latencies)
+
+
+def bench_estop_command(robot: Robot, samples: int) -> dict:
+    """Launch ``pneurob-supervisor estop`` (the installed console script) during a move."""
+    script = Path(sys.executable).with_name("pneurob-supervisor")
+    latencies = []
+    for i in range(samples):
+        seq = start_turn(robot, i)
+        if seq is None:
+            continue
+        time.sleep(random.uniform(0.0, 0.05))
+        if not robot.lines[0:4].any():
+            continue
+        t0 = time.monotonic()
+        proc = subprocess.Popen([str(script), "estop", "--reason", "bench", *robot.args],
+                                cwd=robot.dir, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        try:
+            latencies.append(wait_lines(robot.lines, [0, 0, 0, 0], timeout=10) - t0)
+        finally:
+            proc.wait(timeout=30)
+        robot.wait_result(seq)
+        robot.command("release")
+        deadline = time.monotonic() + 5
+        while robot.status()["estop"]:
+            if time.monotonic() > deadline:
+                raise RuntimeError("release not seen")
+            time.sleep(0.01)
+        time.sleep(0.1)
+    return figures(latencies)
+
+
+def bench_watchdog(robot: Robot, samples: int) -> dict:
+    """SIGSTOP motion in a drive phase; time until the valve lines are safe."""
+    latencies = []
+    for i in range(samples):
+        pid = robot.wait_running()["agents"]["motion"]["pid"]
+        time.sleep(0.3)
+        robot.move("left" if i % 2 == 0 else "right")
+        wait_lines_change(robot.lines, [0, 0, 0, 0])
+        time.sleep(random.uniform(0.0, 0.02))
+        if not robot.lines[0:4].any():
+            continue
+        t0 = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            latencies.append(wait_lines(robot.lines, [0, 0, 0, 0]) - t0)
+        finally:
+            os.kill(pid, signal.SIGCONT)  # the supervisor replaces it (hang verdict)
+        deadline = time.monotonic() + 10
+        while robot.wait_running()["agents"]["motion"]["pid"] == pid:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
     return figures(latencies)
 
 
@@ -272,17 +359,23 @@ def bench_bumper(robot: Robot, samples: int) -> dict:
     lines = robot.lines
     for _ in range(samples):
         seq = robot.move("forward")
-        wait_lines(lines, [1, 1, 0, 0])  # the drive phase
+        try:
+            wait_lines(lines, [1, 1, 0, 0])  # the drive phase
+        except RuntimeError:
+            if seq in robot.results:
+                continue  # the bench was descheduled through the whole drive phase
+            raise
         time.sleep(random.uniform(0.0, 0.02))
         t0 = time.monotonic()
         lines[4] = 1
         # the drive valves leave the forward pattern: the reflex has acted (the reverse
         # pattern [1, 0, 1, 0] itself lasts only as long as the drive had run, which can be
         # too short to see when the bump comes right at the start of the phase)
-        latencies.append(wait_lines_change(lines, [1, 1, 0, 0]) - t0)
+        latency = wait_lines_change(lines, [1, 1, 0, 0]) - t0
         lines[4] = 0
         if robot.wait_result(seq).bumper_events < 1:
-            raise RuntimeError("the move ended without seeing the bumper")
+            continue  # the drive phase ended before the bench pressed: no sample
+        latencies.append(latency)
     return figures(latencies)
 
 
@@ -339,6 +432,10 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
             results["pubsub"], None),
         row("e-stop: command published → valve lines safe (during a move)",
             results["estop"], GOALS["estop"]),
+        row("e-stop: `pneurob-supervisor estop` launched → valve lines safe",
+            results["estop_command"], GOALS["estop_command"]),
+        row("valve watchdog: motion SIGSTOPped in a move → valve lines safe",
+            results["watchdog"], GOALS["watchdog"]),
         row("bumper line set → valve lines reversed (drive phase)",
             results["bumper"], GOALS["bumper"]),
         row("SIGKILL → new liveliness token", results["restart"]["token"], restart_goal),
@@ -346,20 +443,31 @@ def write_report(results: dict, command: str, elapsed: float) -> str:
             restart_goal),
         "",
         "Notes:",
+        "- robot a (e-stop, watchdog, restart) runs with authentication and access control on"
+        " (docs/security.md); robot b (pub→sub, bumper) without, since the pub→sub helpers"
+        " publish a key no manifest declares.",
         "- pub→sub is one-way (sender and receiver read the same CLOCK_MONOTONIC), 200 messages/s"
         " of about 80 bytes.",
         "- e-stop path: bench client → router (in the supervisor) → motion agent, which obeys"
         " the request at once and writes the lines (the supervisor latches it in parallel and"
         " republishes `supervisor/estop`); the bench polls the DAQ segment in a busy loop, which"
         " takes one of the two cores.",
+        "- e-stop command: the installed console script, timed from `Popen` to the valve lines"
+        " safe; it imports only zenoh and the standard library (`supervisor/fast_estop.py`),"
+        " so the figure is mostly interpreter start-up, which the machine's load stretches"
+        f" (load average {results['load_command'][0]:.2f} before, "
+        f"{results['load_command'][1]:.2f} after that series).",
+        "- watchdog: `daq.watchdog_timeout_s` = "
+        f"{results['watchdog_timeout_s'] * 1000:g} ms; the world process (the simulated board)"
+        " drives the lines safe when motion's feed is older than that; the supervisor's hang"
+        " verdict (0.6 s) then replaces the stopped agent.",
         "- bumper: the world is disabled so that nothing but the bench drives the bumper line;"
         " the reflex runs inside the motion agent's 1 kHz phase loop. Latency is to the first"
         " change of the drive valves.",
         "- priorities: the supervisor runs motion at nice -10, world and itself at -5 (best"
         " effort; here as root they applied).",
-        "- tails (p99, max) follow the machine's load: with 60 samples an earlier run the same"
-        " day gave e-stop p99 33.6 ms (max 66 ms) against 13.9 ms here; the medians stay at"
-        " 1.5-3 ms (e-stop) and 0.6-0.8 ms (bumper).",
+        "- tails (p99, max) follow the machine's load (the load averages above); the medians"
+        " much less.",
         "- restart: each kill is more than 2 s after the previous start, so the first backoff"
         f" ({results['backoff_s'] * 1000:g} ms) applies; world and motion alternate.",
         "",
@@ -379,6 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.foundation")
     parser.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--samples", type=int, default=60)
+    parser.add_argument("--command-samples", type=int, default=40)
+    parser.add_argument("--watchdog-samples", type=int, default=20)
     args = parser.parse_args(argv)
     if args.role:
         role, robot_id, port, count, *rest = args.role
@@ -396,23 +506,35 @@ def main(argv: list[str] | None = None) -> int:
                   time_scale=5.0)
     try:
         results["backoff_s"] = robot.config.supervisor.backoff_s
-        print("pub/sub latency ...", flush=True)
-        results["pubsub"] = bench_pubsub(robot)
         print("e-stop latency ...", flush=True)
         results["estop"] = bench_estop(robot, args.samples)
+        print("e-stop command latency ...", flush=True)
+        load_before = os.getloadavg()[0]
+        results["estop_command"] = bench_estop_command(robot, args.command_samples)
+        results["load_command"] = (load_before, os.getloadavg()[0])
+        print("valve watchdog ...", flush=True)
+        results["watchdog_timeout_s"] = robot.config.motion.daq.watchdog_timeout_s
+        results["watchdog"] = bench_watchdog(robot, args.watchdog_samples)
         print("restart after SIGKILL ...", flush=True)
         results["restart"] = bench_restart(robot, ("world", "motion"), 16)
     finally:
         robot.close()
+    # robot b: the bench writes the bumper line itself, and its pub/sub helper processes
+    # publish a key no manifest declares, so the bus runs without access control here
     robot = Robot("b", {"supervisor": {"agents": {**only, "world": {"enabled": False}}},
-                        "motion": {"recovery_steps": 1}}, time_scale=20.0)
+                        "motion": {"recovery_steps": 1}, "bus": {"auth": False}},
+                  time_scale=20.0)
     try:
+        print("pub/sub latency ...", flush=True)
+        results["pubsub"] = bench_pubsub(robot)
         print("bumper reflex latency ...", flush=True)
         results["bumper"] = bench_bumper(robot, args.samples)
     finally:
         robot.close()
     command = "python -m bench.foundation" + (
-        f" --samples {args.samples}" if args.samples != 60 else "")
+        f" --samples {args.samples}" if args.samples != 60 else "") + (
+        f" --command-samples {args.command_samples}" if args.command_samples != 40 else "") + (
+        f" --watchdog-samples {args.watchdog_samples}" if args.watchdog_samples != 20 else "")
     print(write_report(results, command, time.monotonic() - started))
     return 0
 

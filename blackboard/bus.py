@@ -9,7 +9,6 @@ every key, so two robots (or two test runs) on one machine never mix.
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -19,7 +18,15 @@ import zenoh
 
 from pneurob.blackboard.config import BusConfig
 from pneurob.blackboard.log import get_logger
-from pneurob.blackboard.schemas import schema_for
+from pneurob.blackboard.rejects import RejectLog
+from pneurob.blackboard.schemas import MAX_ANY_PAYLOAD, max_payload, schema_for
+from pneurob.blackboard.session import (
+    Identity,
+    RouterSecurity,
+    key_prefix,
+    open_session,
+    session_config,
+)
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -28,26 +35,15 @@ _ENCODER = msgspec.json.Encoder()
 
 def zenoh_config(bus: BusConfig, mode: str) -> zenoh.Config:
     """A zenoh configuration: no multicast scouting, explicit loopback endpoints."""
-    endpoint = f"tcp/{bus.host}:{bus.port}"
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "false")
-    # zenoh's own shared-memory transport is on by default and leaves files in /dev/shm
-    # when a process is SIGKILLed; our payloads are small, so it buys nothing here
-    cfg.insert_json5("transport/shared_memory/enabled", "false")
-    if mode == "router":
-        cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
-        cfg.insert_json5("connect/endpoints", "[]")
-    else:
-        cfg.insert_json5("listen/endpoints", "[]")
-        cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        cfg.insert_json5("connect/timeout_ms", json.dumps(int(bus.connect_timeout_s * 1000)))
-    return cfg
+    return session_config(bus.host, bus.port, mode, bus.connect_timeout_s, tls_files(bus))
+
+
+def tls_files(bus: BusConfig) -> dict[str, str] | None:
+    return bus.tls.files() if bus.tls.enabled else None
 
 
 def prefix(bus: BusConfig) -> str:
-    return f"pneurob/{bus.robot_id}"
+    return key_prefix(bus.robot_id)
 
 
 def encode(message: msgspec.Struct) -> bytes:
@@ -62,20 +58,18 @@ def decode(key: str, payload: bytes) -> msgspec.Struct:
 class Bus:
     """One zenoh session plus the robot's key prefix, typed helpers and reject counting."""
 
-    def __init__(self, bus: BusConfig, mode: str = "client") -> None:
+    def __init__(self, bus: BusConfig, mode: str = "client", identity: Identity | None = None,
+                 router_security: RouterSecurity | None = None) -> None:
         self.config = bus
         self.prefix = prefix(bus)
         self.log = get_logger(component="bus")
         self.rejected = 0
+        self.rejects = RejectLog(self.log)
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
-        try:
-            self.session = zenoh.open(zenoh_config(bus, mode))
-        except zenoh.ZError as exc:
-            raise ConnectionError(
-                f"cannot open a zenoh {mode} on tcp/{bus.host}:{bus.port}: {exc}"
-            ) from None
+        self.session = open_session(bus.host, bus.port, mode, bus.connect_timeout_s,
+                                    tls_files(bus), identity, router_security)
 
     def key(self, relative: str) -> str:
         return f"{self.prefix}/{relative}"
@@ -96,22 +90,31 @@ class Bus:
         """Publish bytes without checking them (tests of bad input, replay)."""
         self.session.put(self.key(relative), payload)
 
+    def _reject(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+        self.rejects.reject(key, reason)
+
     def subscribe(self, relative: str, callback: Callable[[Any], None]) -> None:
         """Subscribe with validation: a bad payload is counted, logged and dropped.
 
+        A payload over the key's size cap is dropped before it is even copied or decoded.
         The callback never sees an invalid message, and an exception inside it is logged
-        rather than raised into zenoh's thread.
+        rather than raised into zenoh's thread. Rejection logs are rate-limited per key.
         """
         schema = schema_for(relative)
         full = self.key(relative)
+        cap = max_payload(relative)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > cap:
+                self._reject(full, f"payload of {size} bytes exceeds the {cap}-byte cap")
+                return
             try:
                 message = msgspec.json.decode(sample.payload.to_bytes(), type=schema)
             except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as exc:
-                with self._lock:
-                    self.rejected += 1
-                self.log.warning("rejected payload", key=full, reason=str(exc))
+                self._reject(full, str(exc))
                 return
             try:
                 callback(message)
@@ -121,8 +124,13 @@ class Bus:
         self._handles.append(self.session.declare_subscriber(full, on_sample))
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
-        """Untyped subscription on a key expression relative to the prefix (echo, record)."""
+        """Untyped subscription on a key expression relative to the prefix (echo, record);
+        payloads over the largest cap any key has are dropped and counted."""
         def on_sample(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > MAX_ANY_PAYLOAD:
+                self._reject(str(sample.key_expr), f"payload of {len(sample.payload)} bytes "
+                             f"exceeds the {MAX_ANY_PAYLOAD}-byte cap")
+                return
             try:
                 relative = str(sample.key_expr)[len(self.prefix) + 1:]
                 callback(relative, sample.payload.to_bytes())
@@ -181,3 +189,4 @@ class Bus:
             self.session.close()
         except Exception:
             pass
+        self.rejects.close()

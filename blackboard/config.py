@@ -9,6 +9,7 @@ registry. Errors are one line naming the key and the rule (``ConfigError``).
 
 from __future__ import annotations
 
+import ipaddress
 import re
 import sys
 import tomllib
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 import msgspec
+
+from pneurob.blackboard.session import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_ROBOT_ID
 
 FLOAT_MAX = sys.float_info.max
 
@@ -51,11 +54,61 @@ class Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
+class TlsConfig(Table):
+    """Mutual TLS for every link (docs/security.md): all five PEM files, or none."""
+
+    ca: str = ""  # the CA that signs both certificates below; each end verifies the other
+    router_certificate: str = ""  # the supervisor's router (its name/IP in subjectAltName)
+    router_key: str = ""
+    client_certificate: str = ""  # agents and tools
+    client_key: str = ""
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.ca)
+
+    def files(self) -> dict[str, str]:
+        return {name: getattr(self, name) for name in self.__struct_fields__}
+
+
 class BusConfig(Table):
-    robot_id: RobotId = "robot1"  # 1-64 letters, digits, '-' or '_' (key prefix, segment names)
-    host: Literal["127.0.0.1", "localhost", "::1"] = "127.0.0.1"  # loopback only (the brief)
-    port: int_between(0, 65535) = 7447
+    robot_id: RobotId = DEFAULT_ROBOT_ID  # 1-64 letters, digits, '-' or '_' (key prefix, segments)
+    # The supervisor's router listens here. Loopback unless [bus.tls] is configured: a
+    # listener another machine can reach must authenticate both ends (docs/security.md).
+    host: str = DEFAULT_HOST
+    port: int_between(0, 65535) = DEFAULT_PORT
     connect_timeout_s: Positive = 5.0
+    # Every session authenticates to the router with per-run credentials that `up` writes
+    # under this directory (owner-only files), and the router allows each identity only
+    # what its manifest declares (docs/security.md). Off only for tests that play a
+    # compromised agent publishing on any key.
+    auth: bool = True
+    credentials_dir: str = "run/credentials"
+    tls: TlsConfig = msgspec.field(default_factory=TlsConfig)
+
+    def __post_init__(self) -> None:
+        """Loopback, or mutual TLS with every file present."""
+        files = self.tls.files()
+        given = [name for name, path in files.items() if path]
+        if given and len(given) != len(files):
+            missing = ", ".join(f"bus.tls.{n}" for n in files if not files[n])
+            raise ValueError(f"bus.tls: mutual TLS needs all five files; missing {missing}")
+        for name, path in files.items():
+            if path and not Path(path).is_file():
+                raise ValueError(f"bus.tls.{name}: no such file: {path}")
+        if not is_loopback(self.host) and not self.tls.enabled:
+            raise ValueError(f"bus.host {self.host!r} is not a loopback address: a listener "
+                             "beyond this machine needs mutual TLS ([bus.tls], docs/security.md)")
+
+
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or the name localhost (no name is resolved)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 class ClockConfig(Table):

@@ -24,7 +24,7 @@ import numpy as np
 
 SHM_DIR = Path(os.environ.get("PNEUROB_SHM_DIR", "/dev/shm"))
 MAGIC = b"PNEUROB\x00"
-LAYOUT_VERSION = 2  # 2: the unused header pose and data offset are gone
+LAYOUT_VERSION = 3  # 2: no header pose; 3: the DAQ segment's valve watchdog
 HEADER_BYTES = 256  # the arrays start at the first 64-byte boundary after this
 
 
@@ -48,6 +48,7 @@ _ORIGIN_OFFSET = _HEADER.size - struct.calcsize("<dd")
 
 KIND_GRID = 1
 KIND_DAQ = 2
+KIND_MOTION = 3
 
 
 class ShmLayoutError(RuntimeError):
@@ -90,6 +91,9 @@ DAQ_ARRAYS = (
     # process gets the CPU. "event_head" counts writes.
     ArraySpec("valve_events", "<f8", False, 2 * VALVE_EVENTS),
     ArraySpec("event_head", "<u8", False, 1),
+    # The simulated board's valve watchdog (agents/daq.py): timeout s (0 = off), last feed
+    # (monotonic), expired (0/1), expired at (monotonic). The world process enforces it.
+    ArraySpec("watchdog", "<f8", False, 4),
 )
 
 
@@ -98,6 +102,10 @@ TRUTH_X, TRUTH_Y, TRUTH_THETA, TRUTH_TIME = 0, 1, 2, 3
 TRUTH_BALL_X, TRUTH_BALL_Y = 4, 5  # where the world has put the ball (scenario ball_moves)
 TRUTH_BALL_MOVES = 6  # how many scenario ball moves the world has made
 TRUTH_VALID = 7  # 1.0 once the world has written a pose
+# The motion agent's journal of the move it is executing (agents/motion/journal.py): it
+# outlives the motion process, so a restarted agent reports what became of that move.
+JOURNAL_FIELDS = 16
+MOTION_ARRAYS = (ArraySpec("journal", "<f8", False, JOURNAL_FIELDS),)
 
 
 def segment_name(robot_id: str, what: str) -> str:
@@ -268,3 +276,43 @@ def create_daq(robot_id: str) -> Segment:
 
 def attach_daq(robot_id: str) -> Segment:
     return attach_segment(segment_name(robot_id, "daq"), KIND_DAQ, DAQ_ARRAYS)
+
+
+def create_motion(robot_id: str) -> Segment:
+    return create_segment(segment_name(robot_id, "motion"), KIND_MOTION, MOTION_ARRAYS)
+
+
+def attach_motion(robot_id: str) -> Segment:
+    return attach_segment(segment_name(robot_id, "motion"), KIND_MOTION, MOTION_ARRAYS)
+
+
+# The simulated board's valve watchdog ("watchdog" array): the contract a real card's
+# watchdog timer keeps, here written by the motion agent (timeout, feeds) and enforced by
+# the world process, which plays the hardware (agents/motion/daq.py, sim/world_process.py).
+WD_TIMEOUT, WD_FED, WD_EXPIRED, WD_EXPIRED_AT = 0, 1, 2, 3
+
+
+def record_valve_write(segment: Segment, bits, at: float) -> None:
+    """Set the simulated valve lines and log the write in the ring the world replays."""
+    lines, events, head_view = segment["lines"], segment["valve_events"], segment["event_head"]
+    lines[0:VALVE_LINES] = bits
+    head = int(head_view[0])
+    slot = head % VALVE_EVENTS
+    events[2 * slot] = at
+    events[2 * slot + 1] = float(bits[0] | bits[1] << 1 | bits[2] << 2 | bits[3] << 3)
+    head_view[0] = head + 1  # published last: a reader never sees a half-written event
+
+
+def enforce_watchdog(segment: Segment, now: float) -> bool:
+    """The simulated board's watchdog timer: True when it expired on this call (the valve
+    lines are low from the moment of expiry, which the ring records for the world)."""
+    wd = segment["watchdog"]
+    timeout = float(wd[WD_TIMEOUT])
+    if timeout <= 0 or wd[WD_EXPIRED] or now - float(wd[WD_FED]) <= timeout:
+        return False
+    expired_at = float(wd[WD_FED]) + timeout
+    wd[WD_EXPIRED_AT] = expired_at
+    wd[WD_EXPIRED] = 1.0
+    if segment["lines"][0:VALVE_LINES].any():
+        record_valve_write(segment, [0] * VALVE_LINES, expired_at)
+    return True

@@ -18,7 +18,7 @@ import msgspec
 from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.bus import decode
 from pneurob.blackboard.schemas import MOVES, MoveCommand, MoveResult, has_schema
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 from pneurob.system.config import config_from_args
 
 
@@ -92,7 +92,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
         print(f"pneurob echo: warning: no schema is registered for {args.key!r}; known keys: "
               f"{', '.join(sorted(published_keys()))}", file=sys.stderr)
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     lines: queue.Queue[str] = queue.Queue()
 
     def on_raw(key: str, payload: bytes) -> None:
@@ -124,7 +124,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
     from pneurob.agents.registry import published_keys
 
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     seen: dict[str, int] = {}
     lock = threading.Lock()
 

@@ -25,7 +25,7 @@ from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.config import to_toml
 from pneurob.blackboard.recording import RecordingError, read_recording
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 from pneurob.cli.replay_agent import CONFIG_METADATA, cmd_replay_agent
 from pneurob.system.config import config_from_args
 
@@ -40,7 +40,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     if not args.out:
         return fail("pneurob record: give an output file (or --convert OLD NEW)", 2)
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     recorder = ViewerRecorder(args.out, translator_for(config))
     # the running robot's own configuration if a supervisor answers, else the local one
     answer = bus.query("supervisor/config", timeout=1.0)

@@ -19,7 +19,7 @@ import msgspec
 
 from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.recording import RecordingError, read_messages
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 from pneurob.system.config import config_from_args
 from pneurob.viz.picture import draw
 from pneurob.viz.record import translator_for
@@ -53,7 +53,7 @@ def from_recording(translator: Translator, path: str, at: float | None) -> float
 
 def from_robot(translator: Translator, args: argparse.Namespace) -> None:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     lock = threading.Lock()
 
     def on_raw(key: str, payload: bytes) -> None:

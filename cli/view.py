@@ -24,7 +24,7 @@ import msgspec
 from pneurob.agents.registry import peers
 from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.schemas import SCHEMAS
-from pneurob.cli.client import connect, fail
+from pneurob.cli.client import OBSERVER, connect, fail
 from pneurob.system.config import Config, config_from_args
 from pneurob.viz.messages import schema_bytes
 from pneurob.viz.record import translator_for
@@ -94,7 +94,7 @@ class View:
 
     def run(self, stop: threading.Event, follow_supervisor: bool = False) -> None:
         """Bridge until ``stop`` (or, with ``follow_supervisor``, the supervisor leaves)."""
-        self.bus = bus = connect(self.config)
+        self.bus = bus = connect(self.config, identity=OBSERVER)
         try:
             for key in VIEW_SUBSCRIPTIONS:
                 bus.subscribe_raw(key, self.on_raw)
@@ -118,7 +118,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     if not 0 <= args.listen <= 65535:
         return fail(f"pneurob view: --listen {args.listen} is not a TCP port", 2)
     config = config_from_args(args)
-    connect(config).close()  # one clear line when no robot runs, before the server starts
+    connect(config, identity=OBSERVER).close()  # one clear line when no robot runs, before the server starts
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

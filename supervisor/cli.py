@@ -12,7 +12,9 @@ import msgspec
 from pneurob.blackboard.agent import common_arguments
 from pneurob.blackboard.log import setup_logging
 from pneurob.blackboard.schemas import SupervisorCommand
-from pneurob.cli.client import NoSupervisorError, connect, fail, run_handler
+from pneurob.cli.client import OBSERVER, NoSupervisorError, connect, fail, run_handler
+from pneurob.supervisor.access import remove_credentials
+from pneurob.supervisor.stale import dead_run, remove
 from pneurob.supervisor.supervisor import EscalationError, Supervisor, SupervisorStatus
 from pneurob.system.config import config_from_args
 
@@ -23,7 +25,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         config = msgspec.structs.replace(
             config, supervisor=msgspec.structs.replace(config.supervisor, mode=args.mode))
     setup_logging("supervisor", config.log.dir or None, config.log.level, config.bus.robot_id)
-    sup = Supervisor(config, args.config, record_path=args.record)
+    sup = Supervisor(config, args.config,
+                     notify=lambda line: print(f"pneurob-supervisor: {line}", flush=True),
+                     record_path=args.record)
 
     def on_signal(signum: int, _frame: object) -> None:
         # only a flag: Event.set() takes a lock, and a second signal arriving while the
@@ -60,7 +64,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def query_status(args: argparse.Namespace, timeout: float = 2.0) -> SupervisorStatus:
     config = config_from_args(args)
-    bus = connect(config)
+    bus = connect(config, identity=OBSERVER)
     try:
         payload = bus.query("supervisor/status", timeout=timeout)
     finally:
@@ -83,7 +87,9 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def send_command(args: argparse.Namespace, command: str, reason: str = "") -> None:
+def send_command(args: argparse.Namespace, command: str, reason: str = "",
+                 keep_open: bool = False):
+    """Publish a command as the operator; the session is returned open with ``keep_open``."""
     config = config_from_args(args)
     bus = connect(config)
     try:
@@ -91,18 +97,13 @@ def send_command(args: argparse.Namespace, command: str, reason: str = "") -> No
         bus.publish("supervisor/command", SupervisorCommand(command=command, reason=reason,
                                                             stamp=time.time()))
         time.sleep(0.05)
-    finally:
+    except BaseException:
         bus.close()
-
-
-def cmd_estop(args: argparse.Namespace) -> int:
-    send_command(args, "estop", args.reason)
-    for _ in range(50):
-        if query_status(args).estop:
-            print("e-stop engaged")
-            return 0
-        time.sleep(0.02)
-    return fail("e-stop was sent but the supervisor does not report it engaged")
+        raise
+    if keep_open:
+        return bus
+    bus.close()
+    return None
 
 
 def cmd_release(args: argparse.Namespace) -> int:
@@ -117,8 +118,17 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 def cmd_down(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    send_command(args, "down")
-    bus = connect(config)
+    try:
+        # one session throughout: the supervisor removes the run's credentials as it goes
+        bus = send_command(args, "down", keep_open=True)
+    except NoSupervisorError:
+        dead = dead_run(config.bus.robot_id)
+        if dead is None:
+            raise
+        remove(dead)  # nobody to ask: clean up what the dead one left, and say so
+        remove_credentials(config.bus.credentials_dir, config.bus.robot_id)
+        print(f"pneurob down: {dead.describe()}; removed them")
+        return 0
     try:
         deadline = time.monotonic() + config.supervisor.grace_s * 2 + 10
         while time.monotonic() < deadline:
@@ -182,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="operation mode (thesis ch. 8; default: from config)")
     agents = sub.add_parser("agents", help="the registry: each agent's keys, table, backends")
     agents.add_argument("--json", action="store_true", help="one JSON object")
-    handlers = {up: cmd_up, status: cmd_status, estop: cmd_estop, release: cmd_release,
+    handlers = {up: cmd_up, status: cmd_status, release: cmd_release,
                 down: cmd_down, run: cmd_run, agents: cmd_agents}
     for p, handler in handlers.items():
         common_arguments(p)
@@ -191,6 +201,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    raw = sys.argv[1:] if argv is None else argv
+    if raw[:1] == ["estop"]:  # the minimal-import path, however the tool was started
+        from pneurob.supervisor.fast_estop import main as fast_estop
+
+        return fast_estop(raw[1:])
     args = build_parser().parse_args(argv)
     return run_handler("pneurob-supervisor", args.handler, args)
 

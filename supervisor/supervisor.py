@@ -16,19 +16,23 @@ import os
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
 
 from pneurob.agents.motion.daq import DaqError, drive_valves_safe
-from pneurob.agents.registry import registry
+from pneurob.agents.motion.journal import MoveJournal
+from pneurob.agents.registry import peers, registry
 from pneurob.blackboard import shm
-from pneurob.blackboard.bus import Bus
+from pneurob.blackboard.agent import IDENTITY_ENV
+from pneurob.blackboard.bus import Bus, prefix
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.manifest import health_key
 from pneurob.blackboard.schemas import (
     Cycle,
     EStop,
+    EStopRequest,
     FusionEstimate,
     Health,
     Heartbeat,
@@ -38,11 +42,23 @@ from pneurob.blackboard.schemas import (
     SonarReading,
     SupervisorCommand,
 )
+from pneurob.blackboard.session import RouterSecurity
+from pneurob.supervisor.access import (
+    ESTOP_REQUEST,
+    access_control,
+    grants,
+    issue_credentials,
+    remove_credentials,
+    secret_path,
+)
 from pneurob.supervisor.children import Child, kill, spawn, terminate
 from pneurob.supervisor.cycle import CycleReport, CycleTracker, Deadlines
 from pneurob.supervisor.policy import RestartIntensity, backoff, should_restart
 from pneurob.supervisor.preflight import preflight
+from pneurob.supervisor.stale import DeadRun, dead_run
 from pneurob.system.config import to_toml
+
+REASON_MAX = 200  # EStop.reason (blackboard/schemas.py)
 
 
 class AgentStatus(msgspec.Struct):
@@ -95,9 +111,12 @@ def mode_config(config: Any) -> Any:
 
 class Supervisor:
     def __init__(self, config: Any, config_path: str | None = None,
+                 notify: Callable[[str], None] | None = None,
                  record_path: str | None = None) -> None:
         config = mode_config(config)
         self.config = config
+        self.notify = notify or (lambda line: None)  # one-line notices for the operator
+        self.dead: DeadRun | None = None  # leftovers of a supervisor that died
         self.config_path = config_path
         self.record_path = record_path
         self.recorder: subprocess.Popen | None = None
@@ -137,6 +156,7 @@ class Supervisor:
         self.bus: Bus | None = None
         self.stop_requested = False  # set from signal handlers (no locks there)
         self._lock_file: int | None = None
+        self._credentials = False
 
     # --- set-up --------------------------------------------------------------------------
 
@@ -161,6 +181,7 @@ class Supervisor:
     def _take_robot_lock(self) -> None:
         """One supervisor per robot id on this machine: the segments are named after it."""
         path = shm.SHM_DIR / shm.segment_name(self.robot_id, "lock")
+        self.dead = dead_run(self.robot_id)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -175,16 +196,55 @@ class Supervisor:
         self._lock_file = fd
         self.segments.append(shm.segment_name(self.robot_id, "lock"))
 
+    def _adopt(self, what: str, attach: Callable[[str], shm.Segment],
+               fits: Callable[[shm.Segment], bool] = lambda seg: True) -> bool:
+        """Keep a dead supervisor's segment if it has this code's layout and fits the config."""
+        if self.dead is None or shm.segment_name(self.robot_id, what) not in self.dead.segments:
+            return False
+        try:
+            segment = attach(self.robot_id)
+        except shm.ShmLayoutError as exc:
+            self.log.warning("stale segment not adopted", segment=what, error=str(exc))
+            return False
+        ok = fits(segment)
+        segment.close()
+        return ok
+
     def _create_segments(self) -> None:
+        if self.dead is not None:
+            kept = self._create_or_adopt()
+            line = f"{self.dead.describe()}: " + (
+                f"adopted {', '.join(kept)} (the map, pose and move journal carry on)"
+                if kept else "re-created them (they did not fit this configuration)")
+            self.log.warning("dead supervisor's segments found", detail=line)
+            self.notify(line)
+        else:
+            self._create_or_adopt()
+
+    def _create_or_adopt(self) -> list[str]:
+        """Create the segments, adopting those a dead supervisor left (if they fit)."""
+        kept = []
         planner = self.config.planner
         res = planner.resolution_m
-        # odometry frame: the robot starts at (0, 0), placed at the configured grid fraction
-        origin = (-planner.cols * res * planner.start_fraction_x,
-                  -planner.rows * res * planner.start_fraction_y)
-        shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
+
+        def grid_fits(seg: shm.Segment) -> bool:
+            return (seg.height, seg.width) == (planner.rows, planner.cols) and \
+                abs(seg.resolution - res) < 1e-12
+
+        if self._adopt("grid", shm.attach_grid, grid_fits):
+            kept.append("grid")
+        else:
+            # odometry frame: the robot starts at (0, 0), placed at the configured grid fraction
+            origin = (-planner.cols * res * planner.start_fraction_x,
+                      -planner.rows * res * planner.start_fraction_y)
+            shm.create_grid(self.robot_id, planner.rows, planner.cols, res, origin)
         self.segments.append(shm.segment_name(self.robot_id, "grid"))
         if self.config.motion.daq.backend == "sim":
-            shm.create_daq(self.robot_id)
+            if self._adopt("daq", shm.attach_daq):
+                kept.append("daq")
+                drive_valves_safe(self.config.motion.daq, self.robot_id)  # whatever was left
+            else:
+                shm.create_daq(self.robot_id)
             self.segments.append(shm.segment_name(self.robot_id, "daq"))
             agents = self.config.supervisor.agents
             camera = self.config.camera
@@ -196,6 +256,30 @@ class Supervisor:
                 frame_segment.create_frames(self.robot_id, camera.image_height,
                                             camera.image_width)
                 self.segments.append(frame_segment.frame_segment_name(self.robot_id))
+        if self._adopt("motion", shm.attach_motion):
+            kept.append("motion")
+        else:
+            shm.create_motion(self.robot_id)  # the journal of the move in progress
+        self.segments.append(shm.segment_name(self.robot_id, "motion"))
+        return kept
+
+    def _router_security(self) -> RouterSecurity | None:
+        """Per-run credentials for every identity and the access rules from the manifests."""
+        bus = self.config.bus
+        if not bus.auth:
+            self.log.warning("bus authentication and access control are OFF (bus.auth = false)")
+            return None
+        table = grants((self.manifests[name] for name in self.children),
+                       operator_puts=peers()["operator"].outputs)
+        dictionary = issue_credentials(bus.credentials_dir, self.robot_id, table)
+        self._credentials = True
+        return RouterSecurity(str(dictionary), access_control(prefix(bus), table))
+
+    def _agent_env(self, name: str) -> dict[str, str]:
+        bus = self.config.bus
+        if not bus.auth:
+            return {}
+        return {IDENTITY_ENV: str(secret_path(bus.credentials_dir, self.robot_id, name))}
 
     def _write_effective_config(self) -> None:
         """Every agent reads the supervisor's own configuration (mode, scenario, seed and
@@ -219,15 +303,17 @@ class Supervisor:
         """Router, segments, agents; returns when every agent announced itself."""
         self._check_modules()
         self._take_robot_lock()
-        self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
+        if self.config.supervisor.nice != 0:
+            self._set_priority(os.getpid(), self.config.supervisor.nice, "supervisor")
         self._write_effective_config()
-        self.bus = Bus(self.config.bus, mode="router")
+        self.bus = Bus(self.config.bus, mode="router", router_security=self._router_security())
         self._create_segments()
         bus = self.bus
         bus.watch_alive(self._on_alive)
         for name in self.children:
             bus.subscribe(health_key(name), self._on_health)
         bus.subscribe("supervisor/command", self._on_command)
+        bus.subscribe(ESTOP_REQUEST, self._on_estop_request)
         bus.subscribe("motion/result", self._on_result)
         bus.subscribe("sonar/reading", self._on_sonar)
         bus.subscribe("fusion/estimate", self._on_estimate)
@@ -268,10 +354,11 @@ class Supervisor:
                 self.measure_pending = True
 
     def _set_priority(self, pid: int, nice: int, who: str) -> None:
-        if nice == 0:
-            return
+        """Give a process its configured priority, 0 included: an agent must not inherit
+        the supervisor's own (raised) priority."""
         try:
-            os.setpriority(os.PRIO_PROCESS, pid, nice)
+            if os.getpriority(os.PRIO_PROCESS, pid) != nice:
+                os.setpriority(os.PRIO_PROCESS, pid, nice)
         except OSError as exc:
             self.log.warning("priority not set", child=who, nice=nice, error=exc.strerror)
 
@@ -292,11 +379,11 @@ class Supervisor:
 
     def _start_child(self, child: Child) -> None:
         spec = self.config.supervisor.agents.get(child.name)
+        nice = spec.nice if spec is not None else 0
         port = spec.bus_port if spec is not None else 0
         child.popen = spawn(child.name, self.manifests[child.name].entry, self._agent_args(port),
-                            self.config.log.dir or None)
-        if spec is not None:
-            self._set_priority(child.popen.pid, spec.nice, child.name)
+                            self.config.log.dir or None, nice, self._agent_env(child.name))
+        self._set_priority(child.popen.pid, nice, child.name)
         child.state = "starting"
         child.ready = False
         child.started_at = time.monotonic()
@@ -324,11 +411,16 @@ class Supervisor:
                 return  # a late reply from a process already being replaced
             child.last_health_at = time.monotonic()
             child.health_state = health.state
-            if not child.ready:
+            # running once it echoes a heartbeat: the runtime drops inputs until its first
+            # heartbeat (blackboard/agent.py), so before that a move sent to it is lost
+            if not child.ready and health.seq >= 0:
                 child.ready = True
                 child.state = "running"
                 self.log.info("agent ready", child=child.name, startup_s=round(
                     time.monotonic() - child.started_at, 3))
+
+    def _on_estop_request(self, request: EStopRequest) -> None:
+        self.set_estop(True, request.reason or "operator e-stop")
 
     def _on_command(self, command: SupervisorCommand) -> None:
         if command.command == "estop":
@@ -342,6 +434,7 @@ class Supervisor:
     # --- e-stop and heartbeat -------------------------------------------------------------
 
     def set_estop(self, engaged: bool, reason: str) -> None:
+        reason = reason[:REASON_MAX]  # EStop.reason's bound: a longer one would be rejected
         with self.lock:
             if engaged == self.estop and reason == self.estop_reason:
                 return
@@ -583,6 +676,11 @@ class Supervisor:
             self.log.warning("motion down: valve lines driven safe by the supervisor")
         except DaqError as exc:
             self.log.critical("could not drive the valves safe", error=str(exc))
+            return
+        try:  # the next motion agent estimates the dead one's last move up to this moment
+            MoveJournal.attach(self.robot_id).mark_safe(time.monotonic())
+        except shm.ShmLayoutError as exc:
+            self.log.warning("motion journal not marked", error=str(exc))
 
     # --- status and shutdown ---------------------------------------------------------------
 
@@ -631,5 +729,7 @@ class Supervisor:
         if self.bus:
             self.bus.close()
             self.bus = None
+        if self._credentials:  # this run's passwords die with it
+            remove_credentials(self.config.bus.credentials_dir, self.robot_id)
         self.state = "stopped"
         self.log.info("down")

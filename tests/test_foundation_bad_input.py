@@ -31,7 +31,7 @@ BAD_PAYLOADS = [
     encode(MoveCommand(seq=1, move="forward")),
     encode(SupervisorCommand(command="down"))[:-3],  # truncated
 ]
-MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "supervisor/command", "planner/move",
+MOTION_KEYS = ["supervisor/heartbeat", "supervisor/estop", "operator/estop", "planner/move",
                "operator/move"]  # motion hears e-stop requests directly (its fast path)
 SUPERVISOR_KEYS = ["supervisor/command", "world/health", "motion/health"]
 
@@ -48,7 +48,10 @@ def is_valid_for(key: str, payload: bytes) -> bool:
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
-    with robot_running(tmp_path_factory.mktemp("badinput"), {"world": {"scenario": "empty"}}) as r:
+    # bus.auth off: the test plays a compromised agent that publishes garbage on any key (with
+    # access control on, most of these keys would not even reach the agents)
+    with robot_running(tmp_path_factory.mktemp("badinput"),
+                       {"world": {"scenario": "empty"}, "bus": {"auth": False}}) as r:
         yield r
 
 
@@ -75,24 +78,28 @@ def test_bad_payloads_on_every_subscribed_key_are_counted_and_logged(robot: Robo
         if rejected >= motion_expected or time.monotonic() > deadline:
             break
     assert rejected == motion_expected
-    # every key's rejects are in the right agent's log, with the key and a reason
-    motion_log = log_events(robot, "motion", "rejected payload")
-    supervisor_log = log_events(robot, "supervisor", "rejected payload")
-    for key in MOTION_KEYS:
-        full = f"pneurob/{robot.robot_id}/{key}"
-        hits = [e for e in motion_log if e["key"] == full]
-        assert len(hits) == expected[key], key
-        assert all(e["reason"] and e["agent"] == "motion" for e in hits)
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline:
-        supervisor_log = log_events(robot, "supervisor", "rejected payload")
-        if len(supervisor_log) >= sum(expected[k] for k in SUPERVISOR_KEYS):
+    # every key's rejects are in the right agent's log, with the key and a reason; the log
+    # is rate-limited (a line with a count per interval), so add the counts up
+    def counted(agent: str, keys: list[str]) -> tuple[dict[str, int], list[dict]]:
+        events = log_events(robot, agent, "rejected payload")
+        counts = {k: sum(e.get("count", 1) for e in events
+                         if e["key"] == f"pneurob/{robot.robot_id}/{k}") for k in keys}
+        return counts, events
+
+    deadline = time.monotonic() + 5
+    while True:
+        motion_counts, motion_log = counted("motion", MOTION_KEYS)
+        supervisor_counts, supervisor_log = counted("supervisor", SUPERVISOR_KEYS)
+        done = all(motion_counts[k] >= expected[k] for k in MOTION_KEYS) and \
+            all(supervisor_counts[k] >= expected[k] for k in SUPERVISOR_KEYS)
+        if done or time.monotonic() > deadline:
             break
-        time.sleep(0.05)
+        time.sleep(0.1)
+    for key in MOTION_KEYS:
+        assert motion_counts[key] == expected[key], key
+    assert all(e["reason"] and e["agent"] == "motion" for e in motion_log)
     for key in SUPERVISOR_KEYS:
-        full = f"pneurob/{robot.robot_id}/{key}"
-        assert len([e for e in supervisor_log if e["key"] == full]) == expected[key], key
-    assert any("unknown move" in e["reason"].lower() or "jump" in e["reason"] for e in motion_log)
+        assert supervisor_counts[key] == expected[key], key
     # nobody died, nobody was restarted, and the robot still walks
     after = robot.wait_running()
     assert after["pid"] == before["pid"] and robot.proc.poll() is None

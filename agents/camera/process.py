@@ -22,6 +22,19 @@ from pneurob.blackboard.agent import AgentRuntime, serve
 from pneurob.system.config import config_from_args
 
 
+def wait_for_world(rt: AgentRuntime) -> None:
+    """The agents start together: wait (bounded, state "waiting") for the world's first
+    pose instead of failing because the world came up a little later."""
+    from pneurob.blackboard.shm import ShmLayoutError
+    from pneurob.sim.true_pose import POSE_WAIT_S, TruePose
+
+    try:
+        pose = TruePose(rt.config.bus.robot_id)
+    except ShmLayoutError:
+        return  # no simulated board at all: open_rig says so in one line
+    rt.wait_for("the world process's robot pose", pose.published, POSE_WAIT_S)
+
+
 class CameraAgent:
     def __init__(self, rt: AgentRuntime) -> None:
         self.rt = rt
@@ -33,6 +46,8 @@ class CameraAgent:
 
         # reported turns minus what the tracker already saw (agents/camera/turns.py)
         self.turns = TurnLedger(now, rt.config.robot)
+        if self.config.frame_source == "sim":
+            wait_for_world(rt)
         # driver time-outs guard real serial I/O: real time, whatever the time scale
         self.rig = open_rig(self.config, robot_id=rt.config.bus.robot_id,
                             scenario_name=rt.config.world.scenario, now=now,

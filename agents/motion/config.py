@@ -25,6 +25,10 @@ class DaqConfig(Table):
     )  # V1-V4, cable lines 21-24 (thesis Fig. 3)
     bumper_line: str = "Dev1/port0/line4"  # BS, cable line 25 (thesis Fig. 3)
     bumper_active_high: bool = True
+    # Hardware watchdog on the valve lines: if the motion agent's loop stops feeding it for
+    # this long (a stopped or stuck process), the board drives the valves low (safe) by
+    # itself, long before the supervisor's hang verdict (docs/security.md).
+    watchdog_timeout_s: between(0.005, 10.0) = 0.1
 
 
 class ValvePhase(Table):

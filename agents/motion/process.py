@@ -2,7 +2,9 @@
 
 It obeys the latched e-stop and a dead-man (no supervisor heartbeat for
 ``motion.deadman_s`` real seconds: stop and refuse moves), drives the valves safe on start
-and on every exit path, and reports each move on ``motion/result``.
+and on every exit path, and reports each move on ``motion/result`` with the displacement
+it really made. The move in progress is journalled in shared memory, so a motion agent
+that replaces a dead one reports the fate of the move its predecessor was executing.
 """
 
 from __future__ import annotations
@@ -13,10 +15,17 @@ import time
 
 from pneurob.agents.motion.daq import DaqError, open_digital_io
 from pneurob.agents.motion.executor import MoveExecutor
+from pneurob.agents.motion.journal import MoveJournal, UnfinishedMove
 from pneurob.agents.motion.manifest import MANIFEST
+from pneurob.blackboard import shm
 from pneurob.blackboard.agent import AgentRuntime, serve
-from pneurob.blackboard.schemas import EStop, MotionState, MoveCommand, MoveResult, SupervisorCommand
+from pneurob.blackboard.schemas import EStop, EStopRequest, MotionState, MoveCommand, MoveResult
 from pneurob.system.config import config_from_args
+
+# A restarted agent reports its predecessor's move this long after announcing itself, so
+# that its publication has reached the router's subscribers.
+INHERITED_RESULT_DELAY_S = 0.2
+DETAIL_MAX = 2000  # MoveResult.detail's bound (blackboard/schemas.py)
 
 
 class MotionAgent:
@@ -28,9 +37,17 @@ class MotionAgent:
         self.requested_estop: int | None = None
         self.estop_reason = ""
         self.commands: queue.Queue[MoveCommand] = queue.Queue(maxsize=self.config.max_queue)
-        self.dio = open_digital_io(rt.config.motion.daq, rt.config.bus.robot_id)
+        self.dio = open_digital_io(rt.config.motion.daq, rt.config.bus.robot_id, watchdog=True)
+        self.journal: MoveJournal | None = None
+        try:
+            self.journal = MoveJournal.attach(rt.config.bus.robot_id)
+        except shm.ShmLayoutError as exc:  # run without a supervisor: no journal to keep
+            rt.log.warning("no motion journal: a crash mid-move will lose that move's result",
+                           error=str(exc))
+        self.inherited: UnfinishedMove | None = self.journal.unfinished() if self.journal else None
         self.executor = MoveExecutor(self.dio, self.config, rt.config.robot, rt.clock,
-                                     self.stop_reason, on_phase=self._on_phase)
+                                     self.stop_reason, on_phase=self._on_phase,
+                                     on_progress=self.journal.progress if self.journal else None)
         self.state = "idle"
         self.current: str | None = None
         self._state_at = 0.0
@@ -46,15 +63,14 @@ class MotionAgent:
         if message.engaged:
             self.executor.safe()
 
-    def on_command(self, command: SupervisorCommand) -> None:
+    def on_estop_request(self, _request: EStopRequest) -> None:
         """E-stop fast path: obey an e-stop request at once, before the supervisor latches it.
 
         The request holds until the supervisor publishes an e-stop state newer than the one
         seen when it arrived; only the supervisor's latch can release it.
         """
-        if command.command == "estop":
-            self.requested_estop = self.estop_seq
-            self.executor.safe()
+        self.requested_estop = self.estop_seq
+        self.executor.safe()
 
     def estopped(self) -> bool:
         return self.estop or self.rt.estop or self.requested_estop is not None
@@ -81,9 +97,16 @@ class MotionAgent:
             return "no supervisor heartbeat (dead-man): is the supervisor running?"
         return None
 
+    def alive(self) -> None:
+        """The main loop is turning: feed the valve watchdog and stamp the journal."""
+        self.dio.feed_watchdog()
+        if self.journal is not None:
+            self.journal.feed(time.monotonic())
+
     def stop_reason(self) -> str | None:
         # Polled every poll period from the main loop during a move: answer the heartbeat
         # here too, or a move longer than the hang timeout looks like a hung agent.
+        self.alive()
         self.rt.beat()
         if self.rt.stopping:
             return "shutdown"
@@ -115,7 +138,7 @@ class MotionAgent:
                        **fields: object) -> None:
         self.rt.publish("motion/result", MoveResult(
             seq=command.seq, move=command.move, source=command.source, outcome=outcome,
-            detail=detail, stamp=time.time(), **fields))
+            detail=detail[:DETAIL_MAX], stamp=time.time(), **fields))
 
     # --- loop ----------------------------------------------------------------------------
 
@@ -130,13 +153,18 @@ class MotionAgent:
         rt = self.rt
         self.executor.safe()
         rt.subscribe("supervisor/estop", self.on_estop)
-        rt.subscribe("supervisor/command", self.on_command)
+        rt.subscribe("operator/estop", self.on_estop_request)
         rt.subscribe("planner/move", self.on_move)
         rt.subscribe("operator/move", self.on_move)
         rt.ready()
         self.publish_state("idle")
+        inherited_due = time.monotonic() + INHERITED_RESULT_DELAY_S
         while not rt.stopping:
+            self.alive()
             rt.beat()
+            if self.inherited is not None and time.monotonic() >= inherited_due:
+                self.report_inherited(self.inherited)
+                self.inherited = None
             idle = self.idle_state()
             if idle != "idle":
                 self.executor.safe()
@@ -149,25 +177,51 @@ class MotionAgent:
             self.execute(command)
         self.executor.safe()
 
+    def report_inherited(self, move: UnfinishedMove) -> None:
+        """Report the move a dead predecessor was executing, then close its journal entry."""
+        dx, dy, dth = move.displacement
+        command = MoveCommand(seq=move.seq, move=move.move, source=move.source)
+        self.publish_result(
+            command, "aborted", detail="the motion agent died during this move; displacement "
+            "estimated from its journal", duration_s=self.rt.clock.robot_elapsed(
+                time.monotonic() - move.duration_s), dx=dx, dy=dy, dtheta=dth)
+        self.rt.log.warning("reported the move of a dead motion agent", seq=move.seq,
+                            move=move.move, dx=round(dx, 4), dtheta=round(dth, 4))
+        if self.journal is not None:
+            self.journal.finish()
+
     def execute(self, command: MoveCommand) -> None:
         reason = self.refusal()
         if reason:
             self.publish_result(command, "refused", detail=reason)
             return
+        if self.journal is not None:
+            self.journal.begin(command.seq, command.move, command.source,
+                               self.rt.config.motion.daq.watchdog_timeout_s)
         try:
+            if self.dio.watchdog_expired_at() is not None:  # the loop starved past it once
+                self.rt.log.warning("valve watchdog had expired; re-armed before the move")
+                self.dio.rearm_watchdog()
             outcome = self.executor.execute(command.move)
         except DaqError as exc:
             self.executor_safe_quietly()
             self.rt.log.error("daq failure", error=str(exc))
-            self.publish_result(command, "aborted", detail=str(exc))
+            dx, dy, dth = self.executor.odometry.estimate(time.monotonic())
+            self.publish_result(command, "aborted", detail=str(exc), dx=dx, dy=dy, dtheta=dth)
+            self.finish_journal()
             return
         dx, dy, dth = outcome.displacement
         self.publish_result(command, outcome.outcome, detail=outcome.detail,
                             duration_s=outcome.duration_s, bumper_events=outcome.bumper_events,
                             recovery=outcome.recovery, dx=dx, dy=dy, dtheta=dth)
+        self.finish_journal()
         self.rt.log.info("move done", move=command.move, outcome=outcome.outcome,
                          source=command.source, bumper_events=outcome.bumper_events)
         self.publish_state(self.idle_state())
+
+    def finish_journal(self) -> None:
+        if self.journal is not None:
+            self.journal.finish()
 
     def close(self) -> None:
         self.executor_safe_quietly()

@@ -27,11 +27,26 @@ from pneurob.blackboard.schemas import Cycle, MotionState, MoveResult
 from pneurob.system.config import config_from_args
 
 
+def wait_for_world(rt: AgentRuntime) -> None:
+    """The agents start together: wait (bounded, state "waiting") for the world's first
+    pose instead of measuring (or failing) before the world came up."""
+    from pneurob.blackboard.shm import ShmLayoutError
+    from pneurob.sim.true_pose import POSE_WAIT_S, TruePose
+
+    try:
+        pose = TruePose(rt.config.bus.robot_id)
+    except ShmLayoutError:
+        return  # no simulated board at all: the sonar's driver says so in one line
+    rt.wait_for("the world process's robot pose", pose.published, POSE_WAIT_S)
+
+
 class SonarAgent:
     def __init__(self, rt: AgentRuntime) -> None:
         self.rt = rt
         cfg = rt.config
         self.config = cfg.sonar
+        if self.config.backend == "sim":
+            wait_for_world(rt)
         scale = rt.clock.time_scale
 
         def now() -> float:  # nominal robot seconds
