@@ -3,7 +3,8 @@
 The supervisor starts what ``registry()`` lists, the configuration gets one table per
 manifest, and ``pneurob keys``, the recorder, replay and the bus access rules read the keys
 declared here. ``peers()`` are the bus users that are not supervised agents (the supervisor
-itself and the operator's tools), declared the same way for the access rules.
+itself, the operator's tools and the read-only view), declared the same way for the access
+rules.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ _PEERS: tuple[AgentManifest, ...] = (
         inputs=("motion/result",),
         outputs=("operator/move", "operator/estop", "supervisor/command"),
         config=None, backends=(), entry="pneurob.cli.main", lifecycle_keys=False),
+    AgentManifest(  # reads only: no outputs (viz/translate.py's INPUT_KEYS, docs/foxglove.md)
+        name="view", summary="pneurob view: the read-only Foxglove bridge",
+        inputs=("camera/frame", "camera/reading", "camera/state", "sonar/reading",
+                "fusion/estimate", "planner/map", "planner/state", "motion/state",
+                "motion/result", "sim/truth", "supervisor/estop"),
+        outputs=(), config=None, backends=(), entry="pneurob.cli.main", lifecycle_keys=False),
 )
 
 

@@ -7,6 +7,11 @@ Schema, so a recording documents itself. Chunks are kept small: a recorder kille
 were lost. ``pneurob record`` stores the configuration of the run and a summary as MCAP
 metadata, so a replay can use the same configuration by default (docs/replay.md;
 ARCHITECTURE.md, "Decisions").
+
+Viewer channels (Foxglove's well-known types, written by ``pneurob.viz``) sit beside the bus
+keys in the same file. Their topics start with ``/``, which a relative bus key never does, so
+``read_recording`` and ``read_messages`` (what replay uses) yield the bus keys only unless
+asked for both.
 """
 
 from __future__ import annotations
@@ -28,6 +33,12 @@ from mcap.writer import CompressionType, Writer
 from pneurob.blackboard.schemas import has_schema, schema_for
 
 CHUNK_BYTES = 64 * 1024
+VIEWER_PREFIX = "/"
+
+
+def is_bus_key(topic: str) -> bool:
+    """A recorded project key (replayable), not a viewer channel."""
+    return not topic.startswith(VIEWER_PREFIX)
 
 
 class RecordingError(RuntimeError):
@@ -47,13 +58,16 @@ class Recorder:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._handle = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        # zstd chunks: JSON with base64 images and grids shrinks several times, and a cut
+        # file still salvages chunk by chunk (zstandard comes with the mcap package)
         self._writer = Writer(self._handle, chunk_size=CHUNK_BYTES,
-                              compression=CompressionType.NONE)
+                              compression=CompressionType.ZSTD)
         self._writer.start(profile="pneurob", library="pneurob")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._lock = threading.Lock()
-        self.count = 0
+        self.count = 0  # bus messages
+        self.viewer_count = 0
 
     def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
@@ -76,6 +90,23 @@ class Recorder:
             self._writer.add_message(channel, log_time_ns, data, log_time_ns)
             self.count += 1
 
+    def add_viewer(self, topic: str, schema_name: str, schema_data: bytes, data: bytes,
+                   log_time_ns: int) -> None:
+        """A JSON message on a viewer channel (topic ``/...``) with its own JSON schema."""
+        if is_bus_key(topic):
+            raise ValueError(f"viewer topic {topic!r} must start with {VIEWER_PREFIX!r}")
+        with self._lock:
+            channel = self._channels.get(topic)
+            if channel is None:
+                schema_id = self._schemas.get(schema_name)
+                if schema_id is None:
+                    schema_id = self._writer.register_schema(schema_name, "jsonschema", schema_data)
+                    self._schemas[schema_name] = schema_id
+                channel = self._writer.register_channel(topic, "json", schema_id)
+                self._channels[topic] = channel
+            self._writer.add_message(channel, log_time_ns, data, log_time_ns)
+            self.viewer_count += 1
+
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A named string table in the file (written at once, so a salvage finds it too)."""
         with self._lock:
@@ -87,7 +118,10 @@ class Recorder:
             self._handle.close()
 
 
-def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None) -> bool:
+def _matches(key: str, patterns: list[str] | None, excludes: list[str] | None,
+             viewer: bool = False) -> bool:
+    if not viewer and not is_bus_key(key):
+        return False
     if patterns and not any(fnmatch.fnmatchcase(key, p) for p in patterns):
         return False
     return not (excludes and any(fnmatch.fnmatchcase(key, p) for p in excludes))
@@ -113,8 +147,11 @@ class Recording:
 
 
 def read_recording(path: str | Path, keys: list[str] | None = None,
-                   exclude: list[str] | None = None) -> Recording:
-    """Read a recording whole, or salvage it up to the damage (``complete`` is then False)."""
+                   exclude: list[str] | None = None, viewer: bool = False) -> Recording:
+    """Read a recording whole, or salvage it up to the damage (``complete`` is then False).
+
+    Only bus keys unless ``viewer``: then the viewer channels (``/viz/...``) too.
+    """
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -125,19 +162,19 @@ def read_recording(path: str | Path, keys: list[str] | None = None,
                 raise McapError("no summary")
             items = [Recorded(ch.topic, msg.log_time, msg.data)
                      for _, ch, msg in reader.iter_messages(log_time_order=True)
-                     if _matches(ch.topic, keys, exclude)]
+                     if _matches(ch.topic, keys, exclude, viewer)]
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         return Recording(items, metadata, complete=True, size_bytes=size)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
     except Exception:
-        return _salvage(path, keys, exclude)
+        return _salvage(path, keys, exclude, viewer)
 
 
 def read_messages(path: str | Path, keys: list[str] | None = None,
-                  exclude: list[str] | None = None) -> Iterator[Recorded]:
+                  exclude: list[str] | None = None, viewer: bool = False) -> Iterator[Recorded]:
     """Messages in log-time order; a truncated file yields what could be salvaged."""
-    yield from read_recording(path, keys, exclude).messages
+    yield from read_recording(path, keys, exclude, viewer).messages
 
 
 class _Counting(io.RawIOBase):
@@ -156,7 +193,8 @@ class _Counting(io.RawIOBase):
         return n or 0
 
 
-def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> Recording:
+def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None,
+             viewer: bool = False) -> Recording:
     channels: dict[int, str] = {}
     out: list[Recorded] = []
     metadata: dict[str, dict[str, str]] = {}
@@ -172,7 +210,7 @@ def _salvage(path: Path, keys: list[str] | None, exclude: list[str] | None) -> R
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
-                    if topic is not None and _matches(topic, keys, exclude):
+                    if topic is not None and _matches(topic, keys, exclude, viewer):
                         out.append(Recorded(topic, record.log_time, record.data))
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
