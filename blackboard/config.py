@@ -92,12 +92,12 @@ class BusConfig(Table):
         given = [name for name, path in files.items() if path]
         if given and len(given) != len(files):
             missing = ", ".join(f"bus.tls.{n}" for n in files if not files[n])
-            raise ValueError(f"bus.tls: mutual TLS needs all five files; missing {missing}")
+            raise ValueError(f"tls: mutual TLS needs all five files; missing {missing}")
         for name, path in files.items():
             if path and not Path(path).is_file():
-                raise ValueError(f"bus.tls.{name}: no such file: {path}")
+                raise ValueError(f"tls.{name}: no such file: {path}")
         if not is_loopback(self.host) and not self.tls.enabled:
-            raise ValueError(f"bus.host {self.host!r} is not a loopback address: a listener "
+            raise ValueError(f"host: {self.host!r} is not a loopback address: a listener "
                              "beyond this machine needs mutual TLS ([bus.tls], docs/security.md)")
 
 
