@@ -9,7 +9,6 @@ registry. Errors are one line naming the key and the rule (``ConfigError``).
 
 from __future__ import annotations
 
-import ipaddress
 import re
 import sys
 import tomllib
@@ -19,7 +18,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 import msgspec
 
-from pneurob.blackboard.session import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_ROBOT_ID
+from pneurob.blackboard.session import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_ROBOT_ID, is_loopback
 
 FLOAT_MAX = sys.float_info.max
 
@@ -99,16 +98,6 @@ class BusConfig(Table):
         if not is_loopback(self.host) and not self.tls.enabled:
             raise ValueError(f"host: {self.host!r} is not a loopback address: a listener "
                              "beyond this machine needs mutual TLS ([bus.tls], docs/security.md)")
-
-
-def is_loopback(host: str) -> bool:
-    """127.0.0.0/8, ::1 or the name localhost (no name is resolved)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 class ClockConfig(Table):

@@ -11,12 +11,24 @@ endpoints on the configured host only (loopback by default).
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
+
+
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or the name localhost (no name is resolved). Here, in the module the
+    fast e-stop path imports, so that path and the configuration check share one rule."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 # The [bus] defaults (blackboard/config.py BusConfig uses these same values).
 DEFAULT_ROBOT_ID = "robot1"

@@ -14,7 +14,6 @@ but not release it.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import re
 import sys
@@ -29,6 +28,7 @@ from pneurob.blackboard.session import (
     DEFAULT_PORT,
     DEFAULT_ROBOT_ID,
     Identity,
+    is_loopback,
     key_prefix,
     open_session,
     read_identity,
@@ -45,15 +45,6 @@ class UsageError(ValueError):
 
 
 TLS_FILES = ("ca", "router_certificate", "router_key", "client_certificate", "client_key")
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 class Settings(NamedTuple):
