@@ -245,7 +245,7 @@ def _check(result: RunResult, robot: Robot) -> None:
     v += dr
     v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
     v += inv.survives_device_faults(result.name, tl, result.faults)
-    v += inv.no_stale_moves(result.name, tl, cfg.fusion.max_reading_age_s / cfg.clock.time_scale)
+    v += inv.no_stale_moves(result.name, tl, cfg.motion.max_move_age_s / cfg.clock.time_scale)
     sup = cfg.supervisor
     v += inv.restart_intensity(result.name, tl, result.exit_code, sup.restart_intensity,
                                sup.restart_period_s)

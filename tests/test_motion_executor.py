@@ -399,3 +399,15 @@ def test_estop_request_is_obeyed_before_the_supervisor_latches_it() -> None:
     assert agent.estopped() and agent.requested_estop is None
     agent.on_estop(EStop(engaged=False, seq=6))  # released by the supervisor
     assert not agent.estopped()  # (release requests go to the supervisor only, never here)
+
+
+def test_a_move_older_than_its_evidence_limit_is_refused() -> None:
+    """The fault campaign saw a queued move walked 46 s after it was planned (docs/reliability.md)."""
+    from pneurob.agents.motion.process import stale_reason
+    from pneurob.blackboard.schemas import MoveCommand
+
+    fresh = MoveCommand(seq=1, move="forward", stamp=100.0)
+    assert stale_reason(fresh, now=100.5, max_age_s=1.0) is None
+    reason = stale_reason(fresh, now=146.0, max_age_s=1.0)
+    assert reason is not None and reason.startswith("stale") and "46.00 s" in reason
+    assert stale_reason(MoveCommand(seq=2, move="left"), now=1e9, max_age_s=1.0) is None  # unstamped

@@ -70,6 +70,10 @@ class MotionConfig(Table):
     deadman_s: between(0.0, 60.0, open_low=True) = 0.5
     recovery_steps: Count = 3  # steps back after a real collision (thesis ch. 3)
     max_queue: AtLeastOne = 8  # 0 would make the queue unbounded
+    # A move whose evidence (its stamp: the estimate it was planned from) is older than this
+    # many nominal robot seconds when its turn comes is refused, not walked: about one of the
+    # thesis's think cycles (ch. 8, ~10 s). The planner then plans again from fresh data.
+    max_move_age_s: between(0.0, 3600.0, open_low=True) = 10.0
     reverse_pairs: list[Annotated[list[Valve], msgspec.Meta(min_length=2, max_length=2)]] = \
         msgspec.field(default_factory=lambda: [[2, 3]])  # undo = swap
     moves: dict[str, Sequence] = msgspec.field(default_factory=_default_moves)

@@ -28,6 +28,14 @@ INHERITED_RESULT_DELAY_S = 0.2
 DETAIL_MAX = 2000  # MoveResult.detail's bound (blackboard/schemas.py)
 
 
+
+def stale_reason(command: MoveCommand, now: float, max_age_s: float) -> str | None:
+    """Why a move is too old to walk (its stamp is its evidence's time), or None."""
+    if command.stamp > 0 and now - command.stamp > max_age_s:
+        return (f"stale: planned from evidence {now - command.stamp:.2f} s old "
+                f"(motion.max_move_age_s allows {max_age_s:.2f} s real)")
+    return None
+
 class MotionAgent:
     def __init__(self, rt: AgentRuntime) -> None:
         self.rt = rt
@@ -191,7 +199,8 @@ class MotionAgent:
             self.journal.finish()
 
     def execute(self, command: MoveCommand) -> None:
-        reason = self.refusal()
+        reason = self.refusal() or stale_reason(
+            command, time.time(), self.rt.clock.seconds(self.config.max_move_age_s))
         if reason:
             self.publish_result(command, "refused", detail=reason)
             return
