@@ -29,6 +29,7 @@ from pneurob.blackboard.bus import Bus, encode
 from pneurob.blackboard.config import ConfigError
 from pneurob.blackboard.log import get_logger
 from pneurob.blackboard.recording import Recorder, RecordingError, read_recording
+from pneurob.blackboard.rejects import RejectLog
 from pneurob.blackboard.schemas import Heartbeat, schema_for
 from pneurob.sim.scenario import ScenarioError, load_scenario
 from pneurob.system.config import load_config
@@ -44,8 +45,13 @@ SUBSCRIBED = sorted({key for m in registry().values() for key in m.inputs})
 # --- the bus's subscriber path, without a zenoh session ---------------------------------------
 
 class _Payload:
+    """Stands in for zenoh's ZBytes: its length (the bus's size cap) and its bytes."""
+
     def __init__(self, data: bytes) -> None:
         self.data = data
+
+    def __len__(self) -> int:
+        return len(self.data)
 
     def to_bytes(self) -> bytes:
         return self.data
@@ -70,6 +76,7 @@ class _Session:
 def _bus() -> Bus:
     bus = Bus.__new__(Bus)  # the real class and methods; only the session is ours
     bus.prefix, bus.rejected, bus.log = "pneurob/fuzz", 0, get_logger(component="bus")
+    bus.rejects = RejectLog(bus.log)  # the rate-limited rejection log, as Bus.__init__ makes it
     bus._lock, bus._publishers, bus._handles = threading.Lock(), {}, []
     bus.session = _Session()
     return bus
