@@ -111,6 +111,17 @@ class MechanicsIO:
         self._advance()
         return self.mech.state.bumper
 
+    # the lock-step runner's motion never stops between its own loop turns, so the valve
+    # watchdog (agents/motion/daq.py) never expires here: fed, never expired
+    def feed_watchdog(self) -> None:
+        pass
+
+    def watchdog_expired_at(self) -> float | None:
+        return None
+
+    def rearm_watchdog(self) -> None:
+        pass
+
     def close(self) -> None:
         pass
 
