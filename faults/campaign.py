@@ -27,7 +27,7 @@ import tomli_w
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import RecordingError, read_recording
-from pneurob.blackboard.schemas import SupervisorCommand
+from pneurob.blackboard.schemas import EStopRequest, SupervisorCommand
 from pneurob.faults import invariants as inv
 from pneurob.faults.link import LinkProxy
 from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
@@ -74,8 +74,10 @@ class Robot:
         # the link nemesis: one agent reaches the router through a proxy of ours
         self.proxied = proxied
         self.link = LinkProxy(self.port) if proxied else None
+        # the run's credentials where the campaign, running elsewhere, finds them
         table: dict[str, Any] = {"world": {"scenario": scenario, "seed": seed},
-                                 "log": {"dir": str(directory / "logs")}}
+                                 "log": {"dir": str(directory / "logs")},
+                                 "bus": {"credentials_dir": str(directory / "credentials")}}
         if self.link is not None:
             table["supervisor"] = {"agents": {proxied: {"bus_port": self.link.port}}}
         self.config_path.write_text(tomli_w.dumps(table))
@@ -138,10 +140,13 @@ class Robot:
 
 
 def _connect(config: Any, deadline: float) -> Bus:
+    """A session as the run's operator (docs/security.md), once ``up`` wrote its credentials."""
+    from pneurob.cli.client import NoSupervisorError, connect
+
     while time.monotonic() < deadline:
         try:
-            return Bus(config.bus, mode="client")
-        except ConnectionError:
+            return connect(config)
+        except NoSupervisorError:
             time.sleep(0.3)
     raise RuntimeError("the robot's router did not come up")
 
@@ -177,8 +182,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         lasting: list[Fault] = []
 
         def estop() -> None:
-            bus.publish("supervisor/command", SupervisorCommand(command="estop", reason="nemesis",
-                                                                stamp=time.time()))
+            bus.publish("operator/estop", EStopRequest(reason="nemesis", stamp=time.time()))
 
         def release() -> None:
             bus.publish("supervisor/command", SupervisorCommand(command="release",
