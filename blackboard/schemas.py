@@ -7,7 +7,7 @@ JSON encoded with msgspec: strict (unknown fields rejected), fast, and readable 
 bad number never reaches an agent's algorithm.
 
 Angles are radians, positive to the left of the robot's axis (thesis Fig. 28 convention,
-DESIGN.md §3). Distances are metres from the robot's reference point (its rotation centre).
+ARCHITECTURE.md, "Frames"). Distances are metres from the robot's reference point (its rotation centre).
 
 Every input is bounded (docs/security.md): integers to ranges (a sequence number is below
 2**53, so it survives a float and a JSON reader of any language), strings and lists to
