@@ -28,6 +28,7 @@ from pneurob.blackboard.schemas import schema_for
 
 HEARTBEAT_KEY = "supervisor/heartbeat"  # the life-cycle input every agent hears
 TICK_S = 0.02  # real seconds between turns of an agent's main loop (blackboard/agent.py)
+FLUSH_S = 1.0  # virtual seconds the main loop turns on after the last input
 MAX_TICKS_PER_GAP = 5000  # a long silence in the recording is skipped past, not ticked through
 
 
@@ -209,8 +210,12 @@ def replay(agent_factory: Callable[..., Any], name: str, config: Any,
             tick()
     if agent is not None:
         tick = getattr(agent, "tick", None)
-        if tick is not None:
-            tick()
+        if tick is not None:  # the live agent ran on after the last input: let what it held
+            end = clock.now() + FLUSH_S  # (fusion's reorder window) come out
+            while next_tick <= end:
+                clock.set(next_tick)
+                tick()
+                next_tick += tick_s
         _close(agent)
     run.cpu_s = time.process_time() - cpu_start
     run.span_s = clock.now() - first

@@ -24,6 +24,7 @@ from typing import Any
 
 import tomli_w
 
+from pneurob.agents.motion.process import MIN_REAL_MOVE_AGE_S
 from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.blackboard.recording import RecordingError, read_recording
@@ -249,7 +250,8 @@ def _check(result: RunResult, robot: Robot) -> None:
     v += dr
     v += inv.map_kept_after_planner_restart(result.name, tl, result.faults)
     v += inv.survives_device_faults(result.name, tl, result.faults)
-    v += inv.no_stale_moves(result.name, tl, cfg.motion.max_move_age_s / cfg.clock.time_scale)
+    v += inv.no_stale_moves(result.name, tl, max(cfg.motion.max_move_age_s / cfg.clock.time_scale,
+                                                 MIN_REAL_MOVE_AGE_S))
     sup = cfg.supervisor
     v += inv.restart_intensity(result.name, tl, result.exit_code, sup.restart_intensity,
                                sup.restart_period_s)

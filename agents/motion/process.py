@@ -29,6 +29,11 @@ DETAIL_MAX = 2000  # MoveResult.detail's bound (blackboard/schemas.py)
 
 
 
+# At a high time scale the limit in real seconds would be shorter than a loaded PC's own
+# latency from evidence to move (reorder window, solve, queue): never below this (real s).
+MIN_REAL_MOVE_AGE_S = 2.0
+
+
 def stale_reason(command: MoveCommand, now: float, max_age_s: float) -> str | None:
     """Why a move is too old to walk (its stamp is its evidence's time), or None."""
     if command.stamp > 0 and now - command.stamp > max_age_s:
@@ -200,7 +205,8 @@ class MotionAgent:
 
     def execute(self, command: MoveCommand) -> None:
         reason = self.refusal() or stale_reason(
-            command, time.time(), self.rt.clock.seconds(self.config.max_move_age_s))
+            command, time.time(),
+            self.rt.clock.seconds(self.config.max_move_age_s, minimum=MIN_REAL_MOVE_AGE_S))
         if reason:
             self.publish_result(command, "refused", detail=reason)
             return
