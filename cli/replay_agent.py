@@ -162,8 +162,10 @@ def run_replay(path: str, agent: str, config_path: str | None = None,
         # what the replay says after the live agent's last recorded word (its last health
         # answer) was never going to be in the file: the run or the recording had ended
         end = last_heard_s(recording, agent)
+        if recorded:  # its last output may come after its last health answer
+            end = max(end if end is not None else recorded[-1][1], max(t for _, t, _ in recorded))
         replayed = [(p.key, p.message.stamp or p.time_s, p.message) for p in run.outputs
-                    if p.key in outputs and (end is None or p.time_s <= end)]
+                    if p.key in outputs and (end is None or (p.message.stamp or p.time_s) <= end)]
         report["after_end"] = sum(1 for p in run.outputs if p.key in outputs) - len(replayed)
         comparison = compare(recorded, replayed)
         report.update(compared=comparison.compared, differ=comparison.differ,
