@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+
+def fast_clock():
+    """The emulated head runs four times faster than the wall clock: shorter tests."""
+    t0 = time.monotonic()
+    return lambda: t0 + 4 * (time.monotonic() - t0)
 
 
 def cluttered_background(w: int, h: int, seed: int = 1) -> np.ndarray:

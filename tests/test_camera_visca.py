@@ -7,6 +7,7 @@ import threading
 import time
 
 import pytest
+from camera_helpers import fast_clock
 
 from pneurob.agents.camera.visca import (
     ERRORS,
@@ -25,12 +26,6 @@ from pneurob.agents.camera.visca import (
 )
 from pneurob.blackboard import visca_units as units
 from pneurob.sim.visca_emulator import ViscaEmulator
-
-
-def fast_clock():
-    """The emulated head runs four times faster than the wall clock: shorter tests."""
-    t0 = time.monotonic()
-    return lambda: t0 + 4 * (time.monotonic() - t0)
 
 
 @pytest.fixture

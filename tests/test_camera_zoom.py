@@ -7,6 +7,7 @@ import math
 import time
 
 import pytest
+from camera_helpers import fast_clock
 
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.loop import CameraRig
@@ -16,11 +17,6 @@ from pneurob.agents.camera.zoom import ZOOM_TELE, ZoomController, ZoomOptics
 from pneurob.sim.camera_render import CameraRenderer, Intrinsics, ball_view
 from pneurob.sim.scenario import Ball, Scenario, StartPose
 from pneurob.sim.visca_emulator import ZOOM_RATE, ViscaEmulator, zoom_speed
-
-
-def fast_clock():
-    t0 = time.monotonic()
-    return lambda: t0 + 4 * (time.monotonic() - t0)
 
 
 @pytest.fixture
