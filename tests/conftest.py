@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -347,3 +348,14 @@ def robot_factory(tmp_path: Path):
     finally:
         for robot in robots:
             robot.cleanup()
+
+
+@pytest.fixture
+def daq_segment():
+    """A simulated board's segment of its own (robot id, segment), unlinked afterwards."""
+    robot_id = f"unit{uuid.uuid4().hex[:8]}"
+    segment = shm.create_daq(robot_id)
+    try:
+        yield robot_id, segment
+    finally:
+        shm.unlink_segment(shm.segment_name(robot_id, "daq"))

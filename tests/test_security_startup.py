@@ -9,25 +9,12 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
 
-import pytest
 from conftest import free_port, write_config
 
-from pneurob.blackboard import shm
 from pneurob.blackboard.bus import Bus
 from pneurob.sim.true_pose import TruePose
 from pneurob.system.config import load_config
-
-
-@pytest.fixture
-def daq_segment():
-    robot_id = f"unit{uuid.uuid4().hex[:8]}"
-    segment = shm.create_daq(robot_id)
-    try:
-        yield robot_id, segment
-    finally:
-        shm.unlink_segment(shm.segment_name(robot_id, "daq"))
 
 
 def publish_pose(segment, after: float) -> threading.Thread:

@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import time
-import uuid
 
 import pytest
 from conftest import pid_alive
@@ -17,18 +16,8 @@ from pneurob.agents.motion.config import DaqConfig
 from pneurob.blackboard import shm
 
 
-@pytest.fixture
-def sim_board():
-    robot_id = f"unit{uuid.uuid4().hex[:8]}"
-    segment = shm.create_daq(robot_id)
-    try:
-        yield robot_id, segment
-    finally:
-        shm.unlink_segment(shm.segment_name(robot_id, "daq"))
-
-
-def test_simulated_watchdog_expires_without_feed_and_holds_the_valves_safe(sim_board) -> None:
-    robot_id, segment = sim_board
+def test_simulated_watchdog_expires_without_feed_and_holds_the_valves_safe(daq_segment) -> None:
+    robot_id, segment = daq_segment
     dio = daq.SimDigitalIO(robot_id, watchdog_s=0.05)
     dio.write_valves([True, True, False, False])
     fed = float(segment["watchdog"][daq.WD_FED])
@@ -54,8 +43,8 @@ def test_simulated_watchdog_expires_without_feed_and_holds_the_valves_safe(sim_b
     assert not shm.enforce_watchdog(segment, time.monotonic() + 10)
 
 
-def test_supervisor_side_io_does_not_arm_the_watchdog(sim_board) -> None:
-    robot_id, segment = sim_board
+def test_supervisor_side_io_does_not_arm_the_watchdog(daq_segment) -> None:
+    robot_id, segment = daq_segment
     daq.drive_valves_safe(DaqConfig(), robot_id)
     assert segment["watchdog"][daq.WD_TIMEOUT] == 0.0
     assert not shm.enforce_watchdog(segment, time.monotonic() + 10)
