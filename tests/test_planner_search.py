@@ -185,7 +185,8 @@ def test_steps_back_are_taken_only_when_nothing_forward_improves():
     p.on_estimate(seen(1.5, math.pi))  # the target straight behind
     cmd, st = p.plan(now=0.0)
     assert cmd is not None and cmd.move in ("left", "right"), st
-    p2 = Planner(msgspec.structs.replace(CFG, prefer_forward=False))
+    # the field's choice among sequences (the sight line would only turn toward it)
+    p2 = Planner(msgspec.structs.replace(CFG, prefer_forward=False, sight_line=False))
     p2.on_estimate(seen(1.5, math.pi))
     assert p2.plan(now=0.0)[0].move == "backward"
 

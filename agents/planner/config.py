@@ -117,6 +117,17 @@ class PlannerConfig(Table):
     # Steps back are blind (sonar ±7° and bumper face forward, ch. 2 and 4): prefer the best
     # sequence without one whenever it improves the potential too (ours).
     prefer_forward: bool = True
+    # A target the camera sees now, with the straight line to it free in the grown map: turn
+    # toward it and walk the line (Planner._sight_line). The straight line is the shortest
+    # way the known map allows; the harmonic field leaks through space the sonar has not
+    # mapped, and beside a doorway whose jambs are mapped and whose wall is not it led round
+    # the jamb along the unmapped wall instead of through the door (doorway-turn, live; ours;
+    # optimized mode only: thesis mode stays the thesis's planner)
+    sight_line: bool = True
+    # ... also this many completed moves after the last sighting: the camera loses the ball
+    # for about one estimate after a body turn (its tracking lags the turn), and the field,
+    # asked then, undid the turn the line had asked for (ours)
+    sight_line_unseen_moves: Count = 1
     # Boxed in (the field leads on, but no collision-free sequence improves it: the body's
     # outline or a blind step, not the field, which has no local minima): up to this many
     # moves in a row along the best free sequence anyway, never undoing the last (ours)

@@ -638,6 +638,11 @@ class Planner:
             else:
                 detail = "target inside a grown obstacle"
             return None, self._state("unreachable", detail)
+        if cfg.sight_line and cfg.mode == "optimized" and self.ball_target \
+                and self.unseen_moves <= cfg.sight_line_unseen_moves:
+            sight = self._sight_line(blocked, tx, ty, memory)
+            if sight is not None:
+                return sight
         notes = []
         if self.goal_clamped:
             notes.append(f"goal clamped to the map edge: target {dist:.2f} m away, beyond the map")
@@ -647,6 +652,42 @@ class Planner:
         if memory:
             notes.append(memory.lstrip("; "))
         return self._descend(blocked, dist, notes)
+
+    def _sight_line(self, blocked: np.ndarray, tx: float, ty: float, memory: str = ""
+                    ) -> tuple[MoveCommand, PlannerState] | None:
+        """The target is in view and the straight line to it crosses no grown obstacle (as
+        far as the map reaches): turn toward it, or step
+        along it, when that move is collision-free and no blind step; else None (the field
+        decides). The camera's sight of the ball says no wall stands on that line; the map
+        says no mapped obstacle does; the straight line is then the shortest way the map
+        allows, and a field that leaks through unmapped wall beside a door does not take it."""
+        grid, g = self.grid, self.geometry
+        x, y, th = grid.pose
+        ev = self._evaluator(blocked, grid.potential)
+        if not ev.point_free(x, y):
+            return None
+        dist = math.hypot(tx - x, ty - y)
+        n = int(math.ceil(dist / (0.5 * grid.resolution)))
+        for k in range(1, n + 1):
+            t = k * 0.5 * grid.resolution / dist
+            cell = ev.cell(x + t * (tx - x), y + t * (ty - y))
+            if cell is None:
+                break  # beyond the map nothing is known either way
+            if blocked[cell]:
+                return None
+        bearing = wrap_angle(math.atan2(ty - y, tx - x) - th)
+        if abs(bearing) <= 0.5 * g.turn_rad:
+            move = "forward"
+            if not ev.step_free(grid.pose, move):
+                return None
+        else:
+            move = "left" if bearing > 0 else "right"
+            if not ev.footprint_free(grid.pose, move):
+                return None
+        self._escapes, self._last_escape = 0, ""
+        return self._command(move), self._state(
+            "planning", f"target {math.degrees(bearing):.0f}° off, the line to it clear{memory}",
+            best_sequence=[move])
 
     def _search(self, now: float) -> tuple[MoveCommand | None, PlannerState]:
         """No target known: the search behaviour (search.py) decides."""
