@@ -186,6 +186,7 @@ class Planner:
         # forward step after turning back to one is as blind as a first one (moves.py)
         self._looks: list[float] = []
         self._look_stamp = 0.0  # sensed_at of the last sonar series counted as a look
+        self._last_move = ""  # the move of the last command issued
         self._escapes = 0  # boxed-in escape moves in a row (config boxed_in_escapes)
         self._last_escape = ""
         # a restarted planner goes on after the last move it issued: a move issued but not
@@ -684,6 +685,11 @@ class Planner:
             move = "left" if bearing > 0 else "right"
             if not ev.footprint_free(grid.pose, move):
                 return None
+        if move == INVERSE.get(self._last_move):
+            # never undo the last move: the field turned away because the step along the line
+            # was not free from there (a jamb beside the body), and turning back to it and
+            # away again went on for a dozen moves (doorway-turn, live)
+            return None
         self._escapes, self._last_escape = 0, ""
         return self._command(move), self._state(
             "planning", f"target {math.degrees(bearing):.0f}° off, the line to it clear{memory}",
@@ -938,6 +944,7 @@ class Planner:
     def _command(self, move: str) -> MoveCommand:
         cmd = MoveCommand(stamp=self.clock(), seq=self._seq, move=move, source="planner")
         self._seq += 1
+        self._last_move = move
         with self.guard():
             self.grid.put("issued_planner_seq", float(self._seq))
         return cmd
