@@ -61,7 +61,7 @@ def test_no_target_then_planning_then_reached():
     p.on_estimate(estimate(reading(1.2, 0.0)))
     cmd, st = p.plan()
     assert st.state == "planning" and cmd is not None and cmd.move == "forward"
-    assert "line to it clear" in st.detail  # in view, nothing mapped: the sight line
+    assert "line to the target clear" in st.detail  # in view, nothing mapped: the sight line
     p = Planner(msgspec.structs.replace(CFG, sight_line=False))  # the field's own answer
     p.on_estimate(estimate(reading(1.2, 0.0)))
     cmd, st = p.plan()

@@ -103,7 +103,7 @@ def test_a_blocked_line_leaves_the_choice_to_the_field():
     g.rebuild(p.growth_cells, p.config.occupancy_threshold)
     p.on_estimate(view(p, 2.6, 0.0))
     _, st = p.plan(now=0.0)
-    assert "line to it clear" not in st.detail
+    assert "line to the target clear" not in st.detail
 
 
 def test_the_sight_line_never_undoes_the_last_move():
@@ -113,8 +113,8 @@ def test_the_sight_line_never_undoes_the_last_move():
     p = Planner(CFG)
     p.on_estimate(view(p, 1.0, -0.4))  # in view 22° to the right: turn right
     cmd, st = p.plan(now=0.0)
-    assert cmd is not None and cmd.move == "right" and "line to it clear" in st.detail
+    assert cmd is not None and cmd.move == "right" and "line to the target clear" in st.detail
     p.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
     p.on_estimate(view(p, 1.0, 0.6))  # now 47° to the left: the line would turn back left
     cmd, st = p.plan(now=1.0)
-    assert "line to it clear" not in st.detail, st
+    assert "line to the target clear" not in st.detail, st

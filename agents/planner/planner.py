@@ -656,44 +656,64 @@ class Planner:
 
     def _sight_line(self, blocked: np.ndarray, tx: float, ty: float, memory: str = ""
                     ) -> tuple[MoveCommand, PlannerState] | None:
-        """The target is in view and the straight line to it crosses no grown obstacle (as
-        far as the map reaches): turn toward it, or step
-        along it, when that move is collision-free and no blind step; else None (the field
-        decides). The camera's sight of the ball says no wall stands on that line; the map
-        says no mapped obstacle does; the straight line is then the shortest way the map
-        allows, and a field that leaks through unmapped wall beside a door does not take it."""
+        """The target is in view: of the collision-free forward-facing sequences that end
+        nearer to it at a pose whose straight line to it crosses no grown obstacle (as far
+        as the map reaches), the one that gets there soonest: its moves, the turns still
+        needed to face the target from its end, and the rest of the line, in steps. Its
+        first move, unless it undoes the last move; None: the field decides.
+
+        The camera's sight of the ball says no wall stands on that line, the map says no
+        mapped obstacle does; the line is then the shortest way the map allows. The field
+        leaks through unmapped space: beside a doorway whose jambs are mapped and whose wall
+        is not, it led round a jamb along the wall (doorway-turn, live; docs/autonomy.md)."""
         grid, g = self.grid, self.geometry
-        x, y, th = grid.pose
+        x, y, _ = grid.pose
         ev = self._evaluator(blocked, grid.potential)
         if not ev.point_free(x, y):
             return None
-        dist = math.hypot(tx - x, ty - y)
-        n = int(math.ceil(dist / (0.5 * grid.resolution)))
-        for k in range(1, n + 1):
-            t = k * 0.5 * grid.resolution / dist
-            cell = ev.cell(x + t * (tx - x), y + t * (ty - y))
-            if cell is None:
-                break  # beyond the map nothing is known either way
-            if blocked[cell]:
-                return None
-        bearing = wrap_angle(math.atan2(ty - y, tx - x) - th)
-        if abs(bearing) <= 0.5 * g.turn_rad:
-            move = "forward"
-            if not ev.step_free(grid.pose, move):
-                return None
-        else:
-            move = "left" if bearing > 0 else "right"
-            if not ev.footprint_free(grid.pose, move):
-                return None
+        here = math.hypot(tx - x, ty - y)
+        best: tuple[float, tuple[str, ...], float] | None = None
+        for seq in self.forward_sequences:
+            scored = ev.evaluate(grid.pose, seq)
+            if scored is None:
+                continue
+            px, py, pth = scored.end
+            rest = math.hypot(tx - px, ty - py)
+            if rest >= here or not self._line_clear(ev, blocked, scored.end, tx, ty):
+                continue
+            bearing = wrap_angle(math.atan2(ty - py, tx - px) - pth)
+            turns = max(0, math.ceil((abs(bearing) - 0.5 * g.turn_rad) / g.turn_rad))
+            cost = len(seq) + turns + rest / g.step_m
+            if best is None or cost < best[0]:
+                best = (cost, seq, bearing)
+        if best is None:
+            return None
+        move = best[1][0]
         if move == INVERSE.get(self._last_move):
-            # never undo the last move: the field turned away because the step along the line
-            # was not free from there (a jamb beside the body), and turning back to it and
+            # never undo the last move: the field turned away because no step along a line
+            # was free from there (a jamb beside the body), and turning back to the line and
             # away again went on for a dozen moves (doorway-turn, live)
             return None
         self._escapes, self._last_escape = 0, ""
         return self._command(move), self._state(
-            "planning", f"target {math.degrees(bearing):.0f}° off, the line to it clear{memory}",
-            best_sequence=[move])
+            "planning", f"the line to the target clear from {len(best[1])} moves on "
+            f"({math.degrees(best[2]):.0f}° off there){memory}", best_sequence=list(best[1]))
+
+    def _line_clear(self, ev: MoveEvaluator, blocked: np.ndarray, pose, tx: float, ty: float
+                    ) -> bool:
+        """The straight line from ``pose`` to the target crosses no grown obstacle as far
+        as the map reaches (beyond it nothing is known either way)."""
+        x, y = pose[0], pose[1]
+        dist = math.hypot(tx - x, ty - y)
+        step = 0.5 * self.grid.resolution
+        for k in range(1, int(math.ceil(dist / step)) + 1):
+            t = min(1.0, k * step / dist)
+            cell = ev.cell(x + t * (tx - x), y + t * (ty - y))
+            if cell is None:
+                return True
+            if blocked[cell]:
+                return False
+        return True
 
     def _search(self, now: float) -> tuple[MoveCommand | None, PlannerState]:
         """No target known: the search behaviour (search.py) decides."""
