@@ -245,3 +245,35 @@ def test_to_the_sides_where_the_sonar_never_looked_nothing_past_the_bumper_count
     assert seen[grid.cell_of(0.3 * math.cos(1.0), 0.3 * math.sin(1.0))]  # the body's own reach
     old = view_sector(grid, no_obstacles, half, 3.0, observed=observed, sure_m=1.0)
     assert old[grid.cell_of(*side)]
+
+
+def test_a_contact_beside_a_mapped_post_is_stamped_there_not_across_the_bumper():
+    """The bumper's left end met a door's jamb that the map holds 3 cm off: the contact is
+    stamped at that end, the doorway beside it stays open (stamped across the 34 cm and
+    grown, one contact closed a 0.8 m door for good); the step that hit stays blocked. A
+    second contact there is stamped across the bumper."""
+    cfg = PlannerConfig(rows=200, cols=200)
+    p = Planner(cfg)
+    g, geo, thr = p.grid, RobotGeometry(), cfg.occupancy_threshold
+    post = g.cell_of(0.45, 0.5 * geo.body_width_m + 0.03)  # beside the swept strip
+    g.occupancy[post] = 255
+    g.rebuild(p.growth_cells, thr)
+    p.on_contact(MoveResult(seq=0, move="forward", outcome="reversed", bumper_events=1))
+    d = geo.bumper_offset_m + cfg.contact_depth_m
+    assert g.occupancy[g.cell_of(d, 0.13)] >= thr  # at the bumper's left end
+    assert g.occupancy[g.cell_of(d, -0.13)] < thr  # its right end: nothing there
+    assert g.occupancy[g.cell_of(d, 0.0)] < thr
+    ev = p._evaluator(g.blocked(), g.potential)
+    assert not ev.footprint_free(g.pose, "forward")  # the step that hit is blocked
+    p.on_contact(MoveResult(seq=1, move="forward", outcome="reversed", bumper_events=1))
+    assert g.occupancy[g.cell_of(d, -0.13)] >= thr  # again there: across the bumper
+
+
+def test_a_contact_with_nothing_mapped_is_stamped_across_the_bumper():
+    cfg = PlannerConfig(rows=200, cols=200)
+    p = Planner(cfg)
+    g, geo, thr = p.grid, RobotGeometry(), cfg.occupancy_threshold
+    p.on_contact(MoveResult(seq=0, move="forward", outcome="reversed", bumper_events=1))
+    d = geo.bumper_offset_m + cfg.contact_depth_m
+    for side in (-0.13, 0.0, 0.13):
+        assert g.occupancy[g.cell_of(d, side)] >= thr

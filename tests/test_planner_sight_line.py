@@ -118,3 +118,17 @@ def test_the_sight_line_never_undoes_the_last_move():
     p.on_estimate(view(p, 1.0, 0.6))  # now 47° to the left: the line would turn back left
     cmd, st = p.plan(now=1.0)
     assert "line to the target clear" not in st.detail, st
+
+
+def test_a_restarted_planner_takes_no_sight_line_on_the_remembered_target():
+    """A restarted planner takes the target from the map, without its unseen moves: until a
+    sensor sees it again the field decides (the target may be behind a wall by now)."""
+    first = Planner(CFG)
+    first.on_estimate(view(first, 2.0, 0.3))
+    assert "line to the target clear" in first.plan(now=0.0)[1].detail
+    again = Planner(CFG, grid=first.grid)  # same map (the shared-memory segment)
+    again.on_estimate(FusionEstimate(target=NONE, obstacle=NONE))
+    _, st = again.plan(now=1.0)
+    assert st.state == "planning" and "line to the target clear" not in st.detail
+    again.on_estimate(view(again, 2.0, 0.3))
+    assert "line to the target clear" in again.plan(now=2.0)[1].detail

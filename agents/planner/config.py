@@ -191,6 +191,13 @@ class PlannerConfig(Table):
     # A bumper contact is stamped as an obstacle this far beyond the bumper, so the step
     # that hit it is blocked in the grown map (thesis ch. 3: the reflex, then re-plan).
     contact_depth_m: Positive = 0.06
+    # ... across the bumper's width, unless the map holds an obstacle within this of the
+    # strip the step's front swept (mapped walls lie a few cm off the real ones: contacts were
+    # found within 6 cm of the mapped wall, docs/scenarios.md): then only there, this wide
+    # either side. Across the 34 cm and grown by 22.5 cm, one contact at a door's jamb
+    # closed a 0.8 m door for good (ours). A second contact near the first is stamped whole.
+    contact_attribution_m: NonNegative = 0.06
+    contact_attributed_half_m: Positive = 0.04
     # The run stops short of the ball: a forward step whose bumper would come within the
     # ball radius (0.12 m, ch. 1) plus this margin of the target is not taken; the target
     # counts as reached when it lies ahead within the body's width.

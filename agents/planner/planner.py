@@ -178,10 +178,14 @@ class Planner:
         self.rejected = 0
         self.search = TargetSearch(cfg, grid.shape, self.geometry)
         self.unseen_moves = 0  # completed moves since a sensor last saw the target
+        # a sensor saw the target since this planner started (a restarted one takes the
+        # target from the map and has not counted its unseen moves: no sight line on it)
+        self._sighted = False
         self.ball_target = True  # False: a point placed by set_target_xy (no ball, no memory)
         self._reached: tuple[float, float, tuple[float, float, float]] | None = None  # target, pose
         self.contacts = 0
         self._near_stamps: list[NearStamp] = []  # blanking-edge stamps, forgotten later
+        self._contact_points: list[tuple[float, float]] = []  # where contacts were stamped
         # headings the sonar measured from where the robot stands (cleared by a step): a
         # forward step after turning back to one is as blind as a first one (moves.py)
         self._looks: list[float] = []
@@ -220,6 +224,7 @@ class Planner:
             self.ball_target = True
             if target_seen(estimate):
                 self.unseen_moves = 0
+                self._sighted = True
                 self.search.reset()
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
             with self.guard():
@@ -336,8 +341,10 @@ class Planner:
 
     def on_contact(self, result: MoveResult) -> None:
         """A real bumper contact (a reversed or aborted move with bumper events): stamp an
-        obstacle just beyond the bumper, across the body's width, at the pose the move
-        started from (the reflex undid it), so the step that hit is blocked from now on.
+        obstacle just beyond the bumper, across the body's width (or only where the map
+        already holds an obstacle beside the strip the step swept, ``_mapped_at_bumper``),
+        at the pose the move started from (the reflex undid it), so the step that hit is
+        blocked from now on.
         Call it before the recovery steps are dead-reckoned (``on_motion_result`` does)."""
         if result.bumper_events <= 0 or result.outcome not in ("reversed", "aborted"):
             return
@@ -352,11 +359,56 @@ class Planner:
             d = g.bumper_offset_m + cfg.contact_depth_m
             angle = 0.0
             sigma_angle = math.atan2(0.5 * g.body_width_m, d)
+            side = self._mapped_at_bumper()
+            x, y, th = self.grid.pose
+            here = (x + d * math.cos(th), y + d * math.sin(th))
+            first = all(math.dist(here, c) > 0.5 * g.body_width_m for c in self._contact_points)
+            self._contact_points.append(here)
+            if side is not None and first:
+                # the map holds what the bumper met, a few cm off: the contact is there
+                angle = math.atan2(side, d)
+                sigma_angle = math.atan2(cfg.contact_attributed_half_m, d)
         with self.guard():
             stamp_obstacle(self.grid, d, cfg.contact_depth_m, angle, sigma_angle,
                            growth_cells=self.growth_cells, core_sigmas=cfg.core_sigmas,
                            threshold=cfg.occupancy_threshold)
         self.contacts += 1
+
+    def _mapped_at_bumper(self) -> float | None:
+        """Across the bumper (m, left positive), where the mapped obstacle nearest to it
+        lies, if the map holds one within ``contact_attribution_m`` of the strip a forward
+        step from the present pose sweeps with the front; None when it holds none."""
+        g, cfg, grid = self.geometry, self.config, self.grid
+        reach = cfg.contact_attribution_m
+        if reach <= 0:
+            return None
+        x, y, th = grid.pose
+        half = 0.5 * g.body_width_m
+        lo, hi = g.bumper_offset_m - reach, g.bumper_offset_m + g.step_m + reach
+        c, s = math.cos(th), math.sin(th)
+        corners = [(x + a * c - b * s, y + a * s + b * c)
+                   for a in (lo, hi) for b in (-half - reach, half + reach)]
+        cells = [grid.to_cell(px, py) for px, py in corners]
+        H, W = grid.shape
+        r0 = max(0, int(math.floor(min(r for r, _ in cells))))
+        r1 = min(H, int(math.ceil(max(r for r, _ in cells))) + 1)
+        c0 = max(0, int(math.floor(min(q for _, q in cells))))
+        c1 = min(W, int(math.ceil(max(q for _, q in cells))) + 1)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        rr, cc = np.nonzero(grid.occupancy[r0:r1, c0:c1] >= cfg.occupancy_threshold)
+        if len(rr) == 0:
+            return None
+        px = grid.origin[0] + (cc + c0 + 0.5) * grid.resolution - x
+        py = grid.origin[1] + (rr + r0 + 0.5) * grid.resolution - y
+        along = px * c + py * s
+        across = -px * s + py * c
+        inside = (along >= lo) & (along <= hi) & (np.abs(across) <= half + reach)
+        if not inside.any():
+            return None
+        k = int(np.argmin(np.where(inside, along, np.inf)))
+        edge = half - cfg.contact_attributed_half_m
+        return float(np.clip(across[k], -edge, edge))
 
     def on_motion_result(self, result: MoveResult) -> None:
         """A motion result as motion publishes it: the contact first, then each complete
@@ -639,7 +691,7 @@ class Planner:
             else:
                 detail = "target inside a grown obstacle"
             return None, self._state("unreachable", detail)
-        if cfg.sight_line and cfg.mode == "optimized" and self.ball_target \
+        if cfg.sight_line and cfg.mode == "optimized" and self.ball_target and self._sighted \
                 and self.unseen_moves <= cfg.sight_line_unseen_moves:
             sight = self._sight_line(blocked, tx, ty, memory)
             if sight is not None:
