@@ -29,6 +29,7 @@ from pneurob.blackboard.schemas import schema_for
 HEARTBEAT_KEY = "supervisor/heartbeat"  # the life-cycle input every agent hears
 TICK_S = 0.02  # real seconds between turns of an agent's main loop (blackboard/agent.py)
 FLUSH_S = 1.0  # virtual seconds the main loop turns on after the last input
+BEAT_LEAD_NS = 2_000_000_000  # how long before its first answer a process's first beat may come
 MAX_TICKS_PER_GAP = 5000  # a long silence in the recording is skipped past, not ticked through
 
 
@@ -189,6 +190,17 @@ class _Stamped(msgspec.Struct):
     stamp: float = 0.0
 
 
+class _Beat(msgspec.Struct):
+    seq: int = -1
+
+
+def _beat_seq(recorded: Recorded) -> int:
+    try:
+        return msgspec.json.decode(recorded.data, type=_Beat).seq
+    except (msgspec.ValidationError, msgspec.DecodeError):
+        return -1
+
+
 @dataclass(frozen=True)
 class Instance:
     """One live process of the agent, as its health answers show it."""
@@ -197,6 +209,9 @@ class Instance:
     first_seq: int  # the first heartbeat seq it reported: it listened from that beat on
     started_ns: int  # its first health answer
     ended_ns: int | None  # the next instance's first answer (None: it ran to the end)
+    # its first answer already reported a heartbeat: it was listening from that beat's
+    # arrival, which the recorder logged before the answer (the life starts at the beat)
+    heard_before_answer: bool = False
 
 
 def instances(recorded_health: list[tuple[int, Any]]) -> list[Instance]:
@@ -204,13 +219,13 @@ def instances(recorded_health: list[tuple[int, Any]]) -> list[Instance]:
     found: list[dict[str, int]] = []
     for t, health in recorded_health:
         if not found or found[-1]["pid"] != health.pid:
-            found.append({"pid": health.pid, "seq": -1, "t": t})
+            found.append({"pid": health.pid, "seq": -1, "t": t, "heard": int(health.seq >= 0)})
         if found[-1]["seq"] < 0 and health.seq >= 0:
             found[-1]["seq"] = health.seq
     out = []
     for i, f in enumerate(found):
         ended = found[i + 1]["t"] if i + 1 < len(found) else None
-        out.append(Instance(f["pid"], f["seq"], f["t"], ended))
+        out.append(Instance(f["pid"], f["seq"], f["t"], ended, bool(f["heard"])))
     return out
 
 
@@ -271,7 +286,15 @@ def replay(agent_factory: Callable[..., Any], name: str, config: Any,
 
     def new_life_at(recorded: Recorded) -> bool:
         life = state["life"]
-        return life + 1 < len(lives) and recorded.log_time_ns >= lives[life + 1].started_ns
+        if life + 1 >= len(lives):
+            return False
+        upcoming = lives[life + 1]
+        if recorded.log_time_ns >= upcoming.started_ns:
+            return True
+        # the beat the process had heard before its first answer starts its life
+        return (upcoming.heard_before_answer and recorded.key == HEARTBEAT_KEY
+                and recorded.log_time_ns >= upcoming.started_ns - BEAT_LEAD_NS
+                and _beat_seq(recorded) == upcoming.first_seq)
 
     def deliver(recorded: Recorded, message: Any) -> bool:
         """Hand one decoded input to the agent; True if it was an input it heard."""

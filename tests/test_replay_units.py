@@ -131,6 +131,25 @@ def test_replay_gates_inputs_on_the_first_heartbeat_and_restarts_lives():
     assert run.rejected == 1 and run.inputs == 2
 
 
+def test_a_life_whose_first_answer_reports_a_beat_listens_from_that_beat():
+    """The live runtime listens from its first heartbeat and answers health only after it:
+    an input that came between that beat and the answer was heard live, so it is heard in
+    the replay too (a fusion replay differed on its first estimate without this)."""
+    inputs = [
+        _msg("supervisor/heartbeat", 1.0, Heartbeat(stamp=1.0, seq=26)),  # before the process
+        _msg("supervisor/heartbeat", 2.0, Heartbeat(stamp=2.0, seq=27)),  # its first beat
+        _msg("planner/move", 2.01, MoveCommand(stamp=2.01, seq=1, move="forward")),  # heard live
+        _msg("supervisor/heartbeat", 2.1, Heartbeat(stamp=2.1, seq=28)),
+        _msg("planner/move", 2.2, MoveCommand(stamp=2.2, seq=2, move="left")),
+    ]
+    answers = [(int(2.02e9), Health(agent="test", pid=7, seq=27))]  # its first answer: beat 27
+    lives = instances(answers)
+    assert lives[0].heard_before_answer and lives[0].first_seq == 27
+    run = replay(_Counter, "test", _Config, inputs, lives=lives)
+    assert [p.message.seq for p in run.outputs] == [1, 2]
+    assert run.inputs == 2
+
+
 def test_salvage_reports_how_much_was_lost(tmp_path):
     path = tmp_path / "cut.mcap"
     rec = Recorder(path)
