@@ -45,7 +45,12 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
     begin, end = markers(section)
     lines = [begin, "", f"Command: `{command}`", "", f"Machine: {machine}.", "",
              f"- runs: {runs}, faults drawn: {report['faults']} (of which {report['faults_missed']} "
-             f"kill/stop found their target not running, being restarted), wall time {report['wall_s']} s",
+             f"kill/stop found their target not running, being restarted, or never met the phase "
+             f"they waited for), wall time {report['wall_s']} s",
+             "- kills and stops of an agent by the cycle phase they hit (of them aimed at it, "
+             "faults/phase.py): " + (", ".join(
+                 f"{phase} {e['faults']} ({e['aimed']})" for phase, e in sorted(
+                     report.get("by_phase", {}).items())) or "none"),
              f"- violations: **{report['violations']}** (goal 0)",
              f"- success rate (planner said `reached`): {reached}/{runs} "
              f"({100.0 * reached / max(runs, 1):.0f} %)",
@@ -83,8 +88,8 @@ def rechecked(keep: Path) -> list[RunResult]:
 
     results = []
     for row in json.loads((keep / "runs.json").read_text()):
-        faults = [Fault(f["nemesis"], f["target"], duration_s=f["duration_s"], detail=f["detail"])
-                  for f in row["faults"]]
+        faults = [Fault(f["nemesis"], f["target"], duration_s=f["duration_s"], detail=f["detail"],
+                        aim=f.get("aim", ""), phase=f.get("phase", "")) for f in row["faults"]]
         r = RunResult(row["run"], row["scenario"], faults, state=row["state"], reached=row["reached"],
                       contacts=row["contacts"], wall_s=row["wall_s"], facts=row["facts"],
                       recovery_s=row["recovery_s"], exit_code=row["exit_code"],
@@ -175,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
          "supervisors": r.supervisors,
          "facts": r.facts, "recovery_s": r.recovery_s,
          "faults": [{"nemesis": f.nemesis, "target": f.target, "detail": f.detail,
-                     "duration_s": round(f.duration_s, 3)} for f in r.faults],
+                     "duration_s": round(f.duration_s, 3), "aim": f.aim, "phase": f.phase}
+                    for f in r.faults],
          "violations": [v.invariant + ": " + v.evidence for v in r.violations]} for r in results], indent=1))
     load = os.getloadavg()[0]
     machine = (f"{platform.machine()}, {os.cpu_count()} cores, load average {load:.1f} at the end "

@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,7 @@ from pneurob.faults import invariants as inv
 from pneurob.faults.fuzz import Fuzzer
 from pneurob.faults.link import LinkProxy
 from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
+from pneurob.faults.phase import AIM_WAIT_S, CycleWatch
 from pneurob.system.config import load_config
 
 TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
@@ -272,9 +274,28 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         board = shm.attach_daq(robot.robot_id)  # the simulated board: device faults' lines
         fuzzer = Fuzzer(robot.config, seed)
         fuzzers.append(fuzzer)
+        watch = CycleWatch()
+        watch.attach(bus)
         t0 = time.monotonic()
         pending = list(schedule.faults)
         lasting: list[Fault] = []
+        aimed: dict[int, tuple[Fault, float, Any]] = {}  # waiting for their phase: fault, deadline, fire
+        fired: list[Fault] = []  # applied on the bus's thread, to be taken into ``lasting``
+        applying = threading.Lock()
+
+        def inject(fault: Fault, phase: str) -> None:
+            with applying:
+                fault.phase = phase
+                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board, robot.router,
+                      fuzzer)
+                fired.append(fault)
+
+        def aim(fault: Fault) -> None:
+            def fire() -> None:
+                if aimed.pop(id(fault), None) is not None:
+                    inject(fault, fault.aim)
+            aimed[id(fault)] = (fault, time.monotonic() + AIM_WAIT_S, fire)
+            watch.arm(fault.aim, fire)
 
         def estop() -> None:
             bus.publish("operator/estop", EStopRequest(reason="nemesis", stamp=time.time()))
@@ -295,22 +316,40 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                     break
                 bus = _connect(robot.config, time.monotonic() + 60)
                 bus.subscribe("planner/state", lambda s: states.append(s.state))
+                watch.attach(bus)
                 board = shm.attach_daq(robot.robot_id)
                 if not any(f.nemesis == "estop" for f in lasting):
                     release()  # a release the dead supervisor never heard, sent again
             now = time.monotonic() - t0
             while pending and pending[0].at <= now:
                 fault = pending.pop(0)
-                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board, robot.router,
-                      fuzzer)
+                if fault.aim:
+                    aim(fault)
+                else:
+                    inject(fault, watch.now())
+            for key, (fault, deadline, fire) in list(aimed.items()):
+                if time.monotonic() > deadline and watch.disarm(fire) and aimed.pop(key, None):
+                    fault.detail = f"its phase ({fault.aim}) not heard in {AIM_WAIT_S:g} s"
+                    inject(fault, watch.now())
+            with applying:
+                taken, fired[:] = list(fired), []
+            for fault in taken:
                 if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
                     lasting.append(fault)
             for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
                 finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
                 lasting.remove(fault)
-            if states and states[-1] in TERMINAL and not pending and not lasting:
+            if states and states[-1] in TERMINAL and not pending and not lasting and not aimed:
                 break
             time.sleep(0.02)
+        for fault, _deadline, fire in list(aimed.values()):
+            if watch.disarm(fire):
+                fault.detail = f"not applied: the run ended before its phase ({fault.aim})"
+                fault.at = 0.0  # it never happened: no wall time of its own
+        aimed.clear()
+        with applying:
+            lasting += [f for f in fired if f.duration_s > 0 and f.pid is not None or f.nemesis in LASTING]
+            fired.clear()
         for fault in lasting:
             finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
         result.exit_code = robot.proc.poll()  # None: still up (down ends it); 3: escalated
@@ -330,7 +369,8 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         result.kept = str(directory)
         (directory / "faults.json").write_text(json.dumps(  # the schedule, beside its evidence
             [{"nemesis": f.nemesis, "target": f.target, "at": f.at, "ended_at": f.ended_at, "pid": f.pid,
-              "detail": f.detail, "duration_s": f.duration_s, "sent": f.sent} for f in result.faults],
+              "detail": f.detail, "duration_s": f.duration_s, "sent": f.sent, "aim": f.aim,
+              "phase": f.phase} for f in result.faults],
             indent=1))
     else:
         shutil.rmtree(directory, ignore_errors=True)

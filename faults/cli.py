@@ -34,7 +34,9 @@ def summary(results: list[RunResult]) -> dict:
             recovered=len(values))
     return {
         "runs": len(results), "faults": sum(len(r.faults) for r in results),
-        "faults_missed": sum(1 for r in results for f in r.faults if f.detail.startswith("not running")),
+        "faults_missed": sum(1 for r in results for f in r.faults
+                             if f.detail.startswith(("not running", "not applied"))),
+        "by_phase": by_phase(results),
         "violations": sum(len(r.violations) for r in results),
         "reached": sum(r.reached for r in results),
         "runs_with_contact": sum(1 for r in results if r.contacts),
@@ -51,6 +53,19 @@ def summary(results: list[RunResult]) -> dict:
                             "evidence": v.evidence, "kept": r.kept}
                            for r in results for v in r.violations],
     }
+
+
+def by_phase(results: list[RunResult]) -> dict[str, dict[str, int]]:
+    """Kills and stops that hit an agent, by the cycle phase they landed in (faults/phase.py):
+    how many, and how many of those were aimed at it."""
+    out: dict[str, dict[str, int]] = {}
+    for r in results:
+        for f in r.faults:
+            if f.nemesis in ("kill", "stop") and f.pid is not None and f.target != "supervisor":
+                entry = out.setdefault(f.phase or "idle", {"faults": 0, "aimed": 0})
+                entry["faults"] += 1
+                entry["aimed"] += int(bool(f.aim) and f.phase == f.aim)
+    return out
 
 
 def parse_only(text: str | None, runs: int) -> set[int] | None:

@@ -16,6 +16,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+from pneurob.faults.phase import AIMS
+
+AIMED_SHARE = 0.5  # of kills and stops on motion, sonar, fusion, planner: aimed at their phase
 NEMESES = ("kill", "stop", "starve", "estop", "link", "device", "router", "fuzz")
 FUZZED = ("motion", "sonar", "camera", "fusion", "planner")  # agents with inputs we may publish
 LINK_FAULTS = ("delay", "drop", "cut")
@@ -41,9 +44,13 @@ class Fault:
     detail: str = ""
     ended_at: float = 0.0
     sent: dict[str, int] = field(default_factory=dict)  # fuzz: invalid payloads sent per key
+    aim: str = ""  # kill/stop: the cycle phase it waits for (faults/phase.py); "" a random moment
+    phase: str = ""  # the phase the campaign saw when it was applied
 
     def describe(self) -> str:
-        return f"{self.nemesis} {self.target}" + (f" ({self.detail})" if self.detail else "")
+        where = f" mid-{self.phase}" if self.nemesis in ("kill", "stop") and self.phase not in ("", "idle") \
+            else ""
+        return f"{self.nemesis} {self.target}{where}" + (f" ({self.detail})" if self.detail else "")
 
 
 @dataclass
@@ -88,6 +95,10 @@ def draw(rng: random.Random, nemeses: list[str], agents: list[str], count: int,
         if nemesis in ("kill", "stop"):
             target = rng.choice(agents)
             duration = rng.uniform(0.2, 2.0) if nemesis == "stop" else 0.0
+            # half of the faults on an agent that owns a phase wait for it (faults/phase.py)
+            aim = AIMS[target] if target in AIMS and rng.random() < AIMED_SHARE else ""
+            faults.append(Fault(nemesis, target, at=at, duration_s=duration, aim=aim))
+            continue
         elif nemesis == "starve":
             target, duration = "cpu", rng.uniform(2.0, 6.0)
         elif nemesis == "link":  # the proxied agent's link; the mode is drawn here too

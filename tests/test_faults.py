@@ -741,3 +741,74 @@ def test_the_fuzz_nemesis_publishes_without_drops():
     assert sent["motion/result"] == len(puts) >= 2
     assert all(kw.get("congestion_control") == zenoh.CongestionControl.BLOCK for _, kw in puts)
     assert {key for key, _ in puts} == {"pneurob/r/motion/result"}
+
+
+def test_the_cycle_watch_names_the_phase_and_fires_faults_aimed_at_it():
+    """Kills aimed at a phase (faults/phase.py) land on the message that starts it: a move
+    begun, a ping, a sonar reading in fusion's hands, an estimate the planner solves on;
+    readings heard while the robot walks start nothing."""
+    from types import SimpleNamespace as Msg
+
+    from pneurob.faults.phase import CycleWatch
+
+    watch = CycleWatch()
+    fired: list[str] = []
+    assert watch.now() == "idle"
+    watch.arm("solve", lambda: fired.append("planner"))
+    watch.arm("fusion", lambda: fired.append("fusion"))
+    watch.heard("ping")
+    assert watch.now() == "ping" and fired == []
+    watch.heard("fusion")
+    assert watch.now() == "fusion" and fired == ["fusion"]
+    watch.heard("solve")
+    assert watch.now() == "solve" and fired == ["fusion", "planner"]
+    watch.heard("solve")  # each fires once
+    assert fired == ["fusion", "planner"]
+    late = lambda: fired.append("late")  # noqa: E731
+    watch.arm("move", late)
+    watch.on_motion_state(Msg(state="moving"))
+    assert watch.now() == "move" and fired[-1] == "late"
+    watch.arm("fusion", lambda: fired.append("while walking"))
+    watch.heard("fusion")  # a reading during the move: fusion drops it
+    assert watch.now() == "move" and fired[-1] == "late"
+    watch.on_motion_state(Msg(state="idle"))
+    assert watch.now() == "idle"
+    never = lambda: fired.append("never")  # noqa: E731
+    watch.arm("solve", never)
+    assert watch.disarm(never) and not watch.disarm(never)
+    watch.heard("solve")
+    assert "never" not in fired
+
+
+def test_half_the_kills_of_a_phase_owner_are_aimed_at_its_phase():
+    import random
+
+    from pneurob.faults.phase import AIMS
+
+    schedule = draw(random.Random(3), ["kill", "stop"], ["motion", "sonar", "fusion", "planner", "world"],
+                    400, 30.0)
+    owners = [f for f in schedule.faults if f.target in AIMS]
+    aimed = [f for f in owners if f.aim]
+    assert all(f.aim == AIMS[f.target] for f in aimed)
+    assert 0.35 < len(aimed) / len(owners) < 0.65
+    assert not any(f.aim for f in schedule.faults if f.target == "world")
+    assert "mid-solve" in Fault("kill", "planner", aim="solve", phase="solve").describe()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_kills_aimed_at_fusion_and_the_solve_land_there_and_the_run_goes_on(tmp_path: Path, monkeypatch):
+    """A fusion killed with a sonar reading in hand and a planner killed while it solves on
+    a fresh estimate: both are found, killed in their phase, replaced, and the walk goes on."""
+    import random
+
+    from pneurob.faults import campaign
+    from pneurob.faults.nemesis import Schedule
+
+    monkeypatch.setattr(campaign, "draw", lambda *a, **k: Schedule([
+        Fault("kill", "fusion", at=3.0, aim="fusion"), Fault("kill", "planner", at=6.0, aim="solve")]))
+    result = campaign.run_once(0, random.Random(7), ["kill"], 2, "thesis-room", tmp_path, 10.0, 90.0)
+    for fault in result.faults:
+        assert fault.pid is not None and fault.phase == fault.aim, fault
+    assert result.violations == [], result.violations
+    assert result.reached, result.state
