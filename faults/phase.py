@@ -33,15 +33,25 @@ class CycleWatch:
         self.lock = threading.Lock()
         self.last: tuple[float, str] = (float("-inf"), "idle")  # the newest phase-changing event
         self.moving = False
+        self.result_stamp = 0.0  # the newest move result's stamp (wall clock of the source)
         self.armed: dict[str, list[Callable[[], None]]] = {}
 
     def attach(self, bus: Any) -> None:
         bus.subscribe("motion/state", self.on_motion_state)
         bus.subscribe("sonar/raw", lambda _m: self.heard("ping"))
         bus.subscribe("sonar/reading", lambda _m: self.heard("fusion"))
-        bus.subscribe("fusion/estimate", lambda _m: self.heard("solve"))
+        bus.subscribe("fusion/estimate", self.on_estimate)
         bus.subscribe("planner/state", lambda _m: self.heard("idle"))
-        bus.subscribe("motion/result", lambda _m: self.heard("idle"))
+        bus.subscribe("motion/result", self.on_result)
+
+    def on_result(self, result: Any) -> None:
+        self.result_stamp = max(self.result_stamp, getattr(result, "stamp", 0.0))
+        self.heard("idle")
+
+    def on_estimate(self, estimate: Any) -> None:
+        # the planner solves only on evidence sensed since the last move's result
+        if getattr(estimate, "sensed_at", 0.0) > self.result_stamp:
+            self.heard("solve")
 
     def on_motion_state(self, state: Any) -> None:
         moving = getattr(state, "state", "") in MOVING

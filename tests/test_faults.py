@@ -773,6 +773,11 @@ def test_the_cycle_watch_names_the_phase_and_fires_faults_aimed_at_it():
     assert watch.now() == "move" and fired[-1] == "late"
     watch.on_motion_state(Msg(state="idle"))
     assert watch.now() == "idle"
+    watch.on_result(Msg(stamp=100.0))
+    watch.on_estimate(Msg(sensed_at=99.0))  # evidence from before the move: nothing to solve
+    assert watch.now() == "idle"
+    watch.on_estimate(Msg(sensed_at=101.0))
+    assert watch.now() == "solve"
     never = lambda: fired.append("never")  # noqa: E731
     watch.arm("solve", never)
     assert watch.disarm(never) and not watch.disarm(never)
