@@ -269,8 +269,12 @@ def map_kept_after_planner_restart(run: str, tl: Timeline, faults: list[Fault]) 
 
 
 def contacts(tl: Timeline) -> int:
-    """Samples of the run in which the simulated body touched something."""
-    return sum(1 for _, m in tl.get("sim/truth", []) if m.contacts)
+    """Moves of the run that met something: motion's results with bumper events, and at
+    least one if the simulator's truth says the body ever pushed into a solid (its
+    ``contacts`` lists what was touched so far, so it counts no repeats itself)."""
+    sensed = sum(1 for _, r in tl.get("motion/result", []) if r.bumper_events)
+    touched = any(m.contacts for _, m in tl.get("sim/truth", []))
+    return max(sensed, int(touched))
 
 
 def no_stale_moves(run: str, tl: Timeline, max_age_s: float) -> list[Violation]:

@@ -817,3 +817,18 @@ def test_kills_aimed_at_fusion_and_the_solve_land_there_and_the_run_goes_on(tmp_
         assert fault.pid is not None and fault.phase == fault.aim, fault
     assert result.violations == [], result.violations
     assert result.reached, result.state
+
+
+def test_contacts_count_moves_that_met_something_not_samples_after_the_first():
+    """The truth's ``contacts`` lists what the body has touched so far, so every sample after
+    the first contact carries it: a run with one contact is one, and each move whose bumper
+    closed counts."""
+    from types import SimpleNamespace as Msg
+
+    truth = [(t, Msg(contacts=[] if t < 2 else ["obstacle"])) for t in range(100)]
+    results = [(1.0, Msg(bumper_events=0)), (2.0, Msg(bumper_events=2)), (3.0, Msg(bumper_events=0))]
+    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 1
+    results.append((4.0, Msg(bumper_events=1)))
+    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 2
+    assert inv.contacts({"sim/truth": truth}) == 1  # motion never said so: the truth still does
+    assert inv.contacts({"sim/truth": truth[:2], "motion/result": results[:1]}) == 0
