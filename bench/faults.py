@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from pneurob.faults.campaign import RunResult, campaign
+from pneurob.faults.campaign import RunResult, campaign, controls
 from pneurob.faults.cli import summary
 from pneurob.faults.nemesis import NEMESES, Fault
 
@@ -60,7 +60,8 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
              "- per room: " + ", ".join(
                  f"{name} reached {e['reached']} of {e['runs']}"
                  for name, e in report["by_scenario"].items()),
-             f"- runs with a bumper contact in the truth: {report['runs_with_contact']}", "",
+             f"- runs with a bumper contact in the truth: {report['runs_with_contact']}",
+             *control_lines(report.get("controls")), "",
              "| fault class | faults | violations | recover p50 (s) | recover p99 (s) | recoveries seen |",
              "|---|---:|---:|---:|---:|---:|"]
     for name, entry in sorted(report["by_nemesis"].items()):
@@ -76,6 +77,38 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
                      f"(kept in `{v['kept']}`)")
     lines += ["", end]
     return "\n".join(lines)
+
+
+def control_summary(results: list[RunResult], played: list[RunResult]) -> dict:
+    """What the control runs (faults/campaign.py ``controls``) showed, run by run."""
+    rows = []
+    for control in played:
+        run = next(r for r in results if r.name == control.name)
+        rows.append({"run": run.name, "scenario": run.scenario, "contacts": run.contacts,
+                     "reached": run.reached, "control_contacts": control.contacts,
+                     "control_reached": control.reached, "control_state": control.state})
+    return {"played": len(rows), "rows": rows,
+            "contact_also_without_faults": sum(1 for c in rows if c["contacts"] and c["control_contacts"]),
+            "contact_runs": sum(1 for c in rows if c["contacts"]),
+            "miss_also_without_faults": sum(1 for c in rows if not c["reached"] and not c["control_reached"]),
+            "miss_runs": sum(1 for c in rows if not c["reached"])}
+
+
+def control_lines(entry: dict | None) -> list[str]:
+    if not entry:
+        return []
+    lines = [f"- control runs (each run with a contact or a miss played again without faults, same room "
+             f"and world seed): of {entry['contact_runs']} contact runs, "
+             f"{entry['contact_also_without_faults']} met something without faults too; "
+             f"of {entry['miss_runs']} misses, "
+             f"{entry['miss_also_without_faults']} missed without faults too"]
+    for c in entry["rows"]:
+        with_faults = "reached" if c["reached"] else "missed"
+        lines.append(f"  - {c['run']} ({c['scenario']}): with faults {with_faults}, "
+                     f"{c['contacts']} contact moves; without: "
+                     f"{'reached' if c['control_reached'] else c['control_state'] or 'missed'}, "
+                     f"{c['control_contacts']} contact moves")
+    return lines
 
 
 def rechecked(keep: Path) -> list[RunResult]:
@@ -156,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cores", default="", help="taskset -c list the robot and the hogs share")
     p.add_argument("--section", default="", help="write a block of its own in docs/reliability.md "
                    "(beside the main campaign's), e.g. kill")
+    p.add_argument("--no-controls", action="store_true",
+                   help="do not play the runs with a contact or a miss again without faults")
     args = p.parse_args(argv)
     if args.recheck:
         return recheck_main(Path(args.recheck))
@@ -170,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
                        timeout_s=args.timeout, keep_dir=Path(args.keep), cores=args.cores,
                        keep_all=args.keep_all)
     report = summary(results)
+    if not args.no_controls:
+        report["controls"] = control_summary(results, controls(
+            results, Path(args.keep).resolve(), args.time_scale, args.timeout, args.cores))
     report["wall_s"] = round(time.monotonic() - started, 1)
     keep = Path(args.keep)
     keep.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ from pneurob.blackboard.schemas import EStopRequest, SupervisorCommand
 from pneurob.faults import invariants as inv
 from pneurob.faults.fuzz import Fuzzer
 from pneurob.faults.link import LinkProxy
-from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
+from pneurob.faults.nemesis import Fault, Hogs, Schedule, apply, children, draw, finish
 from pneurob.faults.phase import AIM_WAIT_S, CycleWatch
 from pneurob.system.config import load_config
 
@@ -70,6 +70,7 @@ class RunResult:
     kept: str = ""
     exit_code: int | None = None
     supervisors: int = 1  # more when the nemesis killed one and a new up carried the run on
+    seed: int = 0  # the world's seed (the room's noise): a control run without faults reuses it
 
 
 def _free_port() -> int:
@@ -258,7 +259,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
     seed, proxied, schedule = drawn.seed, drawn.proxied, drawn.schedule
     robot = Robot(directory, scenario, seed, time_scale, proxied=proxied,
                   router_outage="router" in nemeses, cores=cores)
-    result = RunResult(name, scenario, schedule.faults)
+    result = RunResult(name, scenario, schedule.faults, seed=seed)
     hogs = Hogs(cores)
     started = time.monotonic()
     bus = None
@@ -490,3 +491,20 @@ def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
             results.append(run_once(i, rng, nemeses, faults_per_run, scenarios[i % len(scenarios)],
                                     base, time_scale, timeout_s, cores, keep_all, drawn))
     return results
+
+
+def controls(results: list[RunResult], base: Path, time_scale: float, timeout_s: float,
+             cores: str = "") -> list[RunResult]:
+    """Each run that met something or missed the ball, played again without any fault: the
+    same room and world seed (Jepsen's control). A control that also meets something or
+    misses says the room, not the faults, did it; one that does not points at the faults.
+    Runs are not repeatable to the move (the machine's timing enters the robot clock), so
+    a control is evidence about the room, not a replay of the run."""
+    out = []
+    for r in results:
+        if r.contacts or not r.reached:
+            index = int(r.name[3:]) if r.name[3:].isdigit() else 0
+            control = run_once(index, random.Random(0), [], 0, r.scenario, base / "control", time_scale,
+                               timeout_s, cores, drawn=DrawnRun(r.seed, None, Schedule([])))
+            out.append(control)
+    return out

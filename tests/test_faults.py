@@ -832,3 +832,30 @@ def test_contacts_count_moves_that_met_something_not_samples_after_the_first():
     assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 2
     assert inv.contacts({"sim/truth": truth}) == 1  # motion never said so: the truth still does
     assert inv.contacts({"sim/truth": truth[:2], "motion/result": results[:1]}) == 0
+
+
+def test_control_runs_replay_contact_and_miss_runs_without_faults(monkeypatch, tmp_path):
+    """Jepsen's control: a run that met something or missed is played again with the same
+    room and world seed and no fault, and the report says whether it did so again."""
+    from bench.faults import control_lines, control_summary
+    from pneurob.faults import campaign as camp
+
+    played = []
+
+    def fake_run_once(index, rng, nemeses, count, scenario, base, *a, drawn=None, **k):
+        played.append((index, scenario, drawn.seed, list(drawn.schedule.faults), nemeses))
+        return camp.RunResult(f"run{index:03d}", scenario, [], state="reached", reached=True,
+                              contacts=1 if index == 3 else 0, seed=drawn.seed)
+
+    monkeypatch.setattr(camp, "run_once", fake_run_once)
+    results = [camp.RunResult("run001", "thesis-room", [], reached=True, seed=11),
+               camp.RunResult("run003", "doorway-turn", [], reached=True, contacts=2, seed=33),
+               camp.RunResult("run004", "doorway-turn", [], reached=False, state="searching", seed=44)]
+    got = camp.controls(results, tmp_path, 10.0, 60.0)
+    assert [(i, s, seed, faults, n) for i, s, seed, faults, n in played] == \
+        [(3, "doorway-turn", 33, [], []), (4, "doorway-turn", 44, [], [])]
+    report = control_summary(results, got)
+    assert report["contact_runs"] == 1 and report["contact_also_without_faults"] == 1
+    assert report["miss_runs"] == 1 and report["miss_also_without_faults"] == 0
+    text = "\n".join(control_lines(report))
+    assert "run004 (doorway-turn): with faults missed, 0 contact moves; without: reached" in text
