@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from pneurob.faults.campaign import RunResult, campaign, controls
+from pneurob.faults.campaign import RunResult, campaign, controls, generated_rooms
 from pneurob.faults.cli import summary
 from pneurob.faults.nemesis import NEMESES, Fault
 
@@ -58,7 +58,7 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
              f"{report['runs_with_kill']}",
              f"- runs whose supervisor was killed, carried on by a new `up`: {report.get('carried_on', 0)}",
              "- per room: " + ", ".join(
-                 f"{name} reached {e['reached']} of {e['runs']}"
+                 f"{Path(name).stem} reached {e['reached']} of {e['runs']}"
                  for name, e in report["by_scenario"].items()),
              f"- runs with a bumper contact in the truth: {report['runs_with_contact']}",
              *control_lines(report.get("controls")), "",
@@ -104,7 +104,7 @@ def control_lines(entry: dict | None) -> list[str]:
              f"{entry['miss_also_without_faults']} missed without faults too"]
     for c in entry["rows"]:
         with_faults = "reached" if c["reached"] else "missed"
-        lines.append(f"  - {c['run']} ({c['scenario']}): with faults {with_faults}, "
+        lines.append(f"  - {c['run']} ({Path(c['scenario']).stem}): with faults {with_faults}, "
                      f"{c['contacts']} contact moves; without: "
                      f"{'reached' if c['control_reached'] else c['control_state'] or 'missed'}, "
                      f"{c['control_contacts']} contact moves")
@@ -189,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cores", default="", help="taskset -c list the robot and the hogs share")
     p.add_argument("--section", default="", help="write a block of its own in docs/reliability.md "
                    "(beside the main campaign's), e.g. kill")
+    p.add_argument("--rooms", type=int, default=0,
+                   help="add this many generated 5 m rooms (drawn from --seed) to the scenarios")
     p.add_argument("--no-controls", action="store_true",
                    help="do not play the runs with a contact or a miss again without faults")
     args = p.parse_args(argv)
@@ -198,10 +200,14 @@ def main(argv: list[str] | None = None) -> int:
                f"--faults-per-run {args.faults_per_run} --time-scale {args.time_scale:g} "
                f"--timeout {args.timeout:g} --scenario {args.scenario}"
                + (f" --cores {args.cores}" if args.cores else "")
+               + (f" --rooms {args.rooms}" if args.rooms else "")
                + (f" --section {args.section}" if args.section else ""))
+    scenarios = args.scenario.split(",")
+    if args.rooms:
+        scenarios += generated_rooms(args.seed, args.rooms, Path(args.keep).resolve() / "rooms")
     started = time.monotonic()
     results = campaign(args.runs, args.seed, args.nemesis.split(","), faults_per_run=args.faults_per_run,
-                       scenarios=tuple(args.scenario.split(",")), time_scale=args.time_scale,
+                       scenarios=tuple(scenarios), time_scale=args.time_scale,
                        timeout_s=args.timeout, keep_dir=Path(args.keep), cores=args.cores,
                        keep_all=args.keep_all)
     report = summary(results)

@@ -508,3 +508,21 @@ def controls(results: list[RunResult], base: Path, time_scale: float, timeout_s:
                                timeout_s, cores, drawn=DrawnRun(r.seed, None, Schedule([])))
             out.append(control)
     return out
+
+
+def generated_rooms(seed: int, count: int, directory: Path, size: float = 5.0) -> list[str]:
+    """``count`` generated rooms (system/rooms.py, drawn from ``seed``) written as scenario
+    files for the campaign; their ball stays put (the campaign's runs end at ``reached``)."""
+    from pneurob.sim.scenario_writer import scenario_toml
+    from pneurob.system.rooms import generate_room
+
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k in range(count):
+        room = generate_room(seed * 1000 + k, size)
+        room.scenario.ball_moves = []
+        path = directory / f"{room.scenario.name}.toml"
+        path.write_text(scenario_toml(room.scenario, comment=f"generated for the fault campaign: "
+                                      f"system.rooms seed {seed * 1000 + k}, {size:g} m"))
+        paths.append(str(path))
+    return paths

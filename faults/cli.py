@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from pneurob.faults.campaign import RunResult, campaign
+from pneurob.faults.campaign import RunResult, campaign, generated_rooms
 from pneurob.faults.nemesis import NEMESES
 
 
@@ -93,14 +93,21 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if args.runs < 1:
         print("pneurob faults: --runs must be at least 1", file=sys.stderr)
         return 2
+    if args.rooms < 0:
+        print("pneurob faults: --rooms must be 0 or more", file=sys.stderr)
+        return 2
     try:
         only = parse_only(args.only, args.runs)
     except ValueError as exc:
         print(f"pneurob faults: --only: {exc}", file=sys.stderr)
         return 2
     started = time.monotonic()
+    scenarios = args.scenario.split(",")
+    if args.rooms:
+        base = Path(args.keep) if args.keep else Path("run") / "faults" / f"seed{args.seed}"
+        scenarios += generated_rooms(args.seed, args.rooms, base.resolve() / "rooms")
     results = campaign(args.runs, args.seed, nemeses, faults_per_run=args.faults_per_run,
-                       scenarios=tuple(args.scenario.split(",")), time_scale=args.time_scale or 10.0,
+                       scenarios=tuple(scenarios), time_scale=args.time_scale or 10.0,
                        timeout_s=args.timeout, keep_dir=Path(args.keep) if args.keep else None,
                        cores=args.cores,
                        keep_all=args.keep_all, only=only)
@@ -110,7 +117,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
         for r in results:
             faults = ", ".join(f.describe() for f in r.faults)
             mark = "ok " if not r.violations else "VIOLATION"
-            print(f"{mark} {r.name} {r.scenario}: {r.state or '-'} in {r.wall_s:.0f} s, "
+            print(f"{mark} {r.name} {Path(r.scenario).stem}: {r.state or '-'} in {r.wall_s:.0f} s, "
                   f"{r.contacts} moves with a contact; faults: {faults}")
             for v in r.violations:
                 print(f"    {v.invariant}: {v.evidence} (kept in {r.kept})")
@@ -133,6 +140,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="thesis-room", help="scenario names, comma-separated")
     p.add_argument("--timeout", type=float, default=120.0, help="real seconds per run")
     p.add_argument("--keep", help="directory for the runs (default run/faults/seedS)")
+    p.add_argument("--rooms", type=int, default=0,
+                   help="add this many generated 5 m rooms (drawn from --seed) to the scenarios")
     p.add_argument("--keep-all", action="store_true",
                    help="keep every run's directory, not only those with a violation")
     p.add_argument("--cores", default="", help="pin the robot and the CPU hogs to these cores "

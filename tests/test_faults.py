@@ -859,3 +859,19 @@ def test_control_runs_replay_contact_and_miss_runs_without_faults(monkeypatch, t
     assert report["miss_runs"] == 1 and report["miss_also_without_faults"] == 0
     text = "\n".join(control_lines(report))
     assert "run004 (doorway-turn): with faults missed, 0 contact moves; without: reached" in text
+
+
+def test_generated_rooms_join_the_campaign_as_scenario_files(tmp_path: Path):
+    from pneurob.faults.campaign import generated_rooms
+    from pneurob.sim.scenario import load_scenario
+
+    paths = generated_rooms(3, 2, tmp_path / "rooms")
+    assert len(paths) == 2 and len(set(paths)) == 2
+    for path in paths:
+        room = load_scenario(path)
+        assert room.width == 5.0 and room.ball_moves == []  # the run ends at the ball
+    assert generated_rooms(3, 2, tmp_path / "again") != paths  # same rooms, other directory
+    assert [Path(p).name for p in generated_rooms(3, 2, tmp_path / "again")] == [Path(p).name for p in paths]
+    out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "faults", "--rooms", "-1"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "--rooms must be 0 or more" in out.stderr
