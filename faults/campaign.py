@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +37,8 @@ from pneurob.blackboard.schemas import EStopRequest, SupervisorCommand
 from pneurob.faults import invariants as inv
 from pneurob.faults.fuzz import Fuzzer
 from pneurob.faults.link import LinkProxy
-from pneurob.faults.nemesis import Fault, Hogs, apply, children, draw, finish
+from pneurob.faults.nemesis import Fault, Hogs, Schedule, apply, children, draw, finish
+from pneurob.faults.phase import AIM_WAIT_S, CycleWatch
 from pneurob.system.config import load_config
 
 TERMINAL = ("reached", "unreachable", "boxed_in", "flat", "not_found")
@@ -68,6 +70,7 @@ class RunResult:
     kept: str = ""
     exit_code: int | None = None
     supervisors: int = 1  # more when the nemesis killed one and a new up carried the run on
+    seed: int = 0  # the world's seed (the room's noise): a control run without faults reuses it
 
 
 def _free_port() -> int:
@@ -256,7 +259,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
     seed, proxied, schedule = drawn.seed, drawn.proxied, drawn.schedule
     robot = Robot(directory, scenario, seed, time_scale, proxied=proxied,
                   router_outage="router" in nemeses, cores=cores)
-    result = RunResult(name, scenario, schedule.faults)
+    result = RunResult(name, scenario, schedule.faults, seed=seed)
     hogs = Hogs(cores)
     started = time.monotonic()
     bus = None
@@ -272,9 +275,28 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         board = shm.attach_daq(robot.robot_id)  # the simulated board: device faults' lines
         fuzzer = Fuzzer(robot.config, seed)
         fuzzers.append(fuzzer)
+        watch = CycleWatch()
+        watch.attach(bus)
         t0 = time.monotonic()
         pending = list(schedule.faults)
         lasting: list[Fault] = []
+        aimed: dict[int, tuple[Fault, float, Any]] = {}  # waiting for their phase: fault, deadline, fire
+        fired: list[Fault] = []  # applied on the bus's thread, to be taken into ``lasting``
+        applying = threading.Lock()
+
+        def inject(fault: Fault, phase: str) -> None:
+            with applying:
+                fault.phase = phase
+                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board, robot.router,
+                      fuzzer)
+                fired.append(fault)
+
+        def aim(fault: Fault) -> None:
+            def fire() -> None:
+                if aimed.pop(id(fault), None) is not None:
+                    inject(fault, fault.aim)
+            aimed[id(fault)] = (fault, time.monotonic() + AIM_WAIT_S, fire)
+            watch.arm(fault.aim, fire)
 
         def estop() -> None:
             bus.publish("operator/estop", EStopRequest(reason="nemesis", stamp=time.time()))
@@ -295,22 +317,40 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                     break
                 bus = _connect(robot.config, time.monotonic() + 60)
                 bus.subscribe("planner/state", lambda s: states.append(s.state))
+                watch.attach(bus)
                 board = shm.attach_daq(robot.robot_id)
                 if not any(f.nemesis == "estop" for f in lasting):
                     release()  # a release the dead supervisor never heard, sent again
             now = time.monotonic() - t0
             while pending and pending[0].at <= now:
                 fault = pending.pop(0)
-                apply(fault, robot.proc.pid, hogs, estop, release, robot.link, board, robot.router,
-                      fuzzer)
+                if fault.aim:
+                    aim(fault)
+                else:
+                    inject(fault, watch.now())
+            for key, (fault, deadline, fire) in list(aimed.items()):
+                if time.monotonic() > deadline and watch.disarm(fire) and aimed.pop(key, None):
+                    fault.detail = f"its phase ({fault.aim}) not heard in {AIM_WAIT_S:g} s"
+                    inject(fault, watch.now())
+            with applying:
+                taken, fired[:] = list(fired), []
+            for fault in taken:
                 if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
                     lasting.append(fault)
             for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
                 finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
                 lasting.remove(fault)
-            if states and states[-1] in TERMINAL and not pending and not lasting:
+            if states and states[-1] in TERMINAL and not pending and not lasting and not aimed:
                 break
             time.sleep(0.02)
+        for fault, _deadline, fire in list(aimed.values()):
+            if watch.disarm(fire):
+                fault.detail = f"not applied: the run ended before its phase ({fault.aim})"
+                fault.at = 0.0  # it never happened: no wall time of its own
+        aimed.clear()
+        with applying:
+            lasting += [f for f in fired if f.duration_s > 0 and f.pid is not None or f.nemesis in LASTING]
+            fired.clear()
         for fault in lasting:
             finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
         result.exit_code = robot.proc.poll()  # None: still up (down ends it); 3: escalated
@@ -330,7 +370,8 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
         result.kept = str(directory)
         (directory / "faults.json").write_text(json.dumps(  # the schedule, beside its evidence
             [{"nemesis": f.nemesis, "target": f.target, "at": f.at, "ended_at": f.ended_at, "pid": f.pid,
-              "detail": f.detail, "duration_s": f.duration_s, "sent": f.sent} for f in result.faults],
+              "detail": f.detail, "duration_s": f.duration_s, "sent": f.sent, "aim": f.aim,
+              "phase": f.phase} for f in result.faults],
             indent=1))
     else:
         shutil.rmtree(directory, ignore_errors=True)
@@ -450,3 +491,38 @@ def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
             results.append(run_once(i, rng, nemeses, faults_per_run, scenarios[i % len(scenarios)],
                                     base, time_scale, timeout_s, cores, keep_all, drawn))
     return results
+
+
+def controls(results: list[RunResult], base: Path, time_scale: float, timeout_s: float,
+             cores: str = "") -> list[RunResult]:
+    """Each run that met something or missed the ball, played again without any fault: the
+    same room and world seed (Jepsen's control). A control that also meets something or
+    misses says the room, not the faults, did it; one that does not points at the faults.
+    Runs are not repeatable to the move (the machine's timing enters the robot clock), so
+    a control is evidence about the room, not a replay of the run."""
+    out = []
+    for r in results:
+        if r.contacts or not r.reached:
+            index = int(r.name[3:]) if r.name[3:].isdigit() else 0
+            control = run_once(index, random.Random(0), [], 0, r.scenario, base / "control", time_scale,
+                               timeout_s, cores, drawn=DrawnRun(r.seed, None, Schedule([])))
+            out.append(control)
+    return out
+
+
+def generated_rooms(seed: int, count: int, directory: Path, size: float = 5.0) -> list[str]:
+    """``count`` generated rooms (system/rooms.py, drawn from ``seed``) written as scenario
+    files for the campaign; their ball stays put (the campaign's runs end at ``reached``)."""
+    from pneurob.sim.scenario_writer import scenario_toml
+    from pneurob.system.rooms import generate_room
+
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k in range(count):
+        room = generate_room(seed * 1000 + k, size)
+        room.scenario.ball_moves = []
+        path = directory / f"{room.scenario.name}.toml"
+        path.write_text(scenario_toml(room.scenario, comment=f"generated for the fault campaign: "
+                                      f"system.rooms seed {seed * 1000 + k}, {size:g} m"))
+        paths.append(str(path))
+    return paths

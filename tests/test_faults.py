@@ -741,3 +741,137 @@ def test_the_fuzz_nemesis_publishes_without_drops():
     assert sent["motion/result"] == len(puts) >= 2
     assert all(kw.get("congestion_control") == zenoh.CongestionControl.BLOCK for _, kw in puts)
     assert {key for key, _ in puts} == {"pneurob/r/motion/result"}
+
+
+def test_the_cycle_watch_names_the_phase_and_fires_faults_aimed_at_it():
+    """Kills aimed at a phase (faults/phase.py) land on the message that starts it: a move
+    begun, a ping, a sonar reading in fusion's hands, an estimate the planner solves on;
+    readings heard while the robot walks start nothing."""
+    from types import SimpleNamespace as Msg
+
+    from pneurob.faults.phase import CycleWatch
+
+    watch = CycleWatch()
+    fired: list[str] = []
+    assert watch.now() == "idle"
+    watch.arm("solve", lambda: fired.append("planner"))
+    watch.arm("fusion", lambda: fired.append("fusion"))
+    watch.heard("ping")
+    assert watch.now() == "ping" and fired == []
+    watch.heard("fusion")
+    assert watch.now() == "fusion" and fired == ["fusion"]
+    watch.heard("solve")
+    assert watch.now() == "solve" and fired == ["fusion", "planner"]
+    watch.heard("solve")  # each fires once
+    assert fired == ["fusion", "planner"]
+    late = lambda: fired.append("late")  # noqa: E731
+    watch.arm("move", late)
+    watch.on_motion_state(Msg(state="moving"))
+    assert watch.now() == "move" and fired[-1] == "late"
+    watch.arm("fusion", lambda: fired.append("while walking"))
+    watch.heard("fusion")  # a reading during the move: fusion drops it
+    assert watch.now() == "move" and fired[-1] == "late"
+    watch.on_motion_state(Msg(state="idle"))
+    assert watch.now() == "idle"
+    watch.on_result(Msg(stamp=100.0))
+    watch.on_estimate(Msg(sensed_at=99.0))  # evidence from before the move: nothing to solve
+    assert watch.now() == "idle"
+    watch.on_estimate(Msg(sensed_at=101.0))
+    assert watch.now() == "solve"
+    never = lambda: fired.append("never")  # noqa: E731
+    watch.arm("solve", never)
+    assert watch.disarm(never) and not watch.disarm(never)
+    watch.heard("solve")
+    assert "never" not in fired
+
+
+def test_half_the_kills_of_a_phase_owner_are_aimed_at_its_phase():
+    import random
+
+    from pneurob.faults.phase import AIMS
+
+    schedule = draw(random.Random(3), ["kill", "stop"], ["motion", "sonar", "fusion", "planner", "world"],
+                    400, 30.0)
+    owners = [f for f in schedule.faults if f.target in AIMS]
+    aimed = [f for f in owners if f.aim]
+    assert all(f.aim == AIMS[f.target] for f in aimed)
+    assert 0.35 < len(aimed) / len(owners) < 0.65
+    assert not any(f.aim for f in schedule.faults if f.target == "world")
+    assert "mid-solve" in Fault("kill", "planner", aim="solve", phase="solve").describe()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_kills_aimed_at_fusion_and_the_solve_land_there_and_the_run_goes_on(tmp_path: Path, monkeypatch):
+    """A fusion killed with a sonar reading in hand and a planner killed while it solves on
+    a fresh estimate: both are found, killed in their phase, replaced, and the walk goes on."""
+    import random
+
+    from pneurob.faults import campaign
+    from pneurob.faults.nemesis import Schedule
+
+    monkeypatch.setattr(campaign, "draw", lambda *a, **k: Schedule([
+        Fault("kill", "fusion", at=3.0, aim="fusion"), Fault("kill", "planner", at=6.0, aim="solve")]))
+    result = campaign.run_once(0, random.Random(7), ["kill"], 2, "thesis-room", tmp_path, 10.0, 90.0)
+    for fault in result.faults:
+        assert fault.pid is not None and fault.phase == fault.aim, fault
+    assert result.violations == [], result.violations
+    assert result.reached, result.state
+
+
+def test_contacts_count_moves_that_met_something_not_samples_after_the_first():
+    """The truth's ``contacts`` lists what the body has touched so far, so every sample after
+    the first contact carries it: a run with one contact is one, and each move whose bumper
+    closed counts."""
+    from types import SimpleNamespace as Msg
+
+    truth = [(t, Msg(contacts=[] if t < 2 else ["obstacle"])) for t in range(100)]
+    results = [(1.0, Msg(bumper_events=0)), (2.0, Msg(bumper_events=2)), (3.0, Msg(bumper_events=0))]
+    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 1
+    results.append((4.0, Msg(bumper_events=1)))
+    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 2
+    assert inv.contacts({"sim/truth": truth}) == 1  # motion never said so: the truth still does
+    assert inv.contacts({"sim/truth": truth[:2], "motion/result": results[:1]}) == 0
+
+
+def test_control_runs_replay_contact_and_miss_runs_without_faults(monkeypatch, tmp_path):
+    """Jepsen's control: a run that met something or missed is played again with the same
+    room and world seed and no fault, and the report says whether it did so again."""
+    from bench.faults import control_lines, control_summary
+    from pneurob.faults import campaign as camp
+
+    played = []
+
+    def fake_run_once(index, rng, nemeses, count, scenario, base, *a, drawn=None, **k):
+        played.append((index, scenario, drawn.seed, list(drawn.schedule.faults), nemeses))
+        return camp.RunResult(f"run{index:03d}", scenario, [], state="reached", reached=True,
+                              contacts=1 if index == 3 else 0, seed=drawn.seed)
+
+    monkeypatch.setattr(camp, "run_once", fake_run_once)
+    results = [camp.RunResult("run001", "thesis-room", [], reached=True, seed=11),
+               camp.RunResult("run003", "doorway-turn", [], reached=True, contacts=2, seed=33),
+               camp.RunResult("run004", "doorway-turn", [], reached=False, state="searching", seed=44)]
+    got = camp.controls(results, tmp_path, 10.0, 60.0)
+    assert [(i, s, seed, faults, n) for i, s, seed, faults, n in played] == \
+        [(3, "doorway-turn", 33, [], []), (4, "doorway-turn", 44, [], [])]
+    report = control_summary(results, got)
+    assert report["contact_runs"] == 1 and report["contact_also_without_faults"] == 1
+    assert report["miss_runs"] == 1 and report["miss_also_without_faults"] == 0
+    text = "\n".join(control_lines(report))
+    assert "run004 (doorway-turn): with faults missed, 0 contact moves; without: reached" in text
+
+
+def test_generated_rooms_join_the_campaign_as_scenario_files(tmp_path: Path):
+    from pneurob.faults.campaign import generated_rooms
+    from pneurob.sim.scenario import load_scenario
+
+    paths = generated_rooms(3, 2, tmp_path / "rooms")
+    assert len(paths) == 2 and len(set(paths)) == 2
+    for path in paths:
+        room = load_scenario(path)
+        assert room.width == 5.0 and room.ball_moves == []  # the run ends at the ball
+    assert generated_rooms(3, 2, tmp_path / "again") != paths  # same rooms, other directory
+    assert [Path(p).name for p in generated_rooms(3, 2, tmp_path / "again")] == [Path(p).name for p in paths]
+    out = subprocess.run([sys.executable, "-m", "pneurob.cli.main", "faults", "--rooms", "-1"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "--rooms must be 0 or more" in out.stderr
