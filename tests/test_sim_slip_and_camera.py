@@ -8,7 +8,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from pneurob.agents.camera.calibrate import range_scenario
+from pneurob.agents.camera.calibrate import calibrate_sim, range_scenario
 from pneurob.agents.camera.config import CameraConfig
 from pneurob.agents.camera.tracking import HueTracker
 from pneurob.blackboard.robot import RobotGeometry
@@ -109,3 +109,43 @@ def test_in_the_dark_the_red_brown_floor_joins_the_ball_and_it_reads_nearer() ->
 def test_renderer_refuses_a_chroma_blur_that_is_not_positive() -> None:
     with pytest.raises(ValueError, match="chroma blur"):
         CameraRenderer(range_scenario(1.0), Intrinsics(64, 48), chroma_blur_px=0.0)
+
+
+def _calibrated_errors(size: tuple[int, int], light: float, distances: list[float]) -> dict:
+    """The thesis's tracker at a capture size, its distance model fitted in good light on
+    1–4 m: mean error (m) per distance over the settled frames, None when none is valid."""
+    from bench.fidelity import thesis_tracker
+
+    cfg = thesis_tracker(size)
+    model = calibrate_sim(cfg, [1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0], light=1.0).model
+    g = RobotGeometry()
+    r = CameraRenderer(range_scenario(light), Intrinsics(*size), g, light=light, seed=7)
+    out = {}
+    for d in distances:
+        tilt = max(-math.radians(25), math.atan2(0.12 - g.camera_height_m, d))
+        tr = HueTracker(cfg, fixed=True, distance_model=model, camera_height_m=g.camera_height_m)
+        errs = []
+        for i in range(12):
+            res = tr.step(ball_view(r, d, tilt=tilt), 0.0, tilt, now=i * 0.04)
+            if i >= 6 and res.reading.valid:
+                errs.append(res.reading.distance - d)
+        out[d] = float(np.mean(errs)) if errs else None
+    return out
+
+
+def test_at_the_thesis_quarter_pal_capture_the_far_ball_fails_and_qvga_still_measures_it() -> None:
+    """Table 1: far objects (> 5 m) make the camera fail. The bench gives the thesis's tracker
+    a quarter of the PAL frame (docs/fidelity.md, "Capture size"): there the 5–6 m ball is a
+    few pixels across and errs by decimetres, and the dark loses it; at 320 × 240 it is still
+    measured. Nearer, the quarter-PAL capture keeps the thesis's "about 10 cm"."""
+    from bench.fidelity import THESIS_CAPTURE
+
+    assert THESIS_CAPTURE == (192, 144)
+    far = [5.5, 6.0]
+    qpal = _calibrated_errors(THESIS_CAPTURE, 1.0, [2.0, 3.0] + far)
+    qvga = _calibrated_errors((320, 240), 1.0, far)
+    assert all(qpal[d] is not None and abs(qpal[d]) < 0.2 for d in (2.0, 3.0))
+    assert max(abs(qpal[d]) for d in far if qpal[d] is not None) > 0.3
+    assert all(qvga[d] is not None and abs(qvga[d]) < 0.25 for d in far)
+    dark = _calibrated_errors(THESIS_CAPTURE, 0.05, far)
+    assert all(v is None for v in dark.values())
