@@ -212,3 +212,29 @@ def test_speed_of_sound_matched_at_3_m_leaves_over_estimates_nearer_and_under_at
     world = SonarWorld(lab_scenario(4.0, backdrop_m=None), seed=1)
     src = world.echo_sources(POSE, 0)
     assert world.receiver.peak_level(src.tau, src.amp) > world.receiver.threshold
+
+
+def _raw_error_cm(d: float, seeds: int = 4, n: int = 50) -> float:
+    """Mean error (cm) of one sensor's pings at the ball's front ``d`` m away, with noise and
+    turbulence, the ball's echoes only (within 10 cm)."""
+    errs = []
+    for seed in range(seeds):
+        world = SonarWorld(lab_scenario(d, backdrop_m=6.5), seed=seed)
+        b = world.scenario.ball
+        sx, sy, _ = world.sensor_pose(POSE, 0)
+        front = math.hypot(math.hypot(b.x - sx, b.y - sy), b.radius - world.height) - b.radius
+        errs += [100 * (r - front) for r in ranges(world, n=n, spacing=0.1)
+                 if r is not None and abs(r - front) < 0.1]
+    return float(np.mean(errs))
+
+
+def test_after_the_3_m_match_readings_under_estimate_then_turn_over_right_before_the_limit():
+    """Fig. 29: readings above 3 m "tend to" under-estimate. With a fixed threshold the
+    crossing of a weakening echo slides late on its rise, so in the last half metre before
+    the 4.5 m limit the readings over-estimate; the turn comes at about 4 m, within half a
+    centimetre of zero (docs/fidelity.md, "Why the error turns over")."""
+    raw = {d: _raw_error_cm(d) for d in (3.0, 3.25, 3.5, 3.75, 4.0, 4.25)}
+    matched = {d: raw[d] - raw[3.0] * d / 3.0 for d in raw}
+    assert all(matched[d] < 0 for d in (3.25, 3.5, 3.75)), matched
+    assert abs(matched[4.0]) < 0.6, matched
+    assert matched[4.25] > 0.5, matched

@@ -1,0 +1,19 @@
+"""The fidelity bench's verdicts on the thesis's statements (bench/fidelity.py)."""
+
+from bench.fidelity import fig29_verdict
+
+
+def test_fig29_yes_only_when_every_point_above_3_m_under_estimates():
+    assert fig29_verdict([1.7, 1.0], {3.5: -0.3, 4.0: -0.1}, 4.5) == "yes"
+
+
+def test_fig29_a_tendency_allows_over_estimates_only_right_before_the_limit():
+    near = [1.7, 1.0]
+    tend = fig29_verdict(near, {3.25: -0.2, 3.5: -0.3, 3.75: -0.2, 4.0: 0.3, 4.25: 1.2}, 4.5)
+    assert tend.startswith("yes, as a tendency")
+    # an over-estimate well before the limit, or most points over: not a tendency
+    assert fig29_verdict(near, {3.25: 0.2, 3.5: -0.3, 3.75: -0.2, 4.0: -0.1}, 4.5).startswith(
+        "partly")
+    assert fig29_verdict(near, {3.5: -0.3, 4.0: 0.3, 4.25: 1.2}, 4.5).startswith("partly")
+    # below 3 m the thesis says "always" over-estimates
+    assert fig29_verdict([1.7, -0.1], {3.5: -0.3}, 4.5) == "no"
