@@ -17,3 +17,14 @@ def test_fig29_a_tendency_allows_over_estimates_only_right_before_the_limit():
     assert fig29_verdict(near, {3.5: -0.3, 4.0: 0.3, 4.25: 1.2}, 4.5).startswith("partly")
     # below 3 m the thesis says "always" over-estimates
     assert fig29_verdict([1.7, -0.1], {3.5: -0.3}, 4.5) == "no"
+
+
+def test_the_gates_off_stand_in_takes_every_argument_the_fusion_gives_decide_gate():
+    """The bench swaps fusion's decide_gate for "gates off"; a new parameter there broke it."""
+    import inspect
+
+    from bench.fidelity import _no_gate
+    from pneurob.agents.fusion.fusion import decide_gate
+
+    theirs = list(inspect.signature(decide_gate).parameters)
+    assert list(inspect.signature(_no_gate).parameters) == theirs
