@@ -881,6 +881,18 @@ def _fusion_text(fus: dict, below: float, above: float, delay_s: float) -> list[
     ]
 
 
+def _dark_shorter(series: dict) -> str:
+    """At how many distances from 0.75 m on, where both read, the dark series reads shorter
+    than good light, and by how much (cm)."""
+    pairs = [(100 * d[1] - 100 * g[1]) for g, d in zip(series[GOOD], series[DARK], strict=True)
+             if g[0] >= 0.75 and not (math.isnan(g[1]) or math.isnan(d[1]))]
+    short = [x for x in pairs if x < 0]
+    if not short:
+        return f"0 of {len(pairs)} distances from 0.75 m"
+    return (f"{len(short)} of {len(pairs)} distances from 0.75 m (by {-max(short):.0f} to "
+            f"{-min(short):.0f} cm)")
+
+
 def _dark_verdict(shortfall_cm: float) -> str:
     """The dark series against good light on 2–4 m (negative: reads shorter)."""
     if shortfall_cm < -10:
@@ -978,8 +990,9 @@ def write_doc(out: dict, elapsed: float) -> None:
         "",
         f"Produced by `python -m bench.fidelity` ({elapsed:.0f} s). The real algorithms (the "
         "Fig. 26 sonar procedure, the hue tracker, the fusion step) run on the simulator; "
-        "nothing in the simulator was set from these results but the floor's hue (see "
-        "the camera section) and two sonar constants chosen with the Fig. 29 results in view "
+        "nothing in the simulator was set from these results but the floor's hue and the "
+        "capture size the bench gives the thesis's tracker (see the camera section) and two "
+        "sonar constants chosen with the Fig. 29 results in view "
         "(the floor's reflection at grazing incidence and the rms height of the ball's "
         "pebbles, see the sonar section). Where the thesis gives only a "
         "shape (its figures are not in the text), the last column says whether the shape is "
@@ -1102,7 +1115,8 @@ def write_doc(out: dict, elapsed: float) -> None:
         f"| Fig. 13 | dark: under-estimate at greater distances (the brown floor taken for "
         f"red) | 2–4 m: dark {cam_err(DARK, 2.0, 4.0):+.0f} cm, dim "
         f"{cam_err(DIM, 2.0, 4.0):+.0f} cm, good light {cam_err(GOOD, 2.0, 4.0):+.0f} cm; "
-        f"the dark series' most negative point {_worst_low(cam[DARK])} | "
+        f"the dark series' most negative point {_worst_low(cam[DARK])}; shorter than good "
+        f"light at {_dark_shorter(cam)} | "
         f"{_dark_verdict(cam_err(DARK, 2.0, 4.0) - cam_err(GOOD, 2.0, 4.0))} |",
         f"| Fig. 13 | glare: great and unpredictable errors | glare 1–4 m: "
         f"{cam_err(GLARE, 1.0, 4.0):+.0f} cm, spread "
