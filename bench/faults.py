@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from pneurob.faults.campaign import RunResult, campaign
+from pneurob.faults.campaign import RunResult, campaign, controls, generated_rooms
 from pneurob.faults.cli import summary
 from pneurob.faults.nemesis import NEMESES, Fault
 
@@ -45,7 +45,12 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
     begin, end = markers(section)
     lines = [begin, "", f"Command: `{command}`", "", f"Machine: {machine}.", "",
              f"- runs: {runs}, faults drawn: {report['faults']} (of which {report['faults_missed']} "
-             f"kill/stop found their target not running, being restarted), wall time {report['wall_s']} s",
+             f"kill/stop found their target not running, being restarted, or never met the phase "
+             f"they waited for), wall time {report['wall_s']} s",
+             "- kills and stops of an agent by the cycle phase they hit (of them aimed at it, "
+             "faults/phase.py): " + (", ".join(
+                 f"{phase} {e['faults']} ({e['aimed']})" for phase, e in sorted(
+                     report.get("by_phase", {}).items())) or "none"),
              f"- violations: **{report['violations']}** (goal 0)",
              f"- success rate (planner said `reached`): {reached}/{runs} "
              f"({100.0 * reached / max(runs, 1):.0f} %)",
@@ -53,9 +58,10 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
              f"{report['runs_with_kill']}",
              f"- runs whose supervisor was killed, carried on by a new `up`: {report.get('carried_on', 0)}",
              "- per room: " + ", ".join(
-                 f"{name} reached {e['reached']} of {e['runs']}"
+                 f"{Path(name).stem} reached {e['reached']} of {e['runs']}"
                  for name, e in report["by_scenario"].items()),
-             f"- runs with a bumper contact in the truth: {report['runs_with_contact']}", "",
+             f"- runs with a bumper contact in the truth: {report['runs_with_contact']}",
+             *control_lines(report.get("controls")), "",
              "| fault class | faults | violations | recover p50 (s) | recover p99 (s) | recoveries seen |",
              "|---|---:|---:|---:|---:|---:|"]
     for name, entry in sorted(report["by_nemesis"].items()):
@@ -73,6 +79,38 @@ def render(report: dict, command: str, machine: str, section: str = "") -> str:
     return "\n".join(lines)
 
 
+def control_summary(results: list[RunResult], played: list[RunResult]) -> dict:
+    """What the control runs (faults/campaign.py ``controls``) showed, run by run."""
+    rows = []
+    for control in played:
+        run = next(r for r in results if r.name == control.name)
+        rows.append({"run": run.name, "scenario": run.scenario, "contacts": run.contacts,
+                     "reached": run.reached, "control_contacts": control.contacts,
+                     "control_reached": control.reached, "control_state": control.state})
+    return {"played": len(rows), "rows": rows,
+            "contact_also_without_faults": sum(1 for c in rows if c["contacts"] and c["control_contacts"]),
+            "contact_runs": sum(1 for c in rows if c["contacts"]),
+            "miss_also_without_faults": sum(1 for c in rows if not c["reached"] and not c["control_reached"]),
+            "miss_runs": sum(1 for c in rows if not c["reached"])}
+
+
+def control_lines(entry: dict | None) -> list[str]:
+    if not entry:
+        return []
+    lines = [f"- control runs (each run with a contact or a miss played again without faults, same room "
+             f"and world seed): of {entry['contact_runs']} contact runs, "
+             f"{entry['contact_also_without_faults']} met something without faults too; "
+             f"of {entry['miss_runs']} misses, "
+             f"{entry['miss_also_without_faults']} missed without faults too"]
+    for c in entry["rows"]:
+        with_faults = "reached" if c["reached"] else "missed"
+        lines.append(f"  - {c['run']} ({Path(c['scenario']).stem}): with faults {with_faults}, "
+                     f"{c['contacts']} contact moves; without: "
+                     f"{'reached' if c['control_reached'] else c['control_state'] or 'missed'}, "
+                     f"{c['control_contacts']} contact moves")
+    return lines
+
+
 def rechecked(keep: Path) -> list[RunResult]:
     """The campaign's runs from ``keep/runs.json``, each kept run (a violation) judged again
     on its recording by today's invariants. A run without a violation left no recording,
@@ -83,8 +121,8 @@ def rechecked(keep: Path) -> list[RunResult]:
 
     results = []
     for row in json.loads((keep / "runs.json").read_text()):
-        faults = [Fault(f["nemesis"], f["target"], duration_s=f["duration_s"], detail=f["detail"])
-                  for f in row["faults"]]
+        faults = [Fault(f["nemesis"], f["target"], duration_s=f["duration_s"], detail=f["detail"],
+                        aim=f.get("aim", ""), phase=f.get("phase", "")) for f in row["faults"]]
         r = RunResult(row["run"], row["scenario"], faults, state=row["state"], reached=row["reached"],
                       contacts=row["contacts"], wall_s=row["wall_s"], facts=row["facts"],
                       recovery_s=row["recovery_s"], exit_code=row["exit_code"],
@@ -151,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cores", default="", help="taskset -c list the robot and the hogs share")
     p.add_argument("--section", default="", help="write a block of its own in docs/reliability.md "
                    "(beside the main campaign's), e.g. kill")
+    p.add_argument("--rooms", type=int, default=0,
+                   help="add this many generated 5 m rooms (drawn from --seed) to the scenarios")
+    p.add_argument("--no-controls", action="store_true",
+                   help="do not play the runs with a contact or a miss again without faults")
     args = p.parse_args(argv)
     if args.recheck:
         return recheck_main(Path(args.recheck))
@@ -158,13 +200,20 @@ def main(argv: list[str] | None = None) -> int:
                f"--faults-per-run {args.faults_per_run} --time-scale {args.time_scale:g} "
                f"--timeout {args.timeout:g} --scenario {args.scenario}"
                + (f" --cores {args.cores}" if args.cores else "")
+               + (f" --rooms {args.rooms}" if args.rooms else "")
                + (f" --section {args.section}" if args.section else ""))
+    scenarios = args.scenario.split(",")
+    if args.rooms:
+        scenarios += generated_rooms(args.seed, args.rooms, Path(args.keep).resolve() / "rooms")
     started = time.monotonic()
     results = campaign(args.runs, args.seed, args.nemesis.split(","), faults_per_run=args.faults_per_run,
-                       scenarios=tuple(args.scenario.split(",")), time_scale=args.time_scale,
+                       scenarios=tuple(scenarios), time_scale=args.time_scale,
                        timeout_s=args.timeout, keep_dir=Path(args.keep), cores=args.cores,
                        keep_all=args.keep_all)
     report = summary(results)
+    if not args.no_controls:
+        report["controls"] = control_summary(results, controls(
+            results, Path(args.keep).resolve(), args.time_scale, args.timeout, args.cores))
     report["wall_s"] = round(time.monotonic() - started, 1)
     keep = Path(args.keep)
     keep.mkdir(parents=True, exist_ok=True)
@@ -175,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
          "supervisors": r.supervisors,
          "facts": r.facts, "recovery_s": r.recovery_s,
          "faults": [{"nemesis": f.nemesis, "target": f.target, "detail": f.detail,
-                     "duration_s": round(f.duration_s, 3)} for f in r.faults],
+                     "duration_s": round(f.duration_s, 3), "aim": f.aim, "phase": f.phase}
+                    for f in r.faults],
          "violations": [v.invariant + ": " + v.evidence for v in r.violations]} for r in results], indent=1))
     load = os.getloadavg()[0]
     machine = (f"{platform.machine()}, {os.cpu_count()} cores, load average {load:.1f} at the end "
