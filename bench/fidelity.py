@@ -19,6 +19,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.sonar import Clock, calibrate  # noqa: E402
@@ -209,6 +210,44 @@ def sonar_section(out: dict) -> None:
                          cx + half * math.sin(a), cy + half * math.cos(a))])
     got = pings(oblique, 0)
     out["oblique"] = sum(g is not None and g < 3.5 for g in got) / 40
+    out["fig29_sensitivity"] = [(label, *matched_errors(params)) for label, params in
+                                SENSITIVITY]
+
+
+# the receiver's constants the sign of Fig. 29 above 3 m could hang on: the time-varying gain's
+# end (appendix B gives no step times), the tuned receiver's bandwidth, its noise, the delay
+SENSITIVITY = (
+    ("as simulated", {}),
+    ("time-varying gain rising until 4.5 m (26.4 ms, not 17.6)", {"tvg_ramp_s": 0.0264}),
+    ("receiver Q 7, not 10 (a faster rise)", {"receiver_q": 7.0}),
+    ("receiver noise 0.3 of the threshold, not 0.22", {"noise_rms": 0.3}),
+    ("module processing delay 0.155 ms, not 0.10", {"processing_delay_s": 1.55e-4}),
+)
+SENSITIVITY_DISTANCES = (3.25, 3.5, 3.75, 4.0, 4.25)
+
+
+def matched_errors(changes: dict, seeds: int = 4, pings_per_seed: int = 50,
+                   ) -> tuple[dict[float, float], float]:
+    """One sensor's mean error (cm) per distance above 3 m once the speed of sound is matched
+    on the same pings at 3 m, the ball's echoes only (within 10 cm), with ``changes`` made to
+    the simulator's constants; and the share of pings that see the ball at the 4.5 m limit."""
+    params = msgspec.structs.replace(SonarSimParams(), **changes)
+    raw, share = {}, 0.0
+    for d in (3.0, *SENSITIVITY_DISTANCES, 4.5):
+        errs, n = [], 0
+        for seed in range(seeds):
+            w = SonarWorld(lab_scenario(d, backdrop_m=BACKDROP_M), GEOM, params=params, seed=seed)
+            sx, sy, _ = w.sensor_pose(ROBOT_POSE, 0)
+            b = w.scenario.ball
+            front = math.hypot(math.hypot(b.x - sx, b.y - sy), b.radius - w.height) - b.radius
+            for i in range(pings_per_seed):
+                echo = w.ping(ROBOT_POSE, 0, 0.1 * i)
+                n += 1
+                if echo is not None and abs(echo * w.c / 2 - front) < 0.1:
+                    errs.append(100 * (echo * w.c / 2 - front))
+        raw[d] = float(np.mean(errs)) if errs else math.nan
+        share = len(errs) / n
+    return {d: raw[d] - raw[3.0] * d / 3.0 for d in SENSITIVITY_DISTANCES}, share
 
 
 # --- camera ---------------------------------------------------------------------------------
@@ -739,6 +778,17 @@ def _fig29_text(out: dict, before, after) -> list[str]:
         + ".",
         "",
         *_turnover_text(out, fixed, late, late_ref, ref, {d: mean_at(before, d) for d in far}),
+        "",
+        "How the sign above 3 m depends on the receiver's constants (one sensor's pings, "
+        "4 seeds × 50 per point, the speed of sound matched on the same pings at 3 m; mean "
+        "error in cm; the last column is the share of pings that see the ball at 4.5 m, where "
+        "the thesis lost it):",
+        "",
+        "| receiver | " + " | ".join(f"{d:g} m" for d in SENSITIVITY_DISTANCES)
+        + " | ball seen at 4.5 m |",
+        "|---|" + "---|" * (len(SENSITIVITY_DISTANCES) + 1),
+        *(f"| {label} | " + " | ".join(f"{errs[d]:+.2f}" for d in SENSITIVITY_DISTANCES)
+          + f" | {share:.2f} |" for label, errs, share in out["fig29_sensitivity"]),
     ]
 
 

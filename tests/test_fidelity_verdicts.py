@@ -28,3 +28,15 @@ def test_the_gates_off_stand_in_takes_every_argument_the_fusion_gives_decide_gat
 
     theirs = list(inspect.signature(decide_gate).parameters)
     assert list(inspect.signature(_no_gate).parameters) == theirs
+
+
+def test_a_longer_module_delay_lowers_the_matched_errors_above_3_m_as_a_fixed_delay_must():
+    """After the 3 m match a fixed delay Δ leaves c·Δ/2·(1 − d/3 m): the bench's sensitivity
+    rows (docs/fidelity.md) move by that much, on the same pings."""
+    from bench.fidelity import matched_errors
+
+    base, _ = matched_errors({}, seeds=2, pings_per_seed=20)
+    longer, _ = matched_errors({"processing_delay_s": 1.55e-4}, seeds=2, pings_per_seed=20)
+    half_path_cm = 100 * 343.2 * 0.55e-4 / 2
+    for d, e in base.items():
+        assert abs((longer[d] - e) - half_path_cm * (1 - d / 3.0)) < 0.1, (d, e, longer[d])
