@@ -186,6 +186,7 @@ class Planner:
         # forward step after turning back to one is as blind as a first one (moves.py)
         self._looks: list[float] = []
         self._look_stamp = 0.0  # sensed_at of the last sonar series counted as a look
+        self._last_move = ""  # the move of the last command issued
         self._escapes = 0  # boxed-in escape moves in a row (config boxed_in_escapes)
         self._last_escape = ""
         # a restarted planner goes on after the last move it issued: a move issued but not
@@ -638,6 +639,11 @@ class Planner:
             else:
                 detail = "target inside a grown obstacle"
             return None, self._state("unreachable", detail)
+        if cfg.sight_line and cfg.mode == "optimized" and self.ball_target \
+                and self.unseen_moves <= cfg.sight_line_unseen_moves:
+            sight = self._sight_line(blocked, tx, ty, memory)
+            if sight is not None:
+                return sight
         notes = []
         if self.goal_clamped:
             notes.append(f"goal clamped to the map edge: target {dist:.2f} m away, beyond the map")
@@ -647,6 +653,67 @@ class Planner:
         if memory:
             notes.append(memory.lstrip("; "))
         return self._descend(blocked, dist, notes)
+
+    def _sight_line(self, blocked: np.ndarray, tx: float, ty: float, memory: str = ""
+                    ) -> tuple[MoveCommand, PlannerState] | None:
+        """The target is in view: of the collision-free forward-facing sequences that end
+        nearer to it at a pose whose straight line to it crosses no grown obstacle (as far
+        as the map reaches), the one that gets there soonest: its moves, the turns still
+        needed to face the target from its end, and the rest of the line, in steps. Its
+        first move, unless it undoes the last move; None: the field decides.
+
+        The camera's sight of the ball says no wall stands on that line, the map says no
+        mapped obstacle does; the line is then the shortest way the map allows. The field
+        leaks through unmapped space: beside a doorway whose jambs are mapped and whose wall
+        is not, it led round a jamb along the wall (doorway-turn, live; docs/autonomy.md)."""
+        grid, g = self.grid, self.geometry
+        x, y, _ = grid.pose
+        ev = self._evaluator(blocked, grid.potential)
+        if not ev.point_free(x, y):
+            return None
+        here = math.hypot(tx - x, ty - y)
+        best: tuple[float, tuple[str, ...], float] | None = None
+        for seq in self.forward_sequences:
+            scored = ev.evaluate(grid.pose, seq)
+            if scored is None:
+                continue
+            px, py, pth = scored.end
+            rest = math.hypot(tx - px, ty - py)
+            if rest >= here or not self._line_clear(ev, blocked, scored.end, tx, ty):
+                continue
+            bearing = wrap_angle(math.atan2(ty - py, tx - px) - pth)
+            turns = max(0, math.ceil((abs(bearing) - 0.5 * g.turn_rad) / g.turn_rad))
+            cost = len(seq) + turns + rest / g.step_m
+            if best is None or cost < best[0]:
+                best = (cost, seq, bearing)
+        if best is None:
+            return None
+        move = best[1][0]
+        if move == INVERSE.get(self._last_move):
+            # never undo the last move: the field turned away because no step along a line
+            # was free from there (a jamb beside the body), and turning back to the line and
+            # away again went on for a dozen moves (doorway-turn, live)
+            return None
+        self._escapes, self._last_escape = 0, ""
+        return self._command(move), self._state(
+            "planning", f"the line to the target clear from {len(best[1])} moves on "
+            f"({math.degrees(best[2]):.0f}° off there){memory}", best_sequence=list(best[1]))
+
+    def _line_clear(self, ev: MoveEvaluator, blocked: np.ndarray, pose, tx: float, ty: float
+                    ) -> bool:
+        """The straight line from ``pose`` to the target crosses no grown obstacle as far
+        as the map reaches (beyond it nothing is known either way)."""
+        x, y = pose[0], pose[1]
+        dist = math.hypot(tx - x, ty - y)
+        step = 0.5 * self.grid.resolution
+        for k in range(1, int(math.ceil(dist / step)) + 1):
+            t = min(1.0, k * step / dist)
+            cell = ev.cell(x + t * (tx - x), y + t * (ty - y))
+            if cell is None:
+                return True
+            if blocked[cell]:
+                return False
+        return True
 
     def _search(self, now: float) -> tuple[MoveCommand | None, PlannerState]:
         """No target known: the search behaviour (search.py) decides."""
@@ -897,6 +964,7 @@ class Planner:
     def _command(self, move: str) -> MoveCommand:
         cmd = MoveCommand(stamp=self.clock(), seq=self._seq, move=move, source="planner")
         self._seq += 1
+        self._last_move = move
         with self.guard():
             self.grid.put("issued_planner_seq", float(self._seq))
         return cmd
