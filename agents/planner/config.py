@@ -117,8 +117,9 @@ class PlannerConfig(Table):
     # Steps back are blind (sonar ±7° and bumper face forward, ch. 2 and 4): prefer the best
     # sequence without one whenever it improves the potential too (ours).
     prefer_forward: bool = True
-    # A target the camera sees now, with the straight line to it free in the grown map: turn
-    # toward it and walk the line (Planner._sight_line). The straight line is the shortest
+    # A target the camera sees now: head for the nearest pose (a few moves on) whose straight
+    # line to it is free in the grown map, and walk the line (Planner._sight_line; measured
+    # in docs/scenarios.md: doorway-turn gains, generated rooms do not). The straight line is the shortest
     # way the known map allows; the harmonic field leaks through space the sonar has not
     # mapped, and beside a doorway whose jambs are mapped and whose wall is not it led round
     # the jamb along the unmapped wall instead of through the door (doorway-turn, live; ours;
