@@ -105,9 +105,9 @@ def control_lines(entry: dict | None) -> list[str]:
     for c in entry["rows"]:
         with_faults = "reached" if c["reached"] else "missed"
         lines.append(f"  - {c['run']} ({Path(c['scenario']).stem}): with faults {with_faults}, "
-                     f"{c['contacts']} contact moves; without: "
+                     f"{c['contacts']} contacts; without: "
                      f"{'reached' if c['control_reached'] else c['control_state'] or 'missed'}, "
-                     f"{c['control_contacts']} contact moves")
+                     f"{c['control_contacts']} contacts")
     return lines
 
 

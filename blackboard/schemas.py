@@ -417,9 +417,10 @@ class Truth(Message, kw_only=True):
 
     robot: Pose
     ball: BallTruth
-    contacts: Annotated[list[Name], Meta(max_length=64)] = []
+    contacts: Annotated[list[Name], Meta(max_length=64)] = []  # kinds pushed into so far
     valves: Annotated[list[bool], Meta(max_length=8)] = []
     phase: Name = ""
+    pushes: Count = 0  # drives that began pushing into a solid since this world started
 
 
 # --- registry --------------------------------------------------------------------------------

@@ -118,7 +118,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
             faults = ", ".join(f.describe() for f in r.faults)
             mark = "ok " if not r.violations else "VIOLATION"
             print(f"{mark} {r.name} {Path(r.scenario).stem}: {r.state or '-'} in {r.wall_s:.0f} s, "
-                  f"{r.contacts} moves with a contact; faults: {faults}")
+                  f"{r.contacts} contacts; faults: {faults}")
             for v in r.violations:
                 print(f"    {v.invariant}: {v.evidence} (kept in {r.kept})")
         print(f"{report['runs']} runs, {report['faults']} faults, {report['violations']} violations, "

@@ -269,12 +269,19 @@ def map_kept_after_planner_restart(run: str, tl: Timeline, faults: list[Fault]) 
 
 
 def contacts(tl: Timeline) -> int:
-    """Moves of the run that met something: motion's results with bumper events, and at
-    least one if the simulator's truth says the body ever pushed into a solid (its
-    ``contacts`` lists what was touched so far, so it counts no repeats itself)."""
-    sensed = sum(1 for _, r in tl.get("motion/result", []) if r.bumper_events)
-    touched = any(m.contacts for _, m in tl.get("sim/truth", []))
-    return max(sensed, int(touched))
+    """How often the simulated body began pushing into a solid, from the truth's ``pushes``
+    counter (a restarted world counts from 0 again). Not motion's bumper events: a stuck
+    bumper switch (a device fault) reports presses without any contact. A recording from
+    before the counter has only ``contacts``, the kinds touched so far: one, if any."""
+    truth = tl.get("sim/truth", [])
+    total, last = 0, 0
+    for _, m in truth:
+        pushes = getattr(m, "pushes", 0)
+        total += pushes - last if pushes >= last else pushes
+        last = pushes
+    if total == 0 and any(m.contacts for _, m in truth):
+        return 1
+    return total
 
 
 def no_stale_moves(run: str, tl: Timeline, max_age_s: float) -> list[Violation]:

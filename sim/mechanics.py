@@ -91,7 +91,9 @@ class Mechanics:
         self.slips: list[tuple[float, float, float]] = []  # every slip applied (benchmarks)
         s = scenario.start
         self.state = BodyState(s.x, s.y, s.theta)
-        self.contacts: list[str] = []
+        self.contacts: list[str] = []  # what the body has pushed into so far, once per kind
+        self.pushes = 0  # how many times a drive began pushing into a solid (a contact each)
+        self._pushing = False
 
     # --- geometry ------------------------------------------------------------------------
 
@@ -184,6 +186,9 @@ class Mechanics:
             touching, _ = self.contact(st.x + probe * math.cos(st.theta),
                                        st.y + probe * math.sin(st.theta), st.theta)
         st.bumper = touching or pushing
+        if pushing and not self._pushing:
+            self.pushes += 1
+        self._pushing = pushing
         return st
 
     def _moved(self, delta: float, turn: bool) -> tuple[float, float, float]:

@@ -183,7 +183,8 @@ class World:
                 ball = scenario.ball
                 rt.publish("sim/truth", Truth(
                     robot=Pose(st.x, st.y, st.theta), ball=BallTruth(ball.x, ball.y, ball.radius),
-                    contacts=list(mech.contacts), valves=list(valves), stamp=time.time(),
+                    contacts=list(mech.contacts), pushes=mech.pushes, valves=list(valves),
+                    stamp=time.time(),
                     phase="feet up" if st.feet_up else "feet down"))
             # with every valve closed and the feet down nothing can move (the valve ring
             # keeps the time of the next write, so a late wake-up loses nothing): idle

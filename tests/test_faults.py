@@ -819,19 +819,44 @@ def test_kills_aimed_at_fusion_and_the_solve_land_there_and_the_run_goes_on(tmp_
     assert result.reached, result.state
 
 
-def test_contacts_count_moves_that_met_something_not_samples_after_the_first():
+def test_contacts_count_pushes_into_solids_not_samples_or_bumper_presses():
     """The truth's ``contacts`` lists what the body has touched so far, so every sample after
-    the first contact carries it: a run with one contact is one, and each move whose bumper
-    closed counts."""
+    the first contact carries it; its ``pushes`` counts each drive that began pushing into a
+    solid (a restarted world counts from 0). Motion's bumper events are not contacts: a
+    stuck bumper switch (device fault) reports presses with nothing touched."""
     from types import SimpleNamespace as Msg
 
-    truth = [(t, Msg(contacts=[] if t < 2 else ["obstacle"])) for t in range(100)]
-    results = [(1.0, Msg(bumper_events=0)), (2.0, Msg(bumper_events=2)), (3.0, Msg(bumper_events=0))]
-    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 1
-    results.append((4.0, Msg(bumper_events=1)))
-    assert inv.contacts({"sim/truth": truth, "motion/result": results}) == 2
-    assert inv.contacts({"sim/truth": truth}) == 1  # motion never said so: the truth still does
-    assert inv.contacts({"sim/truth": truth[:2], "motion/result": results[:1]}) == 0
+    def truth(pushes):
+        return [(t, Msg(contacts=["obstacle"] if p else [], pushes=p)) for t, p in enumerate(pushes)]
+
+    stuck = [(1.0, Msg(bumper_events=3))]
+    assert inv.contacts({"sim/truth": truth([0] * 50), "motion/result": stuck}) == 0
+    assert inv.contacts({"sim/truth": truth([0] * 10 + [1] * 90)}) == 1
+    assert inv.contacts({"sim/truth": truth([0, 1, 1, 2, 2, 0, 0, 1])}) == 3  # the world restarted
+    old = [(t, Msg(contacts=[] if t < 2 else ["obstacle"])) for t in range(20)]  # no counter yet
+    assert inv.contacts({"sim/truth": old}) == 1
+
+
+def test_the_body_counts_each_push_into_a_solid_once():
+    import numpy as np
+
+    from pneurob.blackboard.robot import RobotGeometry
+    from pneurob.sim.mechanics import Mechanics
+    from pneurob.sim.scenario import load_scenario
+
+    scenario = load_scenario("empty")
+    geometry = RobotGeometry()
+    mech = Mechanics(scenario, geometry, 1.0, np.random.default_rng(0))
+    wall_x = scenario.width  # walk at the right-hand wall until the bumper meets it
+    mech.state.x, mech.state.y, mech.state.theta = wall_x - geometry.bumper_offset_m - 0.1, 2.5, 0.0
+    for _ in range(200):
+        mech.step((True, True, False, False), 0.01)  # feet up, drive forward
+    assert mech.pushes == 1 and mech.state.bumper
+    for _ in range(50):
+        mech.step((True, False, True, False), 0.01)  # reverse: away from the wall
+    for _ in range(200):
+        mech.step((True, True, False, False), 0.01)  # and into it again
+    assert mech.pushes == 2
 
 
 def test_control_runs_replay_contact_and_miss_runs_without_faults(monkeypatch, tmp_path):
@@ -858,7 +883,7 @@ def test_control_runs_replay_contact_and_miss_runs_without_faults(monkeypatch, t
     assert report["contact_runs"] == 1 and report["contact_also_without_faults"] == 1
     assert report["miss_runs"] == 1 and report["miss_also_without_faults"] == 0
     text = "\n".join(control_lines(report))
-    assert "run004 (doorway-turn): with faults missed, 0 contact moves; without: reached" in text
+    assert "run004 (doorway-turn): with faults missed, 0 contacts; without: reached" in text
 
 
 def test_generated_rooms_join_the_campaign_as_scenario_files(tmp_path: Path):
