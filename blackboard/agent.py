@@ -32,6 +32,7 @@ from pneurob.blackboard.manifest import AgentManifest, health_key
 from pneurob.blackboard.schemas import Health, Heartbeat
 from pneurob.blackboard.session import Identity, read_identity
 
+CONNECT_ATTEMPTS = 3  # sessions tried at start before the agent gives up (exit 3)
 IDENTITY_ENV = "PNEUROB_IDENTITY"  # the credentials file the supervisor gives each agent
 
 
@@ -80,11 +81,23 @@ class AgentRuntime:
         self._last_health_at = 0.0
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
-        try:
-            self.bus = Bus(self.config.bus, mode="client", identity=self._identity())
-        except ConnectionError as exc:
-            self.log.error("no bus", error=str(exc))
-            raise SystemExit(3) from None
+        self.bus = self._connect()
+
+    def _connect(self) -> Bus:
+        """The agent's session, tried ``CONNECT_ATTEMPTS`` times (each bounded by
+        ``bus.connect_timeout_s``): a link that drops while the agent starts (a router
+        that restarts, a loaded machine) must not fail the robot's whole start (fault
+        campaign, docs/reliability.md). Then it exits 3 with one line saying why."""
+        identity = self._identity()
+        for attempt in range(1, CONNECT_ATTEMPTS + 1):
+            try:
+                return Bus(self.config.bus, mode="client", identity=identity)
+            except ConnectionError as exc:
+                if attempt == CONNECT_ATTEMPTS or self._stop_flag:
+                    self.log.error("no bus", error=str(exc), attempts=attempt)
+                    raise SystemExit(3) from None
+                self.log.warning("no bus yet: trying again", error=str(exc), attempt=attempt)
+        raise AssertionError("unreachable")
 
     def _identity(self) -> Identity | None:
         """This agent's per-run credentials: the file the supervisor names in the

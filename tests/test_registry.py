@@ -85,3 +85,33 @@ def test_architecture_shows_the_registry_dataflow() -> None:
     text = (Path(__file__).resolve().parents[1] / "ARCHITECTURE.md").read_text()
     section = text.split("<!-- registry:begin -->\n", 1)[1].split("<!-- registry:end -->", 1)[0]
     assert section == markdown(), "run `python -m pneurob.agents.registry --markdown` into ARCHITECTURE.md"
+
+
+def test_an_agent_whose_link_drops_while_it_starts_tries_again(monkeypatch, tmp_path) -> None:
+    """A link cut while fusion started made it exit 3 and the supervisor fail the whole
+    start (fault campaign run023, docs/reliability.md): the session is tried again; only
+    a bus that stays away ends the agent, with exit 3."""
+    from pneurob.blackboard import agent as agent_module
+    from pneurob.system.config import config_from_args
+
+    tries: list[int] = []
+    fails = {"first": agent_module.CONNECT_ATTEMPTS - 1}
+
+    class FlakyBus:
+        def __init__(self, *args, **kwargs) -> None:
+            tries.append(1)
+            if len(tries) <= fails["first"]:
+                raise ConnectionError("cannot open a zenoh client: Timeout!")
+
+    monkeypatch.setattr(agent_module, "Bus", FlakyBus)
+    argv = ["--robot-id", "retry", "--config", str(tmp_path / "none.toml")]
+    (tmp_path / "none.toml").write_text(f'[log]\ndir = "{tmp_path}"\n[bus]\nauth = false\n')
+    rt = AgentRuntime(registry()["fusion"], config_from_args, argv)
+    assert isinstance(rt.bus, FlakyBus) and len(tries) == agent_module.CONNECT_ATTEMPTS
+
+    tries.clear()
+    fails["first"] = 99  # the bus stays away
+    monkeypatch.setattr(agent_module, "CONNECT_ATTEMPTS", 2)
+    with pytest.raises(SystemExit) as stop:
+        AgentRuntime(registry()["fusion"], config_from_args, argv)
+    assert stop.value.code == 3 and len(tries) == 2
