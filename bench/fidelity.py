@@ -403,7 +403,7 @@ def mechanics_section(out: dict) -> None:
 
 
 def _no_gate(readings, k, sonar_max_angle, target_radius=0.0,
-             sonar_target_max_sigma=math.inf):
+             sonar_target_max_sigma=math.inf, sonar_near=0.0):
     """Every valid source is used for the target; nothing is taken for an obstacle."""
     s, c = readings.get("sonar"), readings.get("camera")
     return Gate(sonar_on_target=s is not None and s.valid, camera_sees_target=c is not None

@@ -236,6 +236,33 @@ def test_a_sonar_series_between_two_objects_is_no_target_distance():
     assert e.target.distance == pytest.approx(0.632, abs=0.01)
     assert e.obstacle.valid and e.obstacle.distance == pytest.approx(0.881, abs=0.01)
     # the same series with a single object's spread is the target, as before
-    tight = msgspec.structs.replace(mixed, distance=0.52, sigma_distance=0.02)
+    tight = msgspec.structs.replace(mixed, distance=0.78, sigma_distance=0.02)
     e = fused(tight)
+    assert e.gate["sonar_on_target"] and e.weights["target_distance"]["sonar"] > 0
+
+
+def test_a_sonar_reading_at_its_blanking_edge_is_no_target_distance():
+    """Regression (long fault campaign run012, thesis room): the camera starved (CPU hogs),
+    the sonar read the ball 0.73 m from the reference point, at the pair's blanking edge
+    (0.30 m board + 0.45 m), where it reads anything nearer about that far (Table 1: close
+    objects, the sonar fails). Fused as the target it put the ball 9 cm too far and the
+    robot stepped into it. Such a reading is only an obstacle reading; beyond the edge the
+    sonar is the target as before."""
+    camera = AbstractReading(stamp=1.0, source="camera", valid=True, distance=0.80,
+                             sigma_distance=0.05, angle=0.05, sigma_angle=0.02)
+    edge = SonarReading(stamp=1.0, source="sonar", valid=True, distance=0.728,
+                        sigma_distance=0.0013, angle=0.04, sigma_angle=0.01)
+
+    def fused(sonar: SonarReading) -> FusionEstimate:
+        fusion = Fusion()
+        fusion.on_reading(sonar)
+        fusion.on_reading(camera)
+        return fusion.estimate(1.0)
+
+    e = fused(edge)
+    assert not e.gate["sonar_on_target"] and e.gate["sonar_on_obstacle"]
+    assert e.weights["target_distance"]["sonar"] == 0.0
+    assert e.target.distance == pytest.approx(0.80, abs=0.01)
+    beyond = msgspec.structs.replace(edge, distance=0.80)
+    e = fused(beyond)
     assert e.gate["sonar_on_target"] and e.weights["target_distance"]["sonar"] > 0

@@ -69,6 +69,13 @@ class FusionConfig(Table):
     # series (0.43 m and 1.05 m fixes, mean 0.88 m, σ 0.29 m) outweighed the camera's 0.63 m
     # and the robot stepped into the ball (fault campaign, docs/reliability.md).
     sonar_target_max_sigma_m: Positive = 0.10
+    # The pair reads anything nearer than its 40 cm blanking as about that far (thesis
+    # Table 1: close objects, the sonar fails); a reading within this of the sonar board
+    # (``geometry.sonar_offset_m`` ahead of the reference point; 0.40 m + 5 cm, measured on
+    # the simulated pair, as planner.sonar_near_m) may come from anything nearer: no target
+    # distance, only an obstacle reading. Ours: such a reading put the ball 9 cm too far
+    # while the camera was starved, and the robot stepped into it (docs/reliability.md).
+    sonar_blanking_edge_m: Positive = 0.45
     # Robot moves (step 23 cm, turn 16°, ch. 2) used by the prediction sensors.
     geometry: RobotGeometry = msgspec.field(default_factory=RobotGeometry)
 

@@ -106,12 +106,14 @@ def as_target(sonar: AbstractReading | None, radius: float) -> AbstractReading |
 def decide_gate(
     readings: Mapping[str, AbstractReading | None], k: float, sonar_max_angle: float,
     target_radius: float = 0.0, sonar_target_max_sigma: float = math.inf,
+    sonar_near: float = 0.0,
 ) -> Gate:
     """Who sees the target, who the obstacle (thesis ch. 5, explicit accuracy bounds).
 
     The sonar is compared with the target readings as ``as_target`` puts it (ball centre),
     with the obstacle readings as it is. A sonar reading wider than
-    ``sonar_target_max_sigma`` is never the target (its mean lies between two objects)."""
+    ``sonar_target_max_sigma`` is never the target (its mean lies between two objects), nor
+    one at ``sonar_near`` or nearer (the blanking edge: the object may be nearer still)."""
     s, c = readings.get(SONAR), readings.get(CAMERA)
     pt, po = readings.get(SOURCE_TARGET), readings.get(SOURCE_OBSTACLE)
     s = s if s is not None and s.valid else None
@@ -130,7 +132,8 @@ def decide_gate(
         # the robot stuck) leaves the distance right and the bearing wrong by 16° a turn
         g.predicted_target_kept = (overlap(pt, c, k) and overlap(pt, c, k, "angle")) \
             if c is not None else True
-    if s is not None and st is not None and s.sigma_distance > sonar_target_max_sigma:
+    if s is not None and st is not None and (s.sigma_distance > sonar_target_max_sigma
+                                             or s.distance <= sonar_near):
         g.sonar_on_obstacle = True
     elif s is not None and st is not None:
         if c is not None:
@@ -223,7 +226,8 @@ class FusionCore:
              ) -> FusionEstimate:
         cfg = self.config
         gate = decide_gate(readings, cfg.gate_sigma_factor, math.radians(cfg.sonar_max_angle_deg),
-                           cfg.target_radius_m, cfg.sonar_target_max_sigma_m)
+                           cfg.target_radius_m, cfg.sonar_target_max_sigma_m,
+                           cfg.geometry.sonar_offset_m + cfg.sonar_blanking_edge_m)
         as_ball = {**readings, SONAR: as_target(readings.get(SONAR), cfg.target_radius_m)}
         usable_target = {
             SONAR: gate.sonar_on_target,
