@@ -213,6 +213,14 @@ def test_worked_example_sum_gives_sonar_more_weight_than_max():
     assert k["sum"] > k["max"] + 0.08
 
 
+def _fused(sonar: SonarReading, camera: AbstractReading) -> FusionEstimate:
+    """One estimate from a fresh fusion that has heard ``sonar`` and then ``camera``."""
+    fusion = Fusion()
+    fusion.on_reading(sonar)
+    fusion.on_reading(camera)
+    return fusion.estimate(1.0)
+
+
 def test_a_sonar_series_between_two_objects_is_no_target_distance():
     """Regression (kill campaign run016, thesis room): the ball 0.63 m ahead per the camera,
     inside the pair's blanking; one sensor's echo came and went, so the series mixed 0.73 m
@@ -224,20 +232,14 @@ def test_a_sonar_series_between_two_objects_is_no_target_distance():
     mixed = SonarReading(stamp=1.0, source="sonar", valid=True, distance=0.881,
                          sigma_distance=0.288, angle=0.023, sigma_angle=0.046,
                          different_objects=True)
-    def fused(sonar: SonarReading) -> FusionEstimate:
-        fusion = Fusion()
-        fusion.on_reading(sonar)
-        fusion.on_reading(camera)
-        return fusion.estimate(1.0)
-
-    e = fused(mixed)
+    e = _fused(mixed, camera)
     assert not e.gate["sonar_on_target"] and e.gate["sonar_on_obstacle"]
     assert e.behaviour == "plan" and e.weights["target_distance"]["sonar"] == 0.0
     assert e.target.distance == pytest.approx(0.632, abs=0.01)
     assert e.obstacle.valid and e.obstacle.distance == pytest.approx(0.881, abs=0.01)
     # the same series with a single object's spread is the target, as before
     tight = msgspec.structs.replace(mixed, distance=0.78, sigma_distance=0.02)
-    e = fused(tight)
+    e = _fused(tight, camera)
     assert e.gate["sonar_on_target"] and e.weights["target_distance"]["sonar"] > 0
 
 
@@ -253,16 +255,10 @@ def test_a_sonar_reading_at_its_blanking_edge_is_no_target_distance():
     edge = SonarReading(stamp=1.0, source="sonar", valid=True, distance=0.728,
                         sigma_distance=0.0013, angle=0.04, sigma_angle=0.01)
 
-    def fused(sonar: SonarReading) -> FusionEstimate:
-        fusion = Fusion()
-        fusion.on_reading(sonar)
-        fusion.on_reading(camera)
-        return fusion.estimate(1.0)
-
-    e = fused(edge)
+    e = _fused(edge, camera)
     assert not e.gate["sonar_on_target"] and e.gate["sonar_on_obstacle"]
     assert e.weights["target_distance"]["sonar"] == 0.0
     assert e.target.distance == pytest.approx(0.80, abs=0.01)
     beyond = msgspec.structs.replace(edge, distance=0.80)
-    e = fused(beyond)
+    e = _fused(beyond, camera)
     assert e.gate["sonar_on_target"] and e.weights["target_distance"]["sonar"] > 0
