@@ -92,8 +92,16 @@ def test_view_serves_every_kind_of_channel(full_robot):
                 robot.bus.put_raw("camera/frame", garbage)
             # the planner publishes its map once a second, but not while a first solve
             # (numba compile on a loaded machine) holds its worker: allow for that
+            # each transform is its own message on /viz/tf (the head's, the anchor's and the
+            # robot's come from different inputs): wait for the two the test reads, not
+            # merely for a first message on the topic
+            def tf_frames(c) -> set[tuple[str, str]]:
+                return {(t["parent_frame_id"], t["child_frame_id"])
+                        for t in (json.loads(p) for _, p in c.received.get("/viz/tf", []))}
+
             client.pump(240, until=lambda c: set(VIZ_TOPICS) | {"fusion/estimate"}
-                        <= set(c.received))
+                        <= set(c.received) and {("odom", "robot"), ("world", "robot_truth")}
+                        <= tf_frames(c))
             missing = (set(VIZ_TOPICS) | {"fusion/estimate"}) - set(client.received)
             assert not missing, f"no message on {sorted(missing)}"
             for topic, name in VIZ_TOPICS.items():
@@ -103,8 +111,7 @@ def test_view_serves_every_kind_of_channel(full_robot):
             assert image["format"] == "jpeg" and image["frame_id"] == "camera"
             grid = json.loads(client.received["/viz/map"][0][1])
             assert grid["column_count"] > 0 and grid["frame_id"] == "odom"
-            frames = {(t["parent_frame_id"], t["child_frame_id"])
-                      for t in (json.loads(p) for _, p in client.received["/viz/tf"])}
+            frames = tf_frames(client)
             assert ("odom", "robot") in frames and ("world", "robot_truth") in frames
             agents = json.loads(client.received["/viz/agents"][-1][1])
             assert {a["agent"] for a in agents["agents"]} >= {"world", "motion", "planner"}
