@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from pneurob.faults.campaign import RunResult, campaign, controls, generated_rooms
+from pneurob.faults.campaign import RunResult, campaign, controls, scenarios_with_rooms
 from pneurob.faults.cli import summary
 from pneurob.faults.nemesis import NEMESES, Fault
 
@@ -202,9 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                + (f" --cores {args.cores}" if args.cores else "")
                + (f" --rooms {args.rooms}" if args.rooms else "")
                + (f" --section {args.section}" if args.section else ""))
-    scenarios = args.scenario.split(",")
-    if args.rooms:
-        scenarios += generated_rooms(args.seed, args.rooms, Path(args.keep).resolve() / "rooms")
+    scenarios = scenarios_with_rooms(args.scenario, args.seed, args.rooms, Path(args.keep))
     started = time.monotonic()
     results = campaign(args.runs, args.seed, args.nemesis.split(","), faults_per_run=args.faults_per_run,
                        scenarios=tuple(scenarios), time_scale=args.time_scale,

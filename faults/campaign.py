@@ -49,6 +49,11 @@ RECOVERY_MARGIN_S = 15.0  # real seconds a run must have left for a new up after
 START_TIMEOUT_S = 90.0  # real seconds per agent start in a campaign run
 
 
+def lasts(fault: Fault) -> bool:
+    """A fault that must be ended after its duration (SIGCONT, hogs stopped, link restored...)."""
+    return fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING
+
+
 def killed_supervisor(schedule: Any) -> bool:
     """Did the nemesis kill this run's supervisor (so its death is a fault, not a failure)?"""
     return any(f.nemesis == "kill" and f.target == "supervisor" and f.pid is not None
@@ -334,9 +339,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                     inject(fault, watch.now())
             with applying:
                 taken, fired[:] = list(fired), []
-            for fault in taken:
-                if fault.duration_s > 0 and fault.pid is not None or fault.nemesis in LASTING:
-                    lasting.append(fault)
+            lasting += [f for f in taken if lasts(f)]
             for fault in [f for f in lasting if time.time() - f.at >= f.duration_s]:
                 finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
                 lasting.remove(fault)
@@ -349,7 +352,7 @@ def run_once(index: int, rng: random.Random, nemeses: list[str], faults_per_run:
                 fault.at = 0.0  # it never happened: no wall time of its own
         aimed.clear()
         with applying:
-            lasting += [f for f in fired if f.duration_s > 0 and f.pid is not None or f.nemesis in LASTING]
+            lasting += [f for f in fired if lasts(f)]
             fired.clear()
         for fault in lasting:
             finish(fault, hogs, release, robot.link, board, robot.router, fuzzer)
@@ -482,7 +485,7 @@ def campaign(runs: int, seed: int, nemeses: list[str], faults_per_run: int = 4,
     """``runs`` runs drawn from ``seed``; with ``only``, just those run indices are played
     (the others' faults are still drawn, so each played run is the campaign's own)."""
     rng = random.Random(seed)
-    base = (keep_dir or Path(os.getcwd()) / "run" / "faults" / f"seed{seed}").resolve()
+    base = (keep_dir or default_keep(seed)).resolve()
     base.mkdir(parents=True, exist_ok=True)
     results = []
     for i in range(runs):
@@ -508,6 +511,19 @@ def controls(results: list[RunResult], base: Path, time_scale: float, timeout_s:
                                timeout_s, cores, drawn=DrawnRun(r.seed, None, Schedule([])))
             out.append(control)
     return out
+
+
+def default_keep(seed: int) -> Path:
+    """Where a campaign keeps its runs unless told: run/faults/seedS under the working directory."""
+    return Path(os.getcwd()) / "run" / "faults" / f"seed{seed}"
+
+
+def scenarios_with_rooms(names: str, seed: int, rooms: int, keep: Path) -> list[str]:
+    """The comma-separated scenario ``names``, then ``rooms`` generated rooms in ``keep``/rooms."""
+    scenarios = names.split(",")
+    if rooms:
+        scenarios += generated_rooms(seed, rooms, keep.resolve() / "rooms")
+    return scenarios
 
 
 def generated_rooms(seed: int, count: int, directory: Path, size: float = 5.0) -> list[str]:

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from pneurob.faults.campaign import RunResult, campaign, generated_rooms
+from pneurob.faults.campaign import RunResult, campaign, default_keep, scenarios_with_rooms
 from pneurob.faults.nemesis import NEMESES
 
 
@@ -102,10 +102,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
         print(f"pneurob faults: --only: {exc}", file=sys.stderr)
         return 2
     started = time.monotonic()
-    scenarios = args.scenario.split(",")
-    if args.rooms:
-        base = Path(args.keep) if args.keep else Path("run") / "faults" / f"seed{args.seed}"
-        scenarios += generated_rooms(args.seed, args.rooms, base.resolve() / "rooms")
+    scenarios = scenarios_with_rooms(args.scenario, args.seed, args.rooms,
+                                     Path(args.keep) if args.keep else default_keep(args.seed))
     results = campaign(args.runs, args.seed, nemeses, faults_per_run=args.faults_per_run,
                        scenarios=tuple(scenarios), time_scale=args.time_scale or 10.0,
                        timeout_s=args.timeout, keep_dir=Path(args.keep) if args.keep else None,
