@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from bench.scenarios import _task
 from bench.trace_room import main, trace
 
@@ -28,7 +30,13 @@ def test_trace_of_a_generated_room_is_the_benchmarks_run():
     bench = _task(("room", "5 m rooms", 5.0, "automatic", "harmonic", 0, 1))
     assert run.scenario.name == bench["scenario"]
     # the benchmark's run is the same run: its first moves are the traced ones
-    assert [p[:2] for p in result.true_path] == [p[:2] for p in bench["_trace"].true_path[:7]]
+    # (to a micrometre: the computation's real time enters the robot clock, so the last
+    # digits of a pose may differ between two plays of the same run; CI saw one ulp)
+    traced = [p[:2] for p in result.true_path]
+    benched = [p[:2] for p in bench["_trace"].true_path[:7]]
+    assert len(traced) == len(benched)
+    for a, b in zip(traced, benched, strict=True):
+        assert a == pytest.approx(b, abs=1e-6)
 
 
 def test_command_line_prints_json_cycles_and_the_result(capsys, tmp_path):
