@@ -26,12 +26,15 @@ import platform
 import re
 import sys
 import time
+import tomllib
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
+from pneurob.blackboard.config import ConfigError
 from pneurob.sim.scenario import load_scenario
+from pneurob.system.config import config_from_dict
 from pneurob.system.lockstep import MODES, PLANNERS, LockstepRun
 from pneurob.system.rooms import SIZES, generate_room, shortest_path_m
 
@@ -60,10 +63,33 @@ def max_moves(size: float) -> int:
 # --- one run (also in worker processes) ------------------------------------------------------
 
 
+def overrides_config(settings: tuple[str, ...] | list[str]):
+    """The default configuration with ``table.key=value`` settings over it (``--set``), so
+    that two settings of the planner are compared on the same rooms from the command line;
+    None without settings. A bad setting is a ConfigError naming it."""
+    if not settings:
+        return None
+    data: dict[str, dict] = {}
+    for item in settings:
+        name, sep, raw = item.partition("=")
+        table, dot, key = name.strip().partition(".")
+        if not sep or not dot or not table or not key:
+            raise ConfigError(f"--set {item!r}: expected table.key=value, e.g. "
+                              "planner.sight_line=false")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()  # a bare word: a string
+        data.setdefault(table, {})[key] = value
+    return config_from_dict(data, source="--set")
+
+
 def build_run(kind: str, key: str, size: float, mode: str, planner: str, index: int, seed: int,
-              runner: type[LockstepRun] = LockstepRun) -> tuple[LockstepRun, dict]:
+              runner: type[LockstepRun] = LockstepRun,
+              settings: tuple[str, ...] = ()) -> tuple[LockstepRun, dict]:
     """The run the benchmark makes of one task (a generated room, or a shipped one by name),
-    and what the table needs to know about the room; bench.trace_room builds the same."""
+    and what the table needs to know about the room; bench.trace_room builds the same.
+    ``settings``: ``table.key=value`` overrides of the default configuration."""
     if kind == "room":
         room = generate_room(room_seed(seed, index), size, variant_of(index))
         scenario, shortest = room.scenario, room.shortest_m
@@ -74,13 +100,14 @@ def build_run(kind: str, key: str, size: float, mode: str, planner: str, index: 
         shortest = shortest_path_m(scenario, scenario.ball, (s.x, s.y))
         variant, in_view = "thesis", True
     run = runner(scenario, mode=mode, planner=planner, seed=seed * 7919 + index,
-                 max_moves=max_moves(size), shortest_m=shortest)
+                 max_moves=max_moves(size), shortest_m=shortest,
+                 config=overrides_config(settings))
     return run, dict(variant=variant, ball_in_view=in_view)
 
 
 def _task(args: tuple) -> dict:
-    kind, key, size, mode, planner, index, seed = args
-    run, room = build_run(kind, key, size, mode, planner, index, seed)
+    kind, key, size, mode, planner, index, seed, settings = args
+    run, room = build_run(kind, key, size, mode, planner, index, seed, settings=settings)
     result = run.run()
     out = result.summary()
     out.update(size=size, index=index, kind=kind, **room,
@@ -260,6 +287,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--section", default="main",
                    help="which marked section of docs/scenarios.md to replace (default main)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON last")
+    p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
+                   help="override one configuration value for every run (repeatable), e.g. "
+                        "--set planner.sight_line=false")
     args = p.parse_args(argv)
     if args.rooms < 1:
         p.error("--rooms must be >= 1")
@@ -272,6 +302,12 @@ def main(argv: list[str] | None = None) -> int:
     sizes = args.size or list(SIZES)
     planners = args.planner or list(PLANNERS)
     baseline_modes = args.baseline_modes or modes
+    settings = tuple(args.set or ())
+    try:
+        overrides_config(settings)  # a bad setting stops here, in one line, before any run
+    except ConfigError as exc:
+        print(f"bench.scenarios: {exc}", file=sys.stderr)
+        return 2
     command = "python -m bench.scenarios " + " ".join(sys.argv[1:] if argv is None else argv)
     tasks = []
     combos = [(size, mode, planner) for size in sizes for mode in modes for planner in planners
@@ -280,11 +316,12 @@ def main(argv: list[str] | None = None) -> int:
         for name in THESIS_ROOMS:
             for _size, mode, planner in combos:
                 if _size == sizes[0]:
-                    tasks.append(("thesis", name, 5.0, mode, planner, 0, args.seed))
+                    tasks.append(("thesis", name, 5.0, mode, planner, 0, args.seed, settings))
     # room by room, so that a run cut short by --budget-s has every combination alike
     for i in range(args.rooms):
         for size, mode, planner in combos:
-            tasks.append(("room", f"{size:g} m rooms", size, mode, planner, i, args.seed))
+            tasks.append(("room", f"{size:g} m rooms", size, mode, planner, i, args.seed,
+                          settings))
     load0 = os.getloadavg()[0]
     print(f"{len(tasks)} runs, {args.jobs} job(s), load {load0:.1f}", flush=True)
     t0 = time.perf_counter()

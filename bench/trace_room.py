@@ -81,15 +81,19 @@ class TracedRun(LockstepRun):
 
 def trace(*, room: int | None = None, scenario: str | None = None, size: float = 5.0,
           seed: int = 1, mode: str = "automatic", planner: str = "harmonic",
-          max_moves: int | None = None) -> tuple[TracedRun, RunResult]:
+          max_moves: int | None = None,
+          settings: tuple[str, ...] = ()) -> tuple[TracedRun, RunResult]:
     """Run one room as the benchmark does (generated ``room`` index, or a shipped
-    ``scenario``), keeping every cycle; ``max_moves`` overrides the benchmark's limit."""
+    ``scenario``), keeping every cycle; ``max_moves`` overrides the benchmark's limit,
+    ``settings`` (``table.key=value``) the configuration, as the benchmark's ``--set``."""
     if (room is None) == (scenario is None):
         raise ValueError("trace: give a generated room index or a scenario, not both")
     if room is not None:
-        run, _ = build_run("room", "", size, mode, planner, room, seed, runner=TracedRun)
+        run, _ = build_run("room", "", size, mode, planner, room, seed, runner=TracedRun,
+                           settings=settings)
     else:
-        run, _ = build_run("thesis", scenario, 5.0, mode, planner, 0, seed, runner=TracedRun)
+        run, _ = build_run("thesis", scenario, 5.0, mode, planner, 0, seed, runner=TracedRun,
+                           settings=settings)
     assert isinstance(run, TracedRun)
     if max_moves is not None:
         run.max_moves = max_moves
@@ -137,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--picture", type=Path, help="write the run's picture (PNG) here")
     p.add_argument("--waits", action="store_true", help="also print head-scan waits")
     p.add_argument("--json", action="store_true", help="one JSON object per cycle, then the result")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override one configuration value (repeatable), as bench.scenarios --set")
     args = p.parse_args(argv)
     if args.room is not None and args.room < 0:
         p.error("--room must be >= 0")
@@ -145,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run, result = trace(room=args.room, scenario=args.scenario, size=args.size,
                             seed=args.seed, mode=args.mode, planner=args.planner,
-                            max_moves=args.max_moves)
+                            max_moves=args.max_moves, settings=tuple(args.set))
     except (OSError, ValueError) as exc:  # a missing or malformed scenario file
         print(f"trace_room: {exc}", file=sys.stderr)
         return 2

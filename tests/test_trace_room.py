@@ -27,7 +27,7 @@ def test_trace_keeps_every_cycle_with_poses_state_and_move():
 
 def test_trace_of_a_generated_room_is_the_benchmarks_run():
     run, result = trace(room=0, size=5.0, max_moves=6)
-    bench = _task(("room", "5 m rooms", 5.0, "automatic", "harmonic", 0, 1))
+    bench = _task(("room", "5 m rooms", 5.0, "automatic", "harmonic", 0, 1, ()))
     assert run.scenario.name == bench["scenario"]
     # the benchmark's run is the same run: its first moves are the traced ones
     # (to a micrometre: the computation's real time enters the robot clock, so the last
@@ -52,3 +52,24 @@ def test_a_missing_scenario_is_one_line_and_exit_2(capsys):
     assert main(["--scenario", "no-such-room"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("trace_room:") and "\n" not in err
+
+
+def test_settings_reach_the_planner_of_the_run_and_a_bad_one_is_named():
+    from bench.scenarios import build_run, overrides_config
+    from pneurob.blackboard.config import ConfigError
+
+    run, _ = build_run("thesis", "empty", 5.0, "automatic", "harmonic", 0, 1,
+                       settings=("planner.sight_line=false", "planner.ball_margin_m=0.2"))
+    assert run.planner.config.sight_line is False
+    assert run.planner.config.ball_margin_m == 0.2
+    plain, _ = build_run("thesis", "empty", 5.0, "automatic", "harmonic", 0, 1)
+    assert plain.planner.config.sight_line is True
+    with pytest.raises(ConfigError, match="nope"):
+        overrides_config(["planner.nope=1"])
+    with pytest.raises(ConfigError, match="table.key=value"):
+        overrides_config(["sight_line"])
+
+
+def test_trace_command_line_refuses_a_bad_setting(capsys):
+    assert main(["--scenario", "empty", "--set", "planner.growth_m=wide"]) == 2
+    assert "growth_m" in capsys.readouterr().err
