@@ -480,3 +480,29 @@ def test_a_reached_ball_stays_reached_under_estimate_noise_until_it_moves():
     q.on_estimate(target_estimate(q, 0.70, 0.0))
     cmd, st = q.plan()
     assert cmd is not None and st.state != "reached", st
+
+
+def test_a_move_that_met_something_without_moving_is_not_chosen_again_from_there():
+    """5 m room 15 of seed 7: a step back whose body met a wall end was aborted by the
+    bumper where the robot stood, and the field chose the same step back 100 times."""
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    cmd, _ = p.plan()
+    assert cmd is not None
+    first = cmd.move
+    pose = p.grid.pose
+    p.on_motion_result(MoveResult(seq=cmd.seq, move=first, outcome="aborted", bumper_events=2,
+                                  detail="the redone move failed too: full stop"))
+    assert p.grid.pose == pose
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    again, _ = p.plan()
+    assert again is not None and again.move != first
+    # a move that changes the pose lifts the ban
+    p.on_motion_result(MoveResult(seq=again.seq, move=again.move, outcome="completed"))
+    assert not p._failed_moves
+    # an abort without a contact (a stop) bans nothing
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    third, _ = p.plan()
+    p.on_motion_result(MoveResult(seq=third.seq, move=third.move, outcome="aborted",
+                                  detail="e-stop"))
+    assert not p._failed_moves

@@ -105,12 +105,15 @@ class MoveEvaluator:
         observed: np.ndarray | None = None,
         outline: bool = True,
         looked: Iterable[float] = (),
+        failed: Iterable[str] = (),
     ) -> None:
         """``front``: ungrown obstacle cells the body's outline must not sweep through;
         ``ball``: (x, y, clearance) the bumper must keep away from (odometry frame, metres);
         ``observed``: cells the sonar saw free; a first forward step must sweep only those;
         ``looked``: headings the sonar has already measured from where the robot stands: a
-        first forward step after turns to one of them must sweep only observed cells too."""
+        first forward step after turns to one of them must sweep only observed cells too;
+        ``failed``: moves that met something from the pose being evaluated: no sequence
+        starts with one."""
         self.blocked = blocked
         self.to_cell = to_cell
         self.value = value
@@ -125,6 +128,7 @@ class MoveEvaluator:
                          0.5 * geometry.body_width_m + m)
         self.observed = observed
         self.looked = tuple(looked)
+        self.failed = frozenset(failed)
         self._seen: dict[tuple, bool] = {}
         self._move_ok: dict[tuple, bool] = {}  # (pose, move) -> footprint free (sequences share prefixes)
 
@@ -276,6 +280,8 @@ class MoveEvaluator:
     def step_free(self, pose: Pose, move: str) -> bool:
         """One move from ``pose`` is collision-free (the straight-ahead shortcut's check)."""
         nxt = apply_move(pose, move, self.geometry)
+        if move in self.failed:
+            return False
         if move == "forward" and not self.forward_seen(pose):
             return False
         if not self.footprint_free(pose, move):
@@ -297,6 +303,8 @@ class MoveEvaluator:
         start_blocked = not self.point_free(start[0], start[1])
         moved = False
         seq = tuple(sequence)
+        if seq and seq[0] in self.failed:
+            return None  # it met something from here just now (Planner._failed_moves)
         if seq and seq[0] == "forward" and not self.forward_seen(start):
             return None  # a blind first step; later ones are looked at before they are taken
         for move in seq:

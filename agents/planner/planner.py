@@ -191,6 +191,11 @@ class Planner:
         self._looks: list[float] = []
         self._look_stamp = 0.0  # sensed_at of the last sonar series counted as a look
         self._last_move = ""  # the move of the last command issued
+        # moves that met something and left the robot where it stood (an aborted step back
+        # whose rear or side met a solid, a turn a corner stopped): not tried again from
+        # this pose; a move that changes the pose clears them. Without this a robot whose
+        # only free-looking move kept failing chose it 100 times (5 m room 15 of seed 7)
+        self._failed_moves: set[str] = set()
         self._escapes = 0  # boxed-in escape moves in a row (config boxed_in_escapes)
         self._last_escape = ""
         # a restarted planner goes on after the last move it issued: a move issued but not
@@ -473,7 +478,11 @@ class Planner:
             grid.put("next_planner_seq", float(result.seq + 1))
             self._seq = max(self._seq, result.seq + 1)
         if result.outcome not in ("completed", "recovered"):
+            if result.bumper_events > 0 and result.move in MOVES and result.source == "planner" \
+                    and not any(completed_moves(result, self.geometry.step_m)):
+                self._failed_moves.add(result.move)
             return
+        self._failed_moves.clear()
         mark_visit(grid)
         grid.pose = apply_move(grid.pose, result.move, self.geometry)
         if result.move in STEPS:
@@ -918,7 +927,8 @@ class Planner:
                              footprint_margin_m=self.config.footprint_margin_m,
                              outline=self.config.body_footprint and outline,
                              observed=self.search.observed if self.config.no_blind_steps else None,
-                             looked=self._looks if self.config.no_blind_steps else ())
+                             looked=self._looks if self.config.no_blind_steps else (),
+                             failed=self._failed_moves)
 
     def _ball_ahead_within_step(self, tx: float, ty: float) -> bool:
         """The target lies ahead within the body's width and one more step would bring the
