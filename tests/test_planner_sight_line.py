@@ -132,3 +132,21 @@ def test_a_restarted_planner_takes_no_sight_line_on_the_remembered_target():
     assert st.state == "planning" and "line to the target clear" not in st.detail
     again.on_estimate(view(again, 2.0, 0.3))
     assert "line to the target clear" in again.plan(now=2.0)[1].detail
+
+
+def test_only_lines_inside_the_fan_the_target_was_seen_along_count():
+    """The grown map is clear along a line through the unmapped wall beside the door too
+    (5 m room 1 of seed 7: the sight line led along the wall there). The camera looked
+    along the lines from where the robot stood; a pose off that fan gets no sight line."""
+    p = Planner(CFG)
+    p.on_estimate(view(p, 2.6, 0.0))
+    assert p._witnessed(0.23, 0.02, 2.6, 0.0)  # a step on, along the line
+    assert p._witnessed(0.0, 0.1, 2.6, 0.0)  # within the slack at the pose
+    assert not p._witnessed(0.0, 0.6, 2.6, 0.0)  # beside the door: the line crosses the wall
+    p.grid.pose = (0.0, 0.3, 0.0)
+    p.on_estimate(view(p, 2.6, 0.0))
+    assert p._witnessed(0.0, 0.2, 2.6, 0.0)  # between two lines seen along
+    assert not p._witnessed(0.0, 0.6, 2.6, 0.0)
+    p.grid.pose = (0.0, 0.0, 0.0)
+    p.on_estimate(view(p, 2.6, 0.7))  # the ball was moved (continuous mode): a new fan
+    assert p._witnesses == [(0.0, 0.0)]

@@ -129,6 +129,10 @@ class PlannerConfig(Table):
     # for about one estimate after a body turn (its tracking lags the turn), and the field,
     # asked then, undid the turn the line had asked for (ours)
     sight_line_unseen_moves: Count = 1
+    # ... and only from poses whose line to the target lies in the fan of lines it was seen
+    # along, this much wider at the pose: the grown map is also clear through a wall the
+    # sonar has not mapped, beside the doorway the camera looks through (ours)
+    sight_line_fan_slack_m: NonNegative = 0.15
     # Boxed in (the field leads on, but no collision-free sequence improves it: the body's
     # outline or a blind step, not the field, which has no local minima): up to this many
     # moves in a row along the best free sequence anyway, never undoing the last (ours)

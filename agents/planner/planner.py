@@ -181,6 +181,11 @@ class Planner:
         # a sensor saw the target since this planner started (a restarted one takes the
         # target from the map and has not counted its unseen moves: no sight line on it)
         self._sighted = False
+        # where the robot stood when a sensor saw the target (odometry frame), and the target
+        # then: the camera's sight of the ball proves only the lines from these places, so the
+        # sight line takes only poses inside the fan they span (Planner._witnessed)
+        self._witnesses: list[tuple[float, float]] = []
+        self._witnessed_target: tuple[float, float] | None = None
         self.ball_target = True  # False: a point placed by set_target_xy (no ball, no memory)
         self._reached: tuple[float, float, tuple[float, float, float]] | None = None  # target, pose
         self.contacts = 0
@@ -232,6 +237,8 @@ class Planner:
                 self._sighted = True
                 self.search.reset()
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
+            if target_seen(estimate):
+                self._witness(pose, target_xy)
             with self.guard():
                 self.grid.put("target_x", target_xy[0])
                 self.grid.put("target_y", target_xy[1])
@@ -591,8 +598,36 @@ class Planner:
 
     # --- planning ------------------------------------------------------------------------------
 
+    def _witness(self, pose: tuple[float, float, float], target_xy: tuple[float, float]) -> None:
+        """A sensor saw the target from ``pose``: one more line of the witnessed fan. A
+        target that moved (continuous mode) starts a new fan."""
+        seen = self._witnessed_target
+        if seen is None or math.dist(seen, target_xy) > self.config.reached_hold_m:
+            self._witnesses.clear()
+            self._witnessed_target = target_xy
+        if not self._witnesses or math.dist(self._witnesses[-1], pose[:2]) > 0.02:
+            self._witnesses.append((pose[0], pose[1]))
+
+    def _witnessed(self, x: float, y: float, tx: float, ty: float) -> bool:
+        """The line from (x, y) to the target lies inside the fan of lines the target was
+        seen along, widened by ``sight_line_fan_slack_m`` at (x, y). Beside a doorway the
+        grown map is clear along a line through the unmapped wall next to it as well, and
+        the sight line led the robot along the wall there (5 m room 1 of seed 7); only the
+        lines the camera looked along are known free of walls."""
+        if not self._witnesses:
+            return False
+        dist = math.hypot(x - tx, y - ty)
+        if dist <= 1e-9:
+            return True
+        own = math.atan2(y - ty, x - tx)
+        rel = [wrap_angle(math.atan2(wy - ty, wx - tx) - own) for wx, wy in self._witnesses]
+        slack = math.atan2(self.config.sight_line_fan_slack_m, dist)
+        return min(rel) <= slack and max(rel) >= -slack
+
     def _forget_target(self) -> None:
         """A long absence: the remembered target is dropped and the search starts again."""
+        self._witnesses.clear()
+        self._witnessed_target = None
         self.grid.put("target_valid", 0.0)
         self.grid.goal[:] = False
         self.goal_clamped = self.target_out_of_map = False  # the frontier is on the map
@@ -740,7 +775,8 @@ class Planner:
                 continue
             px, py, pth = scored.end
             rest = math.hypot(tx - px, ty - py)
-            if rest >= here or not self._line_clear(ev, blocked, scored.end, tx, ty):
+            if rest >= here or not self._witnessed(px, py, tx, ty) \
+                    or not self._line_clear(ev, blocked, scored.end, tx, ty):
                 continue
             bearing = wrap_angle(math.atan2(ty - py, tx - px) - pth)
             turns = max(0, math.ceil((abs(bearing) - 0.5 * g.turn_rad) / g.turn_rad))
