@@ -506,3 +506,29 @@ def test_a_move_that_met_something_without_moving_is_not_chosen_again_from_there
     p.on_motion_result(MoveResult(seq=third.seq, move=third.move, outcome="aborted",
                                   detail="e-stop"))
     assert not p._failed_moves
+
+
+def test_the_sonar_alone_does_not_move_a_target_the_camera_lost():
+    """5 m room 14 of seed 11: with the ball out of the camera's view, a wall's echo in the
+    predicted direction passed fusion's gate as the target; the remembered ball walked
+    0.8 m off with it and the robot stopped "reached" at the wall."""
+    def weighted(target, camera, sonar):
+        w = {"camera": camera, "sonar": sonar, "predicted_target": 0.5}
+        return FusionEstimate(target=target, obstacle=NONE,
+                              weights={"target_distance": w, "target_angle": w})
+
+    p = Planner(CFG)
+    p.on_estimate(weighted(reading(1.2, 0.0), camera=0.3, sonar=0.0))
+    seen_at = (p.grid.get("target_x"), p.grid.get("target_y"))
+    cmd, _ = p.plan()
+    p.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
+    assert p.unseen_moves == 1
+    x, y, th = p.grid.pose
+    wall = reading(0.6, 0.3)  # the sonar's echo of something else, fused as the target
+    p.on_estimate(weighted(wall, camera=0.0, sonar=0.8))
+    assert (p.grid.get("target_x"), p.grid.get("target_y")) == seen_at
+    assert p.unseen_moves == 1
+    # with the camera on it, the fused target moves the memory again
+    p.on_estimate(weighted(wall, camera=0.3, sonar=0.8))
+    assert (p.grid.get("target_x"), p.grid.get("target_y")) != seen_at
+    assert p.unseen_moves == 0

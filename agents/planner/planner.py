@@ -130,6 +130,15 @@ def target_seen(estimate: FusionEstimate) -> bool:
     return w.get("camera", 0.0) > 0.0 or w.get("sonar", 0.0) > 0.0
 
 
+def camera_sees_target(estimate: FusionEstimate) -> bool:
+    """The camera carries weight in the fused target (an estimate without weights counts as
+    seen when valid, as in ``target_seen``)."""
+    if not estimate.target.valid:
+        return False
+    w = estimate.weights.get("target_angle") or estimate.weights.get("target_distance")
+    return not w or w.get("camera", 0.0) > 0.0
+
+
 class Planner:
     """Map building, field solving and move choice over one ``Grid``."""
 
@@ -230,14 +239,22 @@ class Planner:
             self._looks.append(pose[2])
         t = estimate.target
         target_xy = None
-        if t.valid and (target_seen(estimate) or self.grid.get("target_valid") > 0):
+        seen = target_seen(estimate)
+        if seen and self.unseen_moves > 0 and not camera_sees_target(estimate):
+            # the sonar alone, after the camera lost the ball: its echo matched the predicted
+            # target, but a wall in that direction matches as well, and the remembered ball
+            # walked off with it (5 m room 14 of seed 11: 0.8 m, then "reached" at a wall).
+            # The memory stays where the camera last put it.
+            t = AbstractReading(source=t.source, valid=False, status="lost")
+            seen = False
+        if t.valid and (seen or self.grid.get("target_valid") > 0):
             self.ball_target = True
-            if target_seen(estimate):
+            if seen:
                 self.unseen_moves = 0
                 self._sighted = True
                 self.search.reset()
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
-            if target_seen(estimate):
+            if seen:
                 self._witness(pose, target_xy)
             with self.guard():
                 self.grid.put("target_x", target_xy[0])
