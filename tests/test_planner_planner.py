@@ -532,3 +532,8 @@ def test_the_sonar_alone_does_not_move_a_target_the_camera_lost():
     p.on_estimate(weighted(wall, camera=0.3, sonar=0.8))
     assert (p.grid.get("target_x"), p.grid.get("target_y")) != seen_at
     assert p.unseen_moves == 0
+    # nor does it bring back a target the planner has forgotten (room 15 of seed 11)
+    p._forget_target()
+    p.on_estimate(weighted(wall, camera=0.0, sonar=0.8))
+    assert p.grid.get("target_valid") == 0.0
+    assert p.plan(now=0.0)[1].state == "searching"

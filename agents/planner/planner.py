@@ -240,11 +240,14 @@ class Planner:
         t = estimate.target
         target_xy = None
         seen = target_seen(estimate)
-        if seen and self.unseen_moves > 0 and not camera_sees_target(estimate):
-            # the sonar alone, after the camera lost the ball: its echo matched the predicted
-            # target, but a wall in that direction matches as well, and the remembered ball
-            # walked off with it (5 m room 14 of seed 11: 0.8 m, then "reached" at a wall).
-            # The memory stays where the camera last put it.
+        if seen and not camera_sees_target(estimate):
+            # the sonar alone: its echo matched fusion's predicted target, but a wall in that
+            # direction matches as well. The remembered ball walked off with it (5 m room 14
+            # of seed 11: 0.8 m, then "reached" at a wall), and after the planner had
+            # forgotten the target such an echo brought it back as a sighting (room 15: the
+            # robot stopped 1.48 m from the ball, behind a wall). The memory stays where the
+            # camera last put it; only the camera finds the ball (thesis ch. 4: the sonar
+            # cannot tell the ball from anything else).
             t = AbstractReading(source=t.source, valid=False, status="lost")
             seen = False
         if t.valid and (seen or self.grid.get("target_valid") > 0):
