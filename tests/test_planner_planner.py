@@ -537,3 +537,24 @@ def test_the_sonar_alone_does_not_move_a_target_the_camera_lost():
     p.on_estimate(weighted(wall, camera=0.0, sonar=0.8))
     assert p.grid.get("target_valid") == 0.0
     assert p.plan(now=0.0)[1].state == "searching"
+
+
+def test_a_target_remembered_for_long_is_not_reached_on_memory_alone():
+    """5 m room 33 of seed 7: after 21 moves without a sighting the robot stood where the
+    remembered ball should be, 1.06 m from the real one, and stopped "reached"."""
+    def remembered_for(moves: int) -> Planner:
+        p = Planner(CFG)
+        p.on_estimate(estimate(reading(1.2, 0.0)))
+        for k in range(moves):
+            p.on_move_result(MoveResult(seq=k, move="left" if k % 2 else "right",
+                                        outcome="completed"))
+        p.grid.pose = (0.6, 0.0, 0.0)  # as if walked up to it
+        p.on_estimate(estimate())  # nothing in view
+        return p
+
+    fresh = remembered_for(CFG.reach_unseen_moves)
+    assert fresh.plan(now=0.0)[1].state == "reached"
+    old = remembered_for(CFG.reach_unseen_moves + 1)
+    cmd, st = old.plan(now=0.0)
+    assert st.state == "searching" and "not in view where it should be" in st.detail
+    assert old.grid.get("target_valid") == 0.0

@@ -191,6 +191,9 @@ class PlannerConfig(Table):
     # carries it through the moves with a σ growing per unseen move); after this many
     # completed moves without a sighting it is forgotten and the search starts again (ours).
     target_memory_moves: Count = 24
+    # ... but reached on memory alone only this many moves after the last sighting; later,
+    # the robot searches from there (a head scan), and a sighting decides (ours)
+    reach_unseen_moves: Count = 3
 
     # --- footprint (thesis ch. 2: bumper 36 cm ahead of the reference, body 34 cm wide) ----
     # A bumper contact is stamped as an obstacle this far beyond the bumper, so the step

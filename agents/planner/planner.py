@@ -725,6 +725,18 @@ class Planner:
         if self._still_reached(tx, ty):
             return None, self._state("reached", f"target {dist:.2f} m away, where it was "
                                      f"reached{memory}")
+        near = dist <= cfg.goal_reached_m or (self.ball_target
+                                              and self._ball_ahead_within_step(tx, ty))
+        if near and self.ball_target and self.unseen_moves > cfg.reach_unseen_moves:
+            # at a target remembered for this many moves: not reached on memory alone (a
+            # far camera reading is off by tens of cm; 5 m room 33 of seed 7 stopped 1.06 m
+            # from the ball after 21 moves without a sighting). Search from here: its head
+            # scan finds the ball if it is near, and a sighting decides.
+            self._forget_target()
+            command, state = self._search(now)
+            return command, msgspec.structs.replace(
+                state, detail=f"target remembered for more than {cfg.reach_unseen_moves} "
+                f"moves and not in view where it should be; {state.detail}")
         if dist <= cfg.goal_reached_m:
             self._reached = (tx, ty, grid.pose)
             return None, self._state("reached", f"target {dist:.2f} m away{memory}")
