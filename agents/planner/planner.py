@@ -191,6 +191,9 @@ class Planner:
         self._looks: list[float] = []
         self._look_stamp = 0.0  # sensed_at of the last sonar series counted as a look
         self._last_move = ""  # the move of the last command issued
+        # a move that motion stopped (aborted or reversed) without moving the robot, and that
+        # pose: from there it is not offered again (``_untried``)
+        self._stopped: tuple[str, tuple[float, float, float]] | None = None
         self._escapes = 0  # boxed-in escape moves in a row (config boxed_in_escapes)
         self._last_escape = ""
         # a restarted planner goes on after the last move it issued: a move issued but not
@@ -418,11 +421,17 @@ class Planner:
         if not self.is_new_result(result):
             return
         self.on_contact(result)
+        before = self.grid.pose
         moves = completed_moves(result, self.geometry.step_m)
         if result.outcome in ("reversed", "aborted") and moves and self.config.body_footprint:
             moves = moves[:self._steps_back_possible(len(moves))]
         for move in moves or [result]:
             self.on_move_result(move)
+        if result.outcome in ("reversed", "aborted") and result.source == "planner" \
+                and self.grid.pose == before:
+            # stopped where it stood (no step back either): nothing tells the field that the
+            # move is not possible from here
+            self._stopped = (result.move, before)
 
     def _steps_back_possible(self, steps: int) -> int:
         """How many of the reflex's blind steps back the body can have made by the map:
@@ -676,7 +685,7 @@ class Planner:
         blocked = grid.blocked()
         if self.behaviour == "straight_ahead" and not self.unseen_moves:
             ev = self._evaluator(blocked, grid.potential)
-            if ev.step_free(grid.pose, "forward"):
+            if ev.step_free(grid.pose, "forward") and self._untried([("forward",)]):
                 return self._command("forward"), self._state(
                     "straight_ahead", "target straight ahead, way clear", best_sequence=["forward"])
         if not (grid.goal & ~blocked).any() and self.goal_clamped:
@@ -725,7 +734,7 @@ class Planner:
             return None
         here = math.hypot(tx - x, ty - y)
         best: tuple[float, tuple[str, ...], float] | None = None
-        for seq in self.forward_sequences:
+        for seq in self._untried(self.forward_sequences):
             scored = ev.evaluate(grid.pose, seq)
             if scored is None:
                 continue
@@ -806,7 +815,7 @@ class Planner:
         ii, jj = np.indices(grid.shape)
         value = -np.hypot(ii + 0.5 - (cell[0] + 0.5), jj + 0.5 - (cell[1] + 0.5))
         ev = self._evaluator(blocked, value)
-        best, _ = ev.best(grid.pose, self.forward_sequences)
+        best, _ = ev.best(grid.pose, self._untried(self.forward_sequences))
         if best is None or best.score <= ev.score(grid.pose):
             return None
         return self._command(best.sequence[0])
@@ -831,11 +840,11 @@ class Planner:
         value = self._value()
         # collisions against obstacles only: the trail repels through the field, it is no wall
         ev = self._evaluator(evaluator_blocked, value)
-        best, n_free = ev.best(grid.pose, self.sequences)
+        best, n_free = ev.best(grid.pose, self._untried(self.sequences))
         if cfg.prefer_forward and best is not None and "backward" in best.sequence:
             # the sonar, the bumper and the camera's home all face forward: a step back is
             # blind, so it is taken only when no forward-facing sequence improves the field
-            ahead, _ = ev.best(grid.pose, self.forward_sequences)
+            ahead, _ = ev.best(grid.pose, self._untried(self.forward_sequences))
             if ahead is not None and ahead.score > ev.score(grid.pose):
                 best = ahead
         if best is None:
@@ -845,7 +854,7 @@ class Planner:
             # (no step back first: the rear is blind, and a body stalled there would still
             # be dead-reckoned a step)
             point, _ = self._evaluator(evaluator_blocked, value, outline=False).best(
-                grid.pose, [q for q in self.sequences if q[0] != "backward"])
+                grid.pose, [q for q in self._untried(self.sequences) if q[0] != "backward"])
             if point is not None and self._escapes < cfg.boxed_in_escapes \
                     and point.sequence[0] != INVERSE.get(self._last_escape):
                 self._escapes += 1
@@ -901,6 +910,20 @@ class Planner:
         self._escapes, self._last_escape = 0, ""
         return self._command(seq[0]), self._state("planning", "; ".join(n for n in notes if n),
                                                   best_sequence=seq, **stats)
+
+    def _untried(self, sequences: list[tuple[str, ...]]) -> list[tuple[str, ...]]:
+        """The sequences whose first move motion has not just stopped from this very pose.
+        Nothing changes while the robot stands: the same field chose the same move again,
+        and a step back aborted by a bumper still pressed was issued 100 times in a row
+        (5 m room 15 of seed 7; docs/scenarios.md, autonomy-7)."""
+        if self._stopped is None:
+            return sequences
+        move, pose = self._stopped
+        x, y, th = self.grid.pose
+        if math.hypot(x - pose[0], y - pose[1]) > 1e-6 or abs(wrap_angle(th - pose[2])) > 1e-6:
+            self._stopped = None  # the robot has moved since: everything may be tried again
+            return sequences
+        return [q for q in sequences if q[0] != move]
 
     def _evaluator(self, blocked: np.ndarray, value: np.ndarray, outline: bool = True
                    ) -> MoveEvaluator:
