@@ -480,3 +480,60 @@ def test_a_reached_ball_stays_reached_under_estimate_noise_until_it_moves():
     q.on_estimate(target_estimate(q, 0.70, 0.0))
     cmd, st = q.plan()
     assert cmd is not None and st.state != "reached", st
+
+
+def test_a_move_that_met_something_without_moving_is_not_chosen_again_from_there():
+    """5 m room 15 of seed 7: a step back whose body met a wall end was aborted by the
+    bumper where the robot stood, and the field chose the same step back 100 times."""
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    cmd, _ = p.plan()
+    assert cmd is not None
+    first = cmd.move
+    pose = p.grid.pose
+    p.on_motion_result(MoveResult(seq=cmd.seq, move=first, outcome="aborted", bumper_events=2,
+                                  detail="the redone move failed too: full stop"))
+    assert p.grid.pose == pose
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    again, _ = p.plan()
+    assert again is not None and again.move != first
+    # a move that changes the pose lifts the ban
+    p.on_motion_result(MoveResult(seq=again.seq, move=again.move, outcome="completed"))
+    assert not p._failed_moves
+    # an abort without a contact (a stop) bans nothing
+    p.on_estimate(estimate(reading(1.2, 0.3)))
+    third, _ = p.plan()
+    p.on_motion_result(MoveResult(seq=third.seq, move=third.move, outcome="aborted",
+                                  detail="e-stop"))
+    assert not p._failed_moves
+
+
+def test_the_sonar_alone_does_not_move_a_target_the_camera_lost():
+    """5 m room 14 of seed 11: with the ball out of the camera's view, a wall's echo in the
+    predicted direction passed fusion's gate as the target; the remembered ball walked
+    0.8 m off with it and the robot stopped "reached" at the wall."""
+    def weighted(target, camera, sonar):
+        w = {"camera": camera, "sonar": sonar, "predicted_target": 0.5}
+        return FusionEstimate(target=target, obstacle=NONE,
+                              weights={"target_distance": w, "target_angle": w})
+
+    p = Planner(CFG)
+    p.on_estimate(weighted(reading(1.2, 0.0), camera=0.3, sonar=0.0))
+    seen_at = (p.grid.get("target_x"), p.grid.get("target_y"))
+    cmd, _ = p.plan()
+    p.on_move_result(MoveResult(seq=cmd.seq, move=cmd.move, outcome="completed"))
+    assert p.unseen_moves == 1
+    x, y, th = p.grid.pose
+    wall = reading(0.6, 0.3)  # the sonar's echo of something else, fused as the target
+    p.on_estimate(weighted(wall, camera=0.0, sonar=0.8))
+    assert (p.grid.get("target_x"), p.grid.get("target_y")) == seen_at
+    assert p.unseen_moves == 1
+    # with the camera on it, the fused target moves the memory again
+    p.on_estimate(weighted(wall, camera=0.3, sonar=0.8))
+    assert (p.grid.get("target_x"), p.grid.get("target_y")) != seen_at
+    assert p.unseen_moves == 0
+    # nor does it bring back a target the planner has forgotten (room 15 of seed 11)
+    p._forget_target()
+    p.on_estimate(weighted(wall, camera=0.0, sonar=0.8))
+    assert p.grid.get("target_valid") == 0.0
+    assert p.plan(now=0.0)[1].state == "searching"

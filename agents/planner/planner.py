@@ -130,6 +130,15 @@ def target_seen(estimate: FusionEstimate) -> bool:
     return w.get("camera", 0.0) > 0.0 or w.get("sonar", 0.0) > 0.0
 
 
+def camera_sees_target(estimate: FusionEstimate) -> bool:
+    """The camera carries weight in the fused target (an estimate without weights counts as
+    seen when valid, as in ``target_seen``)."""
+    if not estimate.target.valid:
+        return False
+    w = estimate.weights.get("target_angle") or estimate.weights.get("target_distance")
+    return not w or w.get("camera", 0.0) > 0.0
+
+
 class Planner:
     """Map building, field solving and move choice over one ``Grid``."""
 
@@ -181,6 +190,11 @@ class Planner:
         # a sensor saw the target since this planner started (a restarted one takes the
         # target from the map and has not counted its unseen moves: no sight line on it)
         self._sighted = False
+        # where the robot stood when a sensor saw the target (odometry frame), and the target
+        # then: the camera's sight of the ball proves only the lines from these places, so the
+        # sight line takes only poses inside the fan they span (Planner._witnessed)
+        self._witnesses: list[tuple[float, float]] = []
+        self._witnessed_target: tuple[float, float] | None = None
         self.ball_target = True  # False: a point placed by set_target_xy (no ball, no memory)
         self._reached: tuple[float, float, tuple[float, float, float]] | None = None  # target, pose
         self.contacts = 0
@@ -191,9 +205,11 @@ class Planner:
         self._looks: list[float] = []
         self._look_stamp = 0.0  # sensed_at of the last sonar series counted as a look
         self._last_move = ""  # the move of the last command issued
-        # a move that motion stopped (aborted or reversed) without moving the robot, and that
-        # pose: from there it is not offered again (``_untried``)
-        self._stopped: tuple[str, tuple[float, float, float]] | None = None
+        # moves that met something and left the robot where it stood (an aborted step back
+        # whose rear or side met a solid, a turn a corner stopped): not tried again from
+        # this pose; a move that changes the pose clears them. Without this a robot whose
+        # only free-looking move kept failing chose it 100 times (5 m room 15 of seed 7)
+        self._failed_moves: set[str] = set()
         self._escapes = 0  # boxed-in escape moves in a row (config boxed_in_escapes)
         self._last_escape = ""
         # a restarted planner goes on after the last move it issued: a move issued but not
@@ -223,13 +239,26 @@ class Planner:
             self._looks.append(pose[2])
         t = estimate.target
         target_xy = None
-        if t.valid and (target_seen(estimate) or self.grid.get("target_valid") > 0):
+        seen = target_seen(estimate)
+        if seen and not camera_sees_target(estimate):
+            # the sonar alone: its echo matched fusion's predicted target, but a wall in that
+            # direction matches as well. The remembered ball walked off with it (5 m room 14
+            # of seed 11: 0.8 m, then "reached" at a wall), and after the planner had
+            # forgotten the target such an echo brought it back as a sighting (room 15: the
+            # robot stopped 1.48 m from the ball, behind a wall). The memory stays where the
+            # camera last put it; only the camera finds the ball (thesis ch. 4: the sonar
+            # cannot tell the ball from anything else).
+            t = AbstractReading(source=t.source, valid=False, status="lost")
+            seen = False
+        if t.valid and (seen or self.grid.get("target_valid") > 0):
             self.ball_target = True
-            if target_seen(estimate):
+            if seen:
                 self.unseen_moves = 0
                 self._sighted = True
                 self.search.reset()
             target_xy = polar_to_world(pose, t.distance, t.angle)  # type: ignore[arg-type]
+            if seen:
+                self._witness(pose, target_xy)
             with self.guard():
                 self.grid.put("target_x", target_xy[0])
                 self.grid.put("target_y", target_xy[1])
@@ -421,17 +450,11 @@ class Planner:
         if not self.is_new_result(result):
             return
         self.on_contact(result)
-        before = self.grid.pose
         moves = completed_moves(result, self.geometry.step_m)
         if result.outcome in ("reversed", "aborted") and moves and self.config.body_footprint:
             moves = moves[:self._steps_back_possible(len(moves))]
         for move in moves or [result]:
             self.on_move_result(move)
-        if result.outcome in ("reversed", "aborted") and result.source == "planner" \
-                and self.grid.pose == before:
-            # stopped where it stood (no step back either): nothing tells the field that the
-            # move is not possible from here
-            self._stopped = (result.move, before)
 
     def _steps_back_possible(self, steps: int) -> int:
         """How many of the reflex's blind steps back the body can have made by the map:
@@ -482,7 +505,11 @@ class Planner:
             grid.put("next_planner_seq", float(result.seq + 1))
             self._seq = max(self._seq, result.seq + 1)
         if result.outcome not in ("completed", "recovered"):
+            if result.bumper_events > 0 and result.move in MOVES and result.source == "planner" \
+                    and not any(completed_moves(result, self.geometry.step_m)):
+                self._failed_moves.add(result.move)
             return
+        self._failed_moves.clear()
         mark_visit(grid)
         grid.pose = apply_move(grid.pose, result.move, self.geometry)
         if result.move in STEPS:
@@ -591,8 +618,36 @@ class Planner:
 
     # --- planning ------------------------------------------------------------------------------
 
+    def _witness(self, pose: tuple[float, float, float], target_xy: tuple[float, float]) -> None:
+        """A sensor saw the target from ``pose``: one more line of the witnessed fan. A
+        target that moved (continuous mode) starts a new fan."""
+        seen = self._witnessed_target
+        if seen is None or math.dist(seen, target_xy) > self.config.reached_hold_m:
+            self._witnesses.clear()
+            self._witnessed_target = target_xy
+        if not self._witnesses or math.dist(self._witnesses[-1], pose[:2]) > 0.02:
+            self._witnesses.append((pose[0], pose[1]))
+
+    def _witnessed(self, x: float, y: float, tx: float, ty: float) -> bool:
+        """The line from (x, y) to the target lies inside the fan of lines the target was
+        seen along, widened by ``sight_line_fan_slack_m`` at (x, y). Beside a doorway the
+        grown map is clear along a line through the unmapped wall next to it as well, and
+        the sight line led the robot along the wall there (5 m room 1 of seed 7); only the
+        lines the camera looked along are known free of walls."""
+        if not self._witnesses:
+            return False
+        dist = math.hypot(x - tx, y - ty)
+        if dist <= 1e-9:
+            return True
+        own = math.atan2(y - ty, x - tx)
+        rel = [wrap_angle(math.atan2(wy - ty, wx - tx) - own) for wx, wy in self._witnesses]
+        slack = math.atan2(self.config.sight_line_fan_slack_m, dist)
+        return min(rel) <= slack and max(rel) >= -slack
+
     def _forget_target(self) -> None:
         """A long absence: the remembered target is dropped and the search starts again."""
+        self._witnesses.clear()
+        self._witnessed_target = None
         self.grid.put("target_valid", 0.0)
         self.grid.goal[:] = False
         self.goal_clamped = self.target_out_of_map = False  # the frontier is on the map
@@ -685,7 +740,7 @@ class Planner:
         blocked = grid.blocked()
         if self.behaviour == "straight_ahead" and not self.unseen_moves:
             ev = self._evaluator(blocked, grid.potential)
-            if ev.step_free(grid.pose, "forward") and self._untried([("forward",)]):
+            if ev.step_free(grid.pose, "forward"):
                 return self._command("forward"), self._state(
                     "straight_ahead", "target straight ahead, way clear", best_sequence=["forward"])
         if not (grid.goal & ~blocked).any() and self.goal_clamped:
@@ -734,13 +789,14 @@ class Planner:
             return None
         here = math.hypot(tx - x, ty - y)
         best: tuple[float, tuple[str, ...], float] | None = None
-        for seq in self._untried(self.forward_sequences):
+        for seq in self.forward_sequences:
             scored = ev.evaluate(grid.pose, seq)
             if scored is None:
                 continue
             px, py, pth = scored.end
             rest = math.hypot(tx - px, ty - py)
-            if rest >= here or not self._line_clear(ev, blocked, scored.end, tx, ty):
+            if rest >= here or not self._witnessed(px, py, tx, ty) \
+                    or not self._line_clear(ev, blocked, scored.end, tx, ty):
                 continue
             bearing = wrap_angle(math.atan2(ty - py, tx - px) - pth)
             turns = max(0, math.ceil((abs(bearing) - 0.5 * g.turn_rad) / g.turn_rad))
@@ -815,7 +871,7 @@ class Planner:
         ii, jj = np.indices(grid.shape)
         value = -np.hypot(ii + 0.5 - (cell[0] + 0.5), jj + 0.5 - (cell[1] + 0.5))
         ev = self._evaluator(blocked, value)
-        best, _ = ev.best(grid.pose, self._untried(self.forward_sequences))
+        best, _ = ev.best(grid.pose, self.forward_sequences)
         if best is None or best.score <= ev.score(grid.pose):
             return None
         return self._command(best.sequence[0])
@@ -840,11 +896,11 @@ class Planner:
         value = self._value()
         # collisions against obstacles only: the trail repels through the field, it is no wall
         ev = self._evaluator(evaluator_blocked, value)
-        best, n_free = ev.best(grid.pose, self._untried(self.sequences))
+        best, n_free = ev.best(grid.pose, self.sequences)
         if cfg.prefer_forward and best is not None and "backward" in best.sequence:
             # the sonar, the bumper and the camera's home all face forward: a step back is
             # blind, so it is taken only when no forward-facing sequence improves the field
-            ahead, _ = ev.best(grid.pose, self._untried(self.forward_sequences))
+            ahead, _ = ev.best(grid.pose, self.forward_sequences)
             if ahead is not None and ahead.score > ev.score(grid.pose):
                 best = ahead
         if best is None:
@@ -854,7 +910,7 @@ class Planner:
             # (no step back first: the rear is blind, and a body stalled there would still
             # be dead-reckoned a step)
             point, _ = self._evaluator(evaluator_blocked, value, outline=False).best(
-                grid.pose, [q for q in self._untried(self.sequences) if q[0] != "backward"])
+                grid.pose, [q for q in self.sequences if q[0] != "backward"])
             if point is not None and self._escapes < cfg.boxed_in_escapes \
                     and point.sequence[0] != INVERSE.get(self._last_escape):
                 self._escapes += 1
@@ -911,20 +967,6 @@ class Planner:
         return self._command(seq[0]), self._state("planning", "; ".join(n for n in notes if n),
                                                   best_sequence=seq, **stats)
 
-    def _untried(self, sequences: list[tuple[str, ...]]) -> list[tuple[str, ...]]:
-        """The sequences whose first move motion has not just stopped from this very pose.
-        Nothing changes while the robot stands: the same field chose the same move again,
-        and a step back aborted by a bumper still pressed was issued 100 times in a row
-        (5 m room 15 of seed 7; docs/scenarios.md, autonomy-7)."""
-        if self._stopped is None:
-            return sequences
-        move, pose = self._stopped
-        x, y, th = self.grid.pose
-        if math.hypot(x - pose[0], y - pose[1]) > 1e-6 or abs(wrap_angle(th - pose[2])) > 1e-6:
-            self._stopped = None  # the robot has moved since: everything may be tried again
-            return sequences
-        return [q for q in sequences if q[0] != move]
-
     def _evaluator(self, blocked: np.ndarray, value: np.ndarray, outline: bool = True
                    ) -> MoveEvaluator:
         """Move checks on ``blocked`` plus the bumper's sweep against the ball (footprint;
@@ -941,7 +983,8 @@ class Planner:
                              footprint_margin_m=self.config.footprint_margin_m,
                              outline=self.config.body_footprint and outline,
                              observed=self.search.observed if self.config.no_blind_steps else None,
-                             looked=self._looks if self.config.no_blind_steps else ())
+                             looked=self._looks if self.config.no_blind_steps else (),
+                             failed=self._failed_moves)
 
     def _ball_ahead_within_step(self, tx: float, ty: float) -> bool:
         """The target lies ahead within the body's width and one more step would bring the
