@@ -558,3 +558,22 @@ def test_a_target_remembered_for_long_is_not_reached_on_memory_alone():
     cmd, st = old.plan(now=0.0)
     assert st.state == "searching" and "not in view where it should be" in st.detail
     assert old.grid.get("target_valid") == 0.0
+
+
+def test_a_ban_that_leaves_no_move_is_lifted(monkeypatch):
+    """The failed moves' ban must not box the robot in for good (an escape's inverse is
+    barred as well: seed 7 room 30 with growth 0.19 ended boxed_in, autonomy-7)."""
+    p = Planner(CFG)
+    p._failed_moves.add("right")
+    seen = []
+
+    def fake(now):
+        seen.append(set(p._failed_moves))
+        if p._failed_moves:
+            return None, p._state("boxed_in", "boxed in")
+        return p._command("right"), p._state("planning", "")
+
+    monkeypatch.setattr(p, "_plan", fake)
+    cmd, st = p.plan(now=0.0)
+    assert cmd is not None and cmd.move == "right" and st.state == "planning"
+    assert seen == [{"right"}, set()]

@@ -709,8 +709,17 @@ class Planner:
         ``now`` is the robot time of the decision (seconds, any origin; the search's head
         scan waits on it); None takes the planner's clock. Nothing else here reads a clock.
         """
-        cfg, grid = self.config, self.grid
         now = self.clock() if now is None else now
+        command, state = self._plan(now)
+        if command is None and state.state == "boxed_in" and self._failed_moves:
+            # the moves that failed from here were the only ones left (an escape's inverse is
+            # barred too): try them again rather than stand for good
+            self._failed_moves.clear()
+            command, state = self._plan(now)
+        return command, state
+
+    def _plan(self, now: float) -> tuple[MoveCommand | None, PlannerState]:
+        cfg, grid = self.config, self.grid
         self.recentre_if_needed()
         if self.target_out_of_map and cfg.shift_toward_target:
             self.shift_toward_target()
