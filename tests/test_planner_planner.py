@@ -577,3 +577,20 @@ def test_a_ban_that_leaves_no_move_is_lifted(monkeypatch):
     cmd, st = p.plan(now=0.0)
     assert cmd is not None and cmd.move == "right" and st.state == "planning"
     assert seen == [{"right"}, set()]
+
+
+def test_a_ball_gone_from_where_it_was_reached_is_searched_for_again():
+    """Continuous mode: the ball was moved out of the camera's view while the robot stood
+    at it; 28 of 50 continuous runs of seed 3 stood "reached" 1-4 m from the moved ball."""
+    p = Planner(CFG)
+    p.on_estimate(estimate(reading(0.6, 0.0)))
+    assert p.plan(now=0.0)[1].state == "reached"
+    p.on_estimate(estimate(reading(0.6, 0.0)))  # still there: stays reached
+    assert p.plan(now=2.0)[1].state == "reached"
+    for k in range(CFG.reached_unseen_looks):
+        p.on_estimate(estimate())  # gone from view, the robot stands
+        assert p.plan(now=4.0 + 2 * k)[1].state == "reached"
+    p.on_estimate(estimate())
+    cmd, st = p.plan(now=10.0)
+    assert st.state == "searching" and "gone from where it was reached" in st.detail
+    assert p.grid.get("target_valid") == 0.0 and not p.search.searched.any()

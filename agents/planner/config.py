@@ -194,6 +194,10 @@ class PlannerConfig(Table):
     # ... but reached on memory alone only this many moves after the last sighting; later,
     # the robot searches from there (a head scan), and a sighting decides (ours)
     reach_unseen_moves: Count = 3
+    # Standing at a target reached, the robot searches again after this many more looks
+    # (estimates) in a row without a sighting: the ball was moved out of view (continuous
+    # mode, thesis ch. 8; ours)
+    reached_unseen_looks: Count = 1
 
     # --- footprint (thesis ch. 2: bumper 36 cm ahead of the reference, body 34 cm wide) ----
     # A bumper contact is stamped as an obstacle this far beyond the bumper, so the step

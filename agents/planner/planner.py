@@ -195,6 +195,7 @@ class Planner:
         # sight line takes only poses inside the fan they span (Planner._witnessed)
         self._witnesses: list[tuple[float, float]] = []
         self._witnessed_target: tuple[float, float] | None = None
+        self._unseen_looks = 0  # estimates in a row without a sighting
         self.ball_target = True  # False: a point placed by set_target_xy (no ball, no memory)
         self._reached: tuple[float, float, tuple[float, float, float]] | None = None  # target, pose
         self.contacts = 0
@@ -250,6 +251,7 @@ class Planner:
             # cannot tell the ball from anything else).
             t = AbstractReading(source=t.source, valid=False, status="lost")
             seen = False
+        self._unseen_looks = 0 if seen else self._unseen_looks + 1
         if t.valid and (seen or self.grid.get("target_valid") > 0):
             self.ball_target = True
             if seen:
@@ -732,6 +734,16 @@ class Planner:
         memory = (f"; target out of view for {self.unseen_moves} moves, kept at its last "
                   "position" if self.unseen_moves else "")
         if self._still_reached(tx, ty):
+            if self.ball_target and self._unseen_looks > cfg.reached_unseen_looks:
+                # standing where it was reached, the camera has not seen the ball for this
+                # many looks: it was moved out of view (continuous mode, thesis ch. 8; 28 of
+                # 50 continuous runs of seed 3 stood "reached" 1-4 m from the moved ball).
+                # What was searched before says nothing of where it is now.
+                self._forget_target()
+                self.search.forget_searched()
+                command, state = self._search(now)
+                return command, msgspec.structs.replace(
+                    state, detail=f"the ball is gone from where it was reached; {state.detail}")
             return None, self._state("reached", f"target {dist:.2f} m away, where it was "
                                      f"reached{memory}")
         near = dist <= cfg.goal_reached_m or (self.ball_target

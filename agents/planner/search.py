@@ -144,6 +144,15 @@ class TargetSearch:
         self.moves_since_scan = 0
         self.moves = 0
 
+    def forget_searched(self) -> None:
+        """The target moved out of view (continuous mode): where the search looked before
+        says nothing of where it is now, and the body turn may be made again. What the
+        sonar observed free stays (the room did not move)."""
+        self._searched[...] = False
+        self.turned = False
+        self.aim = None
+        self.reset()
+
     def _window(self, big: np.ndarray) -> np.ndarray:
         i, j = self._offset
         H, W = self.shape
