@@ -208,6 +208,18 @@ class Robot:
             time.sleep(interval)
         raise AssertionError(f"timed out waiting for {what}; last status {last}")
 
+    def wait_router(self, timeout: float = 60.0) -> None:
+        """Until the supervisor's router accepts connections on this robot's port."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc is not None and self.proc.poll() is not None:
+                raise AssertionError(f"supervisor exited: {self.stderr_text()[-2000:]}")
+            with contextlib.suppress(OSError), socket.create_connection(
+                    ("127.0.0.1", self.port), timeout=0.2):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"router not listening on 127.0.0.1:{self.port} after {timeout} s")
+
     def wait_running(self, timeout: float = 60.0) -> dict:
         return self.wait_for(all_running, timeout, "all agents running")
 
@@ -284,10 +296,17 @@ def all_running(status: dict) -> bool:
 
 @contextlib.contextmanager
 def robot_running(directory: Path, overlay: dict | None = None,
-                  agents: dict | None = None) -> Iterator[Robot]:
+                  agents: dict | None = None, feeds: tuple[str, ...] = ()) -> Iterator[Robot]:
+    """``feeds``: keys subscribed as soon as the router listens, before the agents run: a
+    test that counts every move must hear the first (subscribed after the agents were
+    running, a loaded CI machine saw 3 of the thesis room's dozen motion results)."""
     robot = Robot(directory, overlay, agents=agents)
     try:
         robot.start()
+        if feeds:
+            robot.wait_router()
+            for key in feeds:
+                robot.feed(key)
         robot.wait_running()
         yield robot
     finally:

@@ -54,10 +54,10 @@ def _grid_map(robot_id: str) -> dict:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory):
     directory = tmp_path_factory.mktemp("system")
-    with robot_running(directory, {"world": {"scenario": "thesis-room"}}, agents=FULL_STACK) as r:
-        for key in ("sim/truth", "camera/reading", "sonar/reading", "fusion/estimate",
-                    "planner/state", "motion/result"):
-            r.feed(key)
+    keys = ("sim/truth", "camera/reading", "sonar/reading", "fusion/estimate", "planner/state",
+            "motion/result")
+    with robot_running(directory, {"world": {"scenario": "thesis-room"}}, agents=FULL_STACK,
+                       feeds=keys) as r:
         record = Run(r)
         results = r.feed("motion/result").items
         states = r.feed("planner/state").items
