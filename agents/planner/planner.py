@@ -119,24 +119,23 @@ def _check_reading(name: str, r: AbstractReading) -> None:
         raise PlannerInputError(f"{name}: {problem}")
 
 
-def target_seen(estimate: FusionEstimate) -> bool:
-    """A physical sensor (camera or sonar) carries weight in the fused target; an estimate
-    without weights (built by hand, tests) counts as seen when valid."""
+def _seen_by(estimate: FusionEstimate, sensors: tuple[str, ...]) -> bool:
+    """One of ``sensors`` carries weight in the fused target; an estimate without weights
+    (built by hand, tests) counts as seen when valid."""
     if not estimate.target.valid:
         return False
     w = estimate.weights.get("target_angle") or estimate.weights.get("target_distance")
-    if not w:
-        return True
-    return w.get("camera", 0.0) > 0.0 or w.get("sonar", 0.0) > 0.0
+    return not w or any(w.get(sensor, 0.0) > 0.0 for sensor in sensors)
+
+
+def target_seen(estimate: FusionEstimate) -> bool:
+    """A physical sensor (camera or sonar) carries weight in the fused target."""
+    return _seen_by(estimate, ("camera", "sonar"))
 
 
 def camera_sees_target(estimate: FusionEstimate) -> bool:
-    """The camera carries weight in the fused target (an estimate without weights counts as
-    seen when valid, as in ``target_seen``)."""
-    if not estimate.target.valid:
-        return False
-    w = estimate.weights.get("target_angle") or estimate.weights.get("target_distance")
-    return not w or w.get("camera", 0.0) > 0.0
+    """The camera carries weight in the fused target."""
+    return _seen_by(estimate, ("camera",))
 
 
 class Planner:
@@ -739,11 +738,8 @@ class Planner:
                 # many looks: it was moved out of view (continuous mode, thesis ch. 8; 28 of
                 # 50 continuous runs of seed 3 stood "reached" 1-4 m from the moved ball).
                 # What was searched before says nothing of where it is now.
-                self._forget_target()
                 self.search.forget_searched()
-                command, state = self._search(now)
-                return command, msgspec.structs.replace(
-                    state, detail=f"the ball is gone from where it was reached; {state.detail}")
+                return self._search_again(now, "the ball is gone from where it was reached")
             return None, self._state("reached", f"target {dist:.2f} m away, where it was "
                                      f"reached{memory}")
         near = dist <= cfg.goal_reached_m or (self.ball_target
@@ -753,11 +749,9 @@ class Planner:
             # far camera reading is off by tens of cm; 5 m room 33 of seed 7 stopped 1.06 m
             # from the ball after 21 moves without a sighting). Search from here: its head
             # scan finds the ball if it is near, and a sighting decides.
-            self._forget_target()
-            command, state = self._search(now)
-            return command, msgspec.structs.replace(
-                state, detail=f"target remembered for more than {cfg.reach_unseen_moves} "
-                f"moves and not in view where it should be; {state.detail}")
+            return self._search_again(now, f"target remembered for more than "
+                                      f"{cfg.reach_unseen_moves} moves and not in view where "
+                                      "it should be")
         if dist <= cfg.goal_reached_m:
             self._reached = (tx, ty, grid.pose)
             return None, self._state("reached", f"target {dist:.2f} m away{memory}")
@@ -802,6 +796,12 @@ class Planner:
         if memory:
             notes.append(memory.lstrip("; "))
         return self._descend(blocked, dist, notes)
+
+    def _search_again(self, now: float, why: str) -> tuple[MoveCommand | None, PlannerState]:
+        """The target is not where the robot stands for it: forget it and search, saying why."""
+        self._forget_target()
+        command, state = self._search(now)
+        return command, msgspec.structs.replace(state, detail=f"{why}; {state.detail}")
 
     def _sight_line(self, blocked: np.ndarray, tx: float, ty: float, memory: str = ""
                     ) -> tuple[MoveCommand, PlannerState] | None:
