@@ -239,8 +239,8 @@ class Planner:
             self._looks.append(pose[2])
         t = estimate.target
         target_xy = None
-        seen = target_seen(estimate)
-        if seen and not camera_sees_target(estimate):
+        seen = camera_sees_target(estimate)
+        if not seen and target_seen(estimate):
             # the sonar alone: its echo matched fusion's predicted target, but a wall in that
             # direction matches as well. The remembered ball walked off with it (5 m room 14
             # of seed 11: 0.8 m, then "reached" at a wall), and after the planner had
@@ -249,7 +249,6 @@ class Planner:
             # camera last put it; only the camera finds the ball (thesis ch. 4: the sonar
             # cannot tell the ball from anything else).
             t = AbstractReading(source=t.source, valid=False, status="lost")
-            seen = False
         self._unseen_looks = 0 if seen else self._unseen_looks + 1
         if t.valid and (seen or self.grid.get("target_valid") > 0):
             self.ball_target = True
@@ -506,8 +505,8 @@ class Planner:
             grid.put("next_planner_seq", float(result.seq + 1))
             self._seq = max(self._seq, result.seq + 1)
         if result.outcome not in ("completed", "recovered"):
-            if result.bumper_events > 0 and result.move in MOVES and result.source == "planner" \
-                    and not any(completed_moves(result, self.geometry.step_m)):
+            if result.bumper_events > 0 and result.source == "planner" \
+                    and not completed_moves(result, self.geometry.step_m):
                 self._failed_moves.add(result.move)
             return
         self._failed_moves.clear()
